@@ -1,0 +1,270 @@
+"""DPOMH-PPO (Xia et al., 2023): recurrent PPO with a centralised critic and set-embedding encoders.
+
+:class:`DPOMHPPO` is sb3-contrib's :class:`~sb3_contrib.RecurrentPPO` (same rollout buffer, same
+loss) with :class:`~usvhunt_sb3.algos.dpomh.policies.DPOMHPolicy` as default policy, and a
+:meth:`DPOMHPPO.load` that can move a model to a fleet of another size (set capacities ``K``).
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+from typing import Any, ClassVar, TypeVar
+
+import torch as th
+from gymnasium import spaces
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+
+from usvhunt_sb3.algos.dpomh.policies import DPOMHPolicy
+from usvhunt_sb3.contract import split_keys
+
+__all__ = ["DPOMHPPO", "check_capacity_compatible"]
+
+SelfDPOMHPPO = TypeVar("SelfDPOMHPPO", bound="DPOMHPPO")
+
+
+def check_capacity_compatible(saved_space: spaces.Space, new_space: spaces.Space) -> bool:
+    """Check that two contract Dict spaces differ at most in their set capacities ``K``.
+
+    Keys must be identical, a set must stay a set with the same per-row feature size ``F`` and dtype,
+    and flat keys must keep their shape and dtype. Bounds are not compared.
+
+    :param saved_space: the observation space the model was trained with.
+    :param new_space: the observation space to run it on.
+    :return: True if some capacity ``K`` differs, False if all shapes are identical.
+    :raises TypeError: if either space is not a Dict space.
+    :raises ValueError: naming the key and the shapes, if the spaces differ beyond capacities.
+    """
+    for name, space in (("saved", saved_space), ("new", new_space)):
+        if not isinstance(space, spaces.Dict):
+            raise TypeError(f"the {name} observation space must be a gymnasium.spaces.Dict, got {type(space).__name__}")
+    saved_keys, new_keys = set(saved_space.spaces), set(new_space.spaces)
+    if saved_keys != new_keys:
+        raise ValueError(
+            "observation keys differ from the saved model's: "
+            f"missing {sorted(saved_keys - new_keys)}, unexpected {sorted(new_keys - saved_keys)}"
+        )
+    saved_sets, saved_flat = split_keys(saved_space)
+    new_sets, _ = split_keys(new_space)
+    if set(saved_sets) != set(new_sets):
+        changed = sorted(set(saved_sets) ^ set(new_sets))
+        raise ValueError(f"keys {changed} are sets (with a _mask key) in one space and flat keys in the other")
+    capacity_changed = False
+    for key in saved_sets:
+        old, new = saved_space.spaces[key], new_space.spaces[key]
+        if old.shape[1] != new.shape[1] or old.dtype != new.dtype:
+            raise ValueError(
+                f"set {key!r}: saved shape (K, F) = {old.shape} {old.dtype}, new {new.shape} {new.dtype}; "
+                "only the capacity K may change, not the feature size F or the dtype"
+            )
+        capacity_changed |= old.shape[0] != new.shape[0]
+    for key in saved_flat:
+        old, new = saved_space.spaces[key], new_space.spaces[key]
+        if old.shape != new.shape or old.dtype != new.dtype:
+            raise ValueError(
+                f"flat key {key!r}: saved shape {old.shape} {old.dtype}, new {new.shape} {new.dtype}; "
+                "flat keys must keep their shape"
+            )
+    return capacity_changed
+
+
+class DPOMHPPO(RecurrentPPO):
+    """DPOMH-PPO: :class:`~sb3_contrib.RecurrentPPO` with the DPOMH recurrent actor-critic by default.
+
+    All arguments are RecurrentPPO's; the policy defaults to ``"DPOMHPolicy"`` (the stock
+    ``"MlpLstmPolicy"`` / ``"CnnLstmPolicy"`` / ``"MultiInputLstmPolicy"`` aliases still work).
+    ``policy_kwargs`` may set e.g. ``rnn_type``, ``centralised_critic``, ``pre_rnn_arch``,
+    ``lstm_hidden_size`` and ``features_extractor_kwargs`` (see
+    :class:`~usvhunt_sb3.algos.dpomh.policies.DPOMHPolicy`).
+
+    :param policy: policy class or alias.
+    :param env: environment (its observation space must be a contract Dict for ``DPOMHPolicy``).
+    :param learning_rate: learning rate or schedule.
+    :param n_steps: steps per environment per rollout.
+    :param batch_size: minibatch size (in transitions).
+    :param n_epochs: optimisation epochs per rollout.
+    :param gamma: discount factor.
+    :param gae_lambda: GAE lambda.
+    :param clip_range: PPO clip range or schedule.
+    :param clip_range_vf: value clip range or schedule (None: no clipping).
+    :param normalize_advantage: normalise advantages per minibatch.
+    :param ent_coef: entropy coefficient.
+    :param vf_coef: value loss coefficient.
+    :param max_grad_norm: gradient clipping norm.
+    :param use_sde: use gSDE.
+    :param sde_sample_freq: gSDE noise resampling frequency.
+    :param target_kl: KL early-stopping threshold.
+    :param stats_window_size: episodes averaged in the rollout logs.
+    :param tensorboard_log: tensorboard log directory (None: no tensorboard).
+    :param policy_kwargs: keyword arguments for the policy.
+    :param verbose: verbosity level.
+    :param seed: random seed.
+    :param device: torch device.
+    :param _init_setup_model: build the networks now.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        **RecurrentPPO.policy_aliases,
+        "DPOMHPolicy": DPOMHPolicy,
+    }
+
+    def __init__(
+        self,
+        policy: str | type[RecurrentActorCriticPolicy] = "DPOMHPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        n_steps: int = 128,
+        batch_size: int | None = 128,
+        n_epochs: int = 10,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.95,
+        clip_range: float | Schedule = 0.2,
+        clip_range_vf: float | Schedule | None = None,
+        normalize_advantage: bool = True,
+        ent_coef: float = 0.0,
+        vf_coef: float = 0.5,
+        max_grad_norm: float = 0.5,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        target_kl: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            clip_range_vf=clip_range_vf,
+            normalize_advantage=normalize_advantage,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            target_kl=target_kl,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def _setup_model(self) -> None:
+        if issubclass(self.policy_class, DPOMHPolicy) and not isinstance(self.observation_space, spaces.Dict):
+            raise TypeError(
+                f"{self.policy_class.__name__} needs a gymnasium.spaces.Dict observation space following "
+                f"usvhunt_sb3.contract, got {type(self.observation_space).__name__}"
+            )
+        super()._setup_model()
+
+    def learn(
+        self: SelfDPOMHPPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "DPOMHPPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDPOMHPPO:
+        """Train the model (RecurrentPPO's ``learn``; tensorboard runs are named ``DPOMHPPO_<n>``).
+
+        :param total_timesteps: number of environment steps (over all envs) to train for.
+        :param callback: callback(s) called at every step.
+        :param log_interval: log every ``log_interval`` rollouts.
+        :param tb_log_name: tensorboard run name.
+        :param reset_num_timesteps: reset the timestep counter (and start a new tensorboard run).
+        :param progress_bar: show a progress bar.
+        :return: the trained model.
+        """
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfDPOMHPPO],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        allow_capacity_change: bool = False,
+        observation_space: spaces.Dict | None = None,
+        **kwargs: Any,
+    ) -> SelfDPOMHPPO:
+        """Load a model; optionally onto an observation space with other set capacities ``K``.
+
+        With ``allow_capacity_change=True`` and a target space (``env.observation_space``, or
+        ``observation_space`` when no env is given) that differs from the saved one only in set
+        capacities (see :func:`check_capacity_compatible`), the policy is rebuilt for the target space
+        and the saved weights are loaded into it. This needs an extractor whose weights do not depend
+        on ``K`` (the default FEB); otherwise loading fails with a shape-mismatch error.
+
+        :param path: path (or file-like) of the saved zip.
+        :param env: environment to attach (its spaces are checked against the saved ones).
+        :param device: torch device.
+        :param custom_objects: objects replacing saved ones (see SB3's ``load``).
+        :param print_system_info: print the saved and current system info.
+        :param force_reset: reset the env before training.
+        :param allow_capacity_change: accept a target space whose set capacities differ.
+        :param observation_space: target space when ``env`` is None (ignored otherwise).
+        :param kwargs: attributes to override on the loaded model (see SB3's ``load``).
+        :return: the loaded model.
+        :raises ValueError: if the target space differs from the saved one beyond set capacities.
+        """
+        target_space = env.observation_space if env is not None else observation_space
+        # SB3 checks an env's spaces itself; check here when the space must be replaced, or when only
+        # ``observation_space`` was given (SB3 would not look at it).
+        if target_space is not None and (allow_capacity_change or env is None):
+            data, _, _ = load_from_zip_file(path, device=device, custom_objects=custom_objects, load_data=True)
+            if isinstance(path, io.BufferedIOBase):
+                path.seek(0)
+            saved_space = None if data is None else data.get("observation_space")
+            if saved_space is not None and saved_space != target_space:
+                if not allow_capacity_change:
+                    raise ValueError(
+                        f"Observation spaces do not match: {saved_space} != {target_space} "
+                        "(pass allow_capacity_change=True if only set capacities K differ)"
+                    )
+                check_capacity_compatible(saved_space, target_space)
+                custom_objects = {**(custom_objects or {}), "observation_space": target_space}
+        try:
+            return super().load(
+                path,
+                env=env,
+                device=device,
+                custom_objects=custom_objects,
+                print_system_info=print_system_info,
+                force_reset=force_reset,
+                **kwargs,
+            )
+        except RuntimeError as err:
+            if allow_capacity_change and "size mismatch" in str(err):
+                raise RuntimeError(
+                    "the saved weights do not fit the new set capacities: the features extractor's weights "
+                    f"depend on K (use one that does not, e.g. FEBExtractor). Original error: {err}"
+                ) from err
+            raise

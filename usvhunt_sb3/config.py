@@ -1,0 +1,274 @@
+"""One typed, validated configuration for the hunting world.
+
+Every number of the model lives in :class:`HuntConfig`; its docstring is the parameter
+table. The defaults follow ``ENVIRONMENT.md`` (this project's reading of Xia et al. 2023,
+whose copy lost its formulas and tables); where a value was changed, the docstring says why.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["HuntConfig", "parse_scenario"]
+
+_SCENARIO = re.compile(r"^(?:usv_hunt-)?(\d+)v(\d+)$")
+
+
+def parse_scenario(name: str) -> tuple[int, int]:
+    """Parse a scenario name such as ``"12v6"`` or ``"usv_hunt-12v6"``.
+
+    :param name: ``NvM`` with N USVs and M evaders, optionally prefixed by ``usv_hunt-``.
+    :return: ``(n_usvs, n_evaders)``.
+    :raises ValueError: if the name does not match ``NvM``.
+    """
+    match = _SCENARIO.match(name.strip())
+    if not match:
+        raise ValueError(f"scenario {name!r} is not of the form 'NvM' (e.g. '12v6' or 'usv_hunt-12v6')")
+    return int(match.group(1)), int(match.group(2))
+
+
+@dataclass
+class HuntConfig:
+    """Parameters of the USV hunting world (units: m, s, rad).
+
+    ===========================  =========  ==========================================================
+    field                        default    meaning
+    ===========================  =========  ==========================================================
+    ``n_usvs``                   12         N, hunting USVs (>= 1)
+    ``n_evaders``                6          M, evaders (>= 1)
+    ``usv_v_max``                10.0       USV speed limit (m/s)
+    ``usv_a_v_max``              1.0        USV longitudinal acceleration limit (m/s^2)
+    ``usv_omega_max``            0.30       USV turn-rate limit (rad/s)
+    ``usv_a_omega_max``          0.15       USV turn-acceleration limit (rad/s^2)
+    ``evader_v_max``             5.0        evader speed limit at full difficulty (m/s)
+    ``evader_a_v_max``           1.0        evader acceleration limit (m/s^2)
+    ``evader_omega_max``         0.40       evader turn-rate limit (rad/s)
+    ``evader_a_omega_max``       0.20       evader turn-acceleration limit (rad/s^2)
+    ``dt``                       1.0        decision period (s)
+    ``substeps``                 4          integration sub-steps per decision (semi-implicit Euler)
+    ``t_max``                    400.0      episode time limit (s); truncation, not termination
+    ``d_cap``                    150.0      hunting (encirclement) radius at full difficulty (m)
+    ``alpha_cap``                pi         valid encirclement angle, in (0, 2 pi]
+    ``d_comm``                   800.0      communication range: friends visible (m)
+    ``d_obs``                    400.0      observation radius: evaders visible (m)
+    ``d_threat``                 500.0      evader threat-detection radius (m)
+    ``d_collision``              10.0       USV-USV collision distance (m); counted and penalised
+    ``k_v``                      1.0        tracking controller: speed gain (1/s)
+    ``k_psi``                    1.0        tracking controller: heading gain (1/s^2)
+    ``k_omega``                  1.5        tracking controller: turn-rate damping (1/s)
+    ``r_cap``, ``k1``            20.0, 1.0  capture reward and its penalty on the std of the ring gaps
+    ``r_guide``, ``k2``          0.05, .004 guidance reward and its decay per metre beyond d_cap
+    ``r_crash``, ``k3``          1.0, 0.1   collision-risk penalty and its decay per metre
+    ``r_time``                   0.02       time penalty per step
+    ``reward_weights``           (1,1,1,1)  w1..w4 of capture, guidance, collision, time
+    ``shared_reward``            True       every active USV receives the fleet mean (the paper's)
+    ``spawn_spacing``            100.0      line-abreast spacing of the USVs at start (m)
+    ``spawn_margin``             300.0      evader ellipse: half-length beyond the fleet's half width (m)
+    ``spawn_depth``              350.0      evader ellipse: half-depth perpendicular to the line (m)
+    ``spawn_inner``              0.35       inner/outer radius ratio of the evader spawn annulus
+    ``failure_interval``         15.0       one active USV fails every this many seconds ...
+    ``max_failures``             0          ... up to this many (0 disables node failure)
+    ``difficulty``               1.0        curriculum knob d in [0, 1] (evaluation uses 1)
+    ``evader_speed_range``       (0.4, 1.0) evader speed factor at d = 0 and d = 1
+    ``d_cap_range``              (2.0, 1.0) d_cap factor at d = 0 and d = 1
+    ``evader_strategy``          "apf"      name of a registered evader strategy
+    ===========================  =========  ==========================================================
+
+    Start state: the USVs stand line-abreast, at rest, sharing one random heading; the
+    evaders, at rest with random headings, lie at least ``2 * d_cap`` apart in an elliptical
+    annulus around the fleet's centre whose long half-axis is ``(N - 1) * spawn_spacing / 2 +
+    spawn_margin`` along the line and whose short half-axis is ``spawn_depth``: the radii scale
+    with the fleet's width and keep most evaders within ``d_obs`` of some USV at the start.
+
+    :raises ValueError: on any value out of range, naming the field and the allowed range.
+    """
+
+    n_usvs: int = 12
+    n_evaders: int = 6
+    usv_v_max: float = 10.0
+    usv_a_v_max: float = 1.0
+    usv_omega_max: float = 0.30
+    usv_a_omega_max: float = 0.15
+    evader_v_max: float = 5.0
+    evader_a_v_max: float = 1.0
+    evader_omega_max: float = 0.40
+    evader_a_omega_max: float = 0.20
+    dt: float = 1.0
+    substeps: int = 4
+    t_max: float = 400.0
+    d_cap: float = 150.0
+    alpha_cap: float = math.pi
+    d_comm: float = 800.0
+    d_obs: float = 400.0
+    d_threat: float = 500.0
+    d_collision: float = 10.0
+    k_v: float = 1.0
+    k_psi: float = 1.0
+    k_omega: float = 1.5
+    r_cap: float = 20.0
+    k1: float = 1.0
+    r_guide: float = 0.05
+    k2: float = 0.004
+    r_crash: float = 1.0
+    k3: float = 0.1
+    r_time: float = 0.02
+    reward_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    shared_reward: bool = True
+    spawn_spacing: float = 100.0
+    spawn_margin: float = 300.0
+    spawn_depth: float = 350.0
+    spawn_inner: float = 0.35
+    failure_interval: float = 15.0
+    max_failures: int = 0
+    difficulty: float = 1.0
+    evader_speed_range: tuple[float, float] = (0.4, 1.0)
+    d_cap_range: tuple[float, float] = (2.0, 1.0)
+    evader_strategy: str = "apf"
+    _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.reward_weights = tuple(float(w) for w in self.reward_weights)  # type: ignore[assignment]
+        self.evader_speed_range = tuple(float(w) for w in self.evader_speed_range)  # type: ignore[assignment]
+        self.d_cap_range = tuple(float(w) for w in self.d_cap_range)  # type: ignore[assignment]
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> None:
+        """Check every field; raise :class:`ValueError` naming the first bad one.
+
+        :raises ValueError: if a field is out of its allowed range.
+        """
+        for name in ("n_usvs", "n_evaders", "substeps"):
+            _check_int(name, getattr(self, name), low=1)
+        _check_int("max_failures", self.max_failures, low=0)
+        if self.max_failures > self.n_usvs:
+            raise ValueError(f"max_failures={self.max_failures} must be in [0, n_usvs={self.n_usvs}]")
+        positive = (
+            "usv_v_max usv_a_v_max usv_omega_max usv_a_omega_max evader_v_max evader_a_v_max "
+            "evader_omega_max evader_a_omega_max dt t_max d_cap d_comm d_obs d_threat spawn_spacing "
+            "spawn_depth failure_interval k_v k_psi"
+        ).split()
+        for name in positive:
+            _check_float(name, getattr(self, name), low=0.0, low_open=True)
+        for name in ("d_collision", "k_omega", "r_cap", "k1", "r_guide", "k2", "r_crash", "k3", "r_time"):
+            _check_float(name, getattr(self, name), low=0.0)
+        _check_float("spawn_margin", self.spawn_margin, low=0.0)
+        _check_float("spawn_inner", self.spawn_inner, low=0.0, high=1.0, high_open=True)
+        _check_float("alpha_cap", self.alpha_cap, low=0.0, high=2 * math.pi, low_open=True)
+        _check_float("difficulty", self.difficulty, low=0.0, high=1.0)
+        if len(self.reward_weights) != 4:
+            raise ValueError(f"reward_weights must have 4 entries (w1..w4), got {len(self.reward_weights)}")
+        for i, w in enumerate(self.reward_weights):
+            _check_float(f"reward_weights[{i}]", w)
+        for name in ("evader_speed_range", "d_cap_range"):
+            value = getattr(self, name)
+            if len(value) != 2:
+                raise ValueError(f"{name} must be a pair (value at d=0, value at d=1), got {value!r}")
+            for i, v in enumerate(value):
+                _check_float(f"{name}[{i}]", v, low=0.0, low_open=True)
+        if not isinstance(self.evader_strategy, str) or not self.evader_strategy:
+            raise ValueError(f"evader_strategy must be a non-empty strategy name, got {self.evader_strategy!r}")
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def n_steps(self) -> int:
+        """Decisions per episode before truncation."""
+        return int(math.ceil(self.t_max / self.dt - 1e-9))
+
+    @property
+    def n_required(self) -> int:
+        """n_req = floor(2 pi / alpha_cap) + 1: the fewest USVs that can encircle an evader."""
+        return int(math.floor(2 * math.pi / self.alpha_cap + 1e-9)) + 1
+
+    def effective_d_cap(self, difficulty: float | None = None) -> float:
+        """Encirclement radius at curriculum difficulty ``difficulty`` (default: the config's).
+
+        :param difficulty: d in [0, 1]; ``None`` uses :attr:`difficulty`.
+        """
+        d = self.difficulty if difficulty is None else difficulty
+        lo, hi = self.d_cap_range
+        return self.d_cap * (lo + (hi - lo) * d)
+
+    def effective_evader_v_max(self, difficulty: float | None = None) -> float:
+        """Evader speed limit at curriculum difficulty ``difficulty`` (default: the config's).
+
+        :param difficulty: d in [0, 1]; ``None`` uses :attr:`difficulty`.
+        """
+        d = self.difficulty if difficulty is None else difficulty
+        lo, hi = self.evader_speed_range
+        return self.evader_v_max * (lo + (hi - lo) * d)
+
+    # ------------------------------------------------------------------ construction
+    def replace(self, **changes: Any) -> HuntConfig:
+        """Return a validated copy with ``changes`` applied.
+
+        :param changes: field names and new values.
+        """
+        return HuntConfig.from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python dictionary of every field (YAML/JSON friendly)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")}
+        for key, value in out.items():
+            if isinstance(value, tuple):
+                out[key] = list(value)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> HuntConfig:
+        """Build a config from a mapping, rejecting unknown keys.
+
+        :param values: field names and values.
+        :raises ValueError: on an unknown key (the message lists the valid ones) or a bad value.
+        """
+        known = {f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown HuntConfig field(s) {unknown}; valid fields: {sorted(known)}")
+        return cls(**dict(values))
+
+    @classmethod
+    def from_scenario(cls, name: str, **overrides: Any) -> HuntConfig:
+        """Config for a scenario name like ``"12v6"`` with optional overrides.
+
+        :param name: ``NvM`` (see :func:`parse_scenario`).
+        :param overrides: further field values.
+        """
+        n, m = parse_scenario(name)
+        return cls.from_dict({"n_usvs": n, "n_evaders": m, **overrides})
+
+    @property
+    def scenario(self) -> str:
+        """The scenario name ``"NvM"``."""
+        return f"{self.n_usvs}v{self.n_evaders}"
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if value < low:
+        raise ValueError(f"{name}={value} is out of range: must be an integer >= {low}")
+
+
+def _check_float(
+    name: str,
+    value: Any,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    lo_ok = value > low if low_open else value >= low
+    hi_ok = value < high if high_open else value <= high
+    if not (math.isfinite(value) and lo_ok and hi_ok):
+        left = "(" if low_open else "["
+        right = ")" if high_open else "]"
+        raise ValueError(f"{name}={value!r} is out of range: allowed {left}{low:g}, {high:g}{right}")

@@ -1,0 +1,597 @@
+"""USV multi-target hunting: a PettingZoo ParallelEnv (Xia et al. 2023, sections 3-4).
+
+N USVs with second-order kinematics hunt M slower evaders that flee by an artificial
+potential field on a boundless sea. An evader is captured when the active USVs within
+``d_cap`` surround it with every encirclement angle below ``alpha_cap``; it is then
+neutralised (stops, leaves every observation and force sum). The episode terminates when
+every evader is captured and is truncated at ``t_max``.
+
+Agents: ``usv_0 .. usv_{N-1}``, one shared policy. Each agent observes (Dict, see
+``usvhunt_sb3.contract``):
+
+================== ============ ================================================================
+key                shape        content (i-centred, world-aligned axes, scaled to about [-1, 1])
+================== ============ ================================================================
+``friends``        (N-1, 8)     other active USVs within d_comm: d, x, y / d_comm, speed
+                                difference / v_max, velocity difference / (2 v_max), Q_ij / pi,
+                                Q_ji / pi (bearings seen from i's heading and from j's)
+``friends_mask``   (N-1,)       1 for rows in range, 0 for padding
+``evaders``        (M, 9)       uncaptured evaders within d_obs: the same eight (scaled by
+                                d_obs) plus the demand kappa(m) = tanh((n_req - n_m) / n_req)
+``evaders_mask``   (M,)
+``encircle``       (2,)         lambda_err: tangent towards the larger neighbouring gap * |alpha_err|/pi
+``self``           (4,)         v_x / v_max, v_y / v_max, previous action a_x, a_y
+``global_usvs``    (N, 10)      critic only: every USV relative to i: dx, dy / d_comm, v_x, v_y /
+                                v_max, active, is_self, its encircle (2) and previous action (2)
+``global_usvs_mask`` (N,)
+``global_evaders`` (M, 6)       critic only: every evader: dx, dy / d_comm, v_x, v_y / v_max,
+                                captured, kappa
+``global_evaders_mask`` (M,)
+================== ============ ================================================================
+
+Rows are sorted by distance (nearest first); padding rows are zero. A failed USV gets an
+all-zero observation and zero reward, stays in the agent list, and ``infos[i]["active"]``
+is False.
+
+Actions: ``Box(-1, 1, (2,))``, the expected velocity direction and fraction of v_max;
+values outside are clipped, NaN raises ``ValueError``.
+
+Reward (per USV, shared fleet mean by default): capture share, guidance, collision risk,
+time; each term is reported in ``infos[agent]["reward_terms"]``.
+
+Parameters: :class:`usvhunt_sb3.config.HuntConfig`.
+
+Version history:
+
+- v0: initial release.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import EzPickle
+from pettingzoo import ParallelEnv
+
+from ..config import HuntConfig
+from .dynamics import Bodies, Limits, action_to_command, integrate, track
+from .evaders import EvaderStrategy, EvaderView, get_evader_strategy
+from .geometry import TWO_PI, RingGaps, ring_gaps, wrap_angle
+
+__all__ = [
+    "USVHuntEnv",
+    "FRIEND_FEATURES",
+    "EVADER_FEATURES",
+    "GLOBAL_USV_FEATURES",
+    "GLOBAL_EVADER_FEATURES",
+]
+
+FRIEND_FEATURES = ("d", "x", "y", "dv", "dv_x", "dv_y", "q_ij", "q_ji")
+EVADER_FEATURES = (*FRIEND_FEATURES, "kappa")
+GLOBAL_USV_FEATURES = ("dx", "dy", "v_x", "v_y", "active", "is_self", "enc_x", "enc_y", "a_x", "a_y")
+GLOBAL_EVADER_FEATURES = ("dx", "dy", "v_x", "v_y", "captured", "kappa")
+REWARD_TERMS = ("capture", "guide", "collision", "time")
+
+
+class USVHuntEnv(ParallelEnv, EzPickle):
+    """The hunting world as a PettingZoo ParallelEnv.
+
+    :param config: a :class:`HuntConfig`; ``None`` uses the defaults (12v6).
+    :param render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+    :param evader_strategy: optional callable overriding ``config.evader_strategy``.
+    :param config_overrides: field values applied on top of ``config``.
+    """
+
+    metadata = {
+        "name": "usv_hunt_v0",
+        "render_modes": ["rgb_array", "human"],
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
+
+    def __init__(
+        self,
+        config: HuntConfig | None = None,
+        render_mode: str | None = None,
+        evader_strategy: EvaderStrategy | None = None,
+        **config_overrides: Any,
+    ) -> None:
+        EzPickle.__init__(self, config, render_mode, evader_strategy, **config_overrides)
+        config = config or HuntConfig()
+        if config_overrides:
+            config = config.replace(**config_overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r} is not supported; use one of {self.metadata['render_modes']}"
+            )
+        self.config = config
+        self.render_mode = render_mode
+        self._strategy = evader_strategy or get_evader_strategy(config.evader_strategy)
+        n, m = config.n_usvs, config.n_evaders
+        self.possible_agents = [f"usv_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._usv_limits = Limits(config.usv_v_max, config.usv_a_v_max, config.usv_omega_max, config.usv_a_omega_max)
+        self._k_friends = max(n - 1, 1)  # a (0, F) Box breaks downstream stacking
+        self._observation_space = spaces.Dict(
+            {
+                "friends": spaces.Box(-1.0, 1.0, (self._k_friends, len(FRIEND_FEATURES)), np.float32),
+                "friends_mask": spaces.Box(0.0, 1.0, (self._k_friends,), np.float32),
+                "evaders": spaces.Box(-1.0, 1.0, (m, len(EVADER_FEATURES)), np.float32),
+                "evaders_mask": spaces.Box(0.0, 1.0, (m,), np.float32),
+                "encircle": spaces.Box(-1.0, 1.0, (2,), np.float32),
+                "self": spaces.Box(-1.0, 1.0, (4,), np.float32),
+                "global_usvs": spaces.Box(-np.inf, np.inf, (n, len(GLOBAL_USV_FEATURES)), np.float32),
+                "global_usvs_mask": spaces.Box(0.0, 1.0, (n,), np.float32),
+                "global_evaders": spaces.Box(-np.inf, np.inf, (m, len(GLOBAL_EVADER_FEATURES)), np.float32),
+                "global_evaders_mask": spaces.Box(0.0, 1.0, (m,), np.float32),
+            }
+        )
+        self._action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._rng = np.random.default_rng()
+        self._renderer: Any = None
+        self.difficulty = config.difficulty
+        self._t = 0
+        self.trajectory: list[dict[str, np.ndarray]] = []
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> spaces.Dict:
+        """The (shared) observation space of ``agent``.
+
+        :param agent: an agent name.
+        """
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The (shared) action space of ``agent``.
+
+        :param agent: an agent name.
+        """
+        return self._action_space
+
+    # ------------------------------------------------------------------ curriculum
+    def set_difficulty(self, difficulty: float) -> None:
+        """Set the curriculum difficulty d in [0, 1]; takes effect at the next reset.
+
+        :param difficulty: 0 = slow evaders and a doubled d_cap, 1 = the real task.
+        """
+        if not 0.0 <= float(difficulty) <= 1.0:
+            raise ValueError(f"difficulty={difficulty!r} is out of range: allowed [0, 1]")
+        self.difficulty = float(difficulty)
+
+    @property
+    def time(self) -> float:
+        """Simulated seconds since the last reset."""
+        return self._t * self.config.dt
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode.
+
+        :param seed: seeds the episode's random layout and failures.
+        :param options: optional ``difficulty`` (float) and exact placement: ``usv_xy``
+            (N, 2), ``usv_psi`` (N,), ``usv_v`` (N,), ``evader_xy`` (M, 2), ``evader_psi``
+            (M,), ``evader_v`` (M,). Unknown keys raise ``ValueError``.
+        :return: ``(observations, infos)``.
+        """
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        options = dict(options or {})
+        allowed = {"difficulty", "usv_xy", "usv_psi", "usv_v", "evader_xy", "evader_psi", "evader_v"}
+        unknown = sorted(set(options) - allowed)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
+        if "difficulty" in options:
+            self.set_difficulty(options.pop("difficulty"))
+        cfg = self.config
+        n, m = cfg.n_usvs, cfg.n_evaders
+        self._d_cap = cfg.effective_d_cap(self.difficulty)
+        self._evader_limits = Limits(
+            cfg.effective_evader_v_max(self.difficulty),
+            cfg.evader_a_v_max,
+            cfg.evader_omega_max,
+            cfg.evader_a_omega_max,
+        )
+        usv, evader = self._spawn()
+        usv.xy = _option(options, "usv_xy", usv.xy, (n, 2))
+        usv.psi = wrap_angle(_option(options, "usv_psi", usv.psi, (n,)))
+        usv.v = np.clip(_option(options, "usv_v", usv.v, (n,)), 0.0, cfg.usv_v_max)
+        evader.xy = _option(options, "evader_xy", evader.xy, (m, 2))
+        evader.psi = wrap_angle(_option(options, "evader_psi", evader.psi, (m,)))
+        evader.v = np.clip(_option(options, "evader_v", evader.v, (m,)), 0.0, self._evader_limits.v_max)
+        self.usv, self.evader = usv, evader
+        self.usv_active = np.ones(n, dtype=bool)
+        self.captured = np.zeros(m, dtype=bool)
+        self.capture_time = np.full(m, np.nan)
+        self.prev_action = np.zeros((n, 2))
+        self._touching = np.zeros((n, n), dtype=bool)
+        self._failures = 0
+        self._t = 0
+        self._stats = {"collisions": 0, "reward_sum": 0.0, "active_steps": 0}
+        self.agents = list(self.possible_agents)
+        self._update_geometry()
+        self.trajectory = [self._snapshot()]
+        observations = self._observations()
+        infos = {a: {"active": True} for a in self.agents}
+        return observations, infos
+
+    def _spawn(self) -> tuple[Bodies, Bodies]:
+        """Line-abreast USVs at rest and evaders in an elliptical annulus, from the seed."""
+        cfg, rng = self.config, self._rng
+        n, m = cfg.n_usvs, cfg.n_evaders
+        heading = rng.uniform(-np.pi, np.pi)
+        along = np.array([-np.sin(heading), np.cos(heading)])  # the line is abreast: normal to the heading
+        ahead = np.array([np.cos(heading), np.sin(heading)])
+        offsets = (np.arange(n) - (n - 1) / 2) * cfg.spawn_spacing
+        usv_xy = offsets[:, None] * along[None, :]
+        usv = Bodies(usv_xy, np.full(n, heading), np.zeros(n), np.zeros(n))
+
+        half_a = (n - 1) * cfg.spawn_spacing / 2 + cfg.spawn_margin
+        half_b = cfg.spawn_depth
+        min_sep = 2 * cfg.d_cap
+        points: list[np.ndarray] = []
+        for _ in range(200 * m):
+            if len(points) == m:
+                break
+            theta = rng.uniform(-np.pi, np.pi)
+            scale = np.sqrt(rng.uniform(cfg.spawn_inner**2, 1.0))  # uniform over the annulus area
+            p = scale * (half_a * np.cos(theta) * along + half_b * np.sin(theta) * ahead)
+            if all(np.hypot(*(p - q)) >= min_sep for q in points):
+                points.append(p)
+        while len(points) < m:  # crowded: grow outwards along the line so the separation always holds
+            k = len(points)
+            points.append((half_a + min_sep * (k + 1)) * along * (1 if k % 2 else -1))
+        evader_xy = np.array(points)
+        evader = Bodies(evader_xy, rng.uniform(-np.pi, np.pi, m), np.zeros(m), np.zeros(m))
+        return usv, evader
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: dict[str, np.ndarray]):
+        """Advance the world by one decision period ``dt``.
+
+        :param actions: ``{agent: (a_x, a_y)}`` for every agent in :attr:`agents`; actions of
+            failed USVs are ignored; values are clipped to [-1, 1].
+        :return: ``(observations, rewards, terminations, truncations, infos)``.
+        :raises ValueError: on a NaN/inf action or a missing agent.
+        """
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        cfg = self.config
+        n = cfg.n_usvs
+        act = np.zeros((n, 2))
+        for i, agent in enumerate(self.possible_agents):
+            if agent not in actions:
+                raise ValueError(f"no action for agent {agent!r}; step() needs one for every agent in env.agents")
+            a = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
+            if a.shape != (2,):
+                raise ValueError(f"action for {agent!r} must have shape (2,), got {np.shape(actions[agent])}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"action for {agent!r} is not finite: {a.tolist()} (NaN/inf actions are rejected)")
+            act[i] = a
+        act = np.clip(act, -1.0, 1.0)
+        act[~self.usv_active] = 0.0
+
+        v_exp, psi_exp = action_to_command(act, cfg.usv_v_max)
+        h = cfg.dt / cfg.substeps
+        active_ev = ~self.captured
+        for _ in range(cfg.substeps):
+            a_v, a_om = track(self.usv, v_exp, psi_exp, self._usv_limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
+            # Failed USVs have no thrust nor rudder: they coast to rest and stop turning.
+            dead = ~self.usv_active
+            a_v[dead] = -self._usv_limits.a_v_max
+            a_om[dead] = np.clip(-self.usv.omega[dead] / h, -cfg.usv_a_omega_max, cfg.usv_a_omega_max)
+            ev_view = EvaderView(
+                self.evader.xy,
+                self.evader.psi,
+                active_ev,
+                self.usv.xy,
+                self.usv_active,
+                self._evader_limits.v_max,
+                cfg.d_threat,
+            )
+            ev_v, ev_psi = self._strategy(ev_view)
+            e_av, e_aom = track(self.evader, ev_v, ev_psi, self._evader_limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
+            e_av[~active_ev] = 0.0
+            e_aom[~active_ev] = 0.0
+            integrate(self.usv, a_v, a_om, self._usv_limits, h)
+            integrate(self.evader, e_av, e_aom, self._evader_limits, h)
+        self.prev_action = act
+        self._t += 1
+
+        # Capture test on the new positions, then neutralise the captured.
+        self._update_geometry()
+        newly = self._rings.encircled & ~self.captured
+        self.captured |= newly
+        self.capture_time[newly] = self._t * cfg.dt
+        self.evader.v[newly] = 0.0
+        self.evader.omega[newly] = 0.0
+        rings_at_capture = self._rings
+        if newly.any():
+            self._update_geometry()
+
+        rewards_vec, terms = self._rewards(newly, rings_at_capture)
+        collisions = self._count_collisions()
+
+        # Node failure happens after the step so that its effect shows in the next observation.
+        if cfg.max_failures > 0 and self._failures < cfg.max_failures:
+            period = max(1, int(round(cfg.failure_interval / cfg.dt)))
+            if self._t % period == 0 and self.usv_active.any():
+                victim = self._rng.choice(np.flatnonzero(self.usv_active))
+                self.usv_active[victim] = False
+                self._failures += 1
+                self._update_geometry()
+
+        done = bool(self.captured.all())
+        truncated = (not done) and self._t >= cfg.n_steps
+        self._stats["collisions"] += collisions
+        self._stats["reward_sum"] += float(terms["fleet"])
+        self._stats["active_steps"] += 1
+        self.trajectory.append(self._snapshot())
+
+        observations = self._observations()
+        rewards = {a: float(rewards_vec[i]) for i, a in enumerate(self.possible_agents)}
+        terminations = {a: done for a in self.possible_agents}
+        truncations = {a: truncated for a in self.possible_agents}
+        step_terms = {k: terms[k] for k in REWARD_TERMS}
+        common = {
+            "n_captured": int(self.captured.sum()),
+            "new_captures": int(newly.sum()),
+            "collisions": collisions,
+            "fleet_reward": float(terms["fleet"]),
+            "difficulty": self.difficulty,
+            "TimeLimit.truncated": truncated,
+        }
+        infos: dict[str, dict[str, Any]] = {}
+        for i, agent in enumerate(self.possible_agents):
+            info = dict(common)
+            info["active"] = bool(self.usv_active[i])
+            info["reward_terms"] = {k: float(v[i]) for k, v in step_terms.items()}
+            if done or truncated:
+                info.update(self.episode_metrics())
+            infos[agent] = info
+        if done or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def episode_metrics(self) -> dict[str, Any]:
+        """Metrics of the episode so far (ENVIRONMENT.md section 11).
+
+        :return: ``is_success`` (all captured), ``completion_time`` (s; t_max when not
+            completed), ``captures``, ``collisions_total``, ``reward_per_step`` (fleet mean),
+            ``failures``, ``episode_steps``.
+        """
+        success = bool(self.captured.all())
+        steps = max(self._stats["active_steps"], 1)
+        return {
+            "is_success": success,
+            "completion_time": float(self._t * self.config.dt if success else self.config.t_max),
+            "captures": int(self.captured.sum()),
+            "collisions_total": int(self._stats["collisions"]),
+            "reward_per_step": float(self._stats["reward_sum"] / steps),
+            "failures": int(self._failures),
+            "episode_steps": int(self._t),
+        }
+
+    # ------------------------------------------------------------------ world geometry
+    def _update_geometry(self) -> None:
+        """Distances, rings and demand of the current positions (shared by obs and reward)."""
+        cfg = self.config
+        diff = self.usv.xy[None, :, :] - self.usv.xy[:, None, :]  # [i, j] = p_j - p_i
+        self._uu_rel = diff
+        self._uu_dist = np.hypot(diff[..., 0], diff[..., 1])
+        rel = self.evader.xy[None, :, :] - self.usv.xy[:, None, :]  # [i, m] = p_m - p_i
+        self._ue_rel = rel
+        self._ue_dist = np.hypot(rel[..., 0], rel[..., 1])
+        eligible = self.usv_active[None, :] & ~self.captured[:, None]
+        self._rings = ring_gaps(self.evader.xy, self.usv.xy, self._d_cap, cfg.alpha_cap, eligible)
+        n_req = cfg.n_required
+        self._kappa = np.tanh((n_req - self._rings.count) / n_req)
+        self._encircle = self._encircle_feature(self._rings)
+
+    def _encircle_feature(self, rings: RingGaps) -> np.ndarray:
+        """lambda_err for every USV: zero unless within d_cap of an uncaptured evader."""
+        n = self.config.n_usvs
+        member = rings.member.T  # (N, M)
+        dist = np.where(member, self._ue_dist, np.inf)
+        nearest = np.argmin(dist, axis=1)
+        has = np.isfinite(dist[np.arange(n), nearest])
+        rows = np.arange(n)
+        ccw = rings.gap_ccw.T[rows, nearest]
+        cw = rings.gap_cw.T[rows, nearest]
+        alpha_err = np.where(has, (np.nan_to_num(ccw) - np.nan_to_num(cw)) / 2.0, 0.0)
+        theta = rings.azimuth.T[rows, nearest]  # azimuth of i around its evader
+        tangent_ccw = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+        return tangent_ccw * (alpha_err / np.pi)[:, None] * has[:, None]
+
+    def _count_collisions(self) -> int:
+        """New USV-USV contacts (pairs entering d_collision) this step."""
+        act = self.usv_active
+        close = (self._uu_dist < self.config.d_collision) & act[:, None] & act[None, :]
+        np.fill_diagonal(close, False)
+        new = close & ~self._touching
+        self._touching = close
+        return int(np.triu(new, 1).sum())
+
+    # ------------------------------------------------------------------ reward
+    def _rewards(self, newly: np.ndarray, rings: RingGaps) -> tuple[np.ndarray, dict[str, Any]]:
+        cfg = self.config
+        n = cfg.n_usvs
+        act = self.usv_active
+        # r1: each member of a newly closed ring gets its share of an even-ring bonus.
+        share = np.nan_to_num((rings.gap_ccw + rings.gap_cw) / 2.0) / TWO_PI  # (M, N)
+        bonus = cfg.r_cap * np.exp(-cfg.k1 * rings.gap_std)  # (M,)
+        r1 = ((share * bonus[:, None]) * (rings.member & newly[:, None])).sum(axis=0)
+        # r2: guidance towards the nearest uncaptured evader.
+        open_ev = ~self.captured
+        if open_ev.any():
+            d_tar = self._ue_dist[:, open_ev].min(axis=1)
+            r2 = np.where(d_tar <= self._d_cap, cfg.r_guide, cfg.r_guide * np.exp(-cfg.k2 * (d_tar - self._d_cap)))
+        else:
+            r2 = np.full(n, cfg.r_guide)
+        # r3: collision risk from the nearest other active USV.
+        d_uu = np.where(act[None, :] & ~np.eye(n, dtype=bool), self._uu_dist, np.inf)
+        d_min = d_uu.min(axis=1)
+        r3 = np.where(np.isfinite(d_min), -cfg.r_crash * np.exp(-cfg.k3 * np.minimum(d_min, 1e6)), 0.0)
+        r4 = np.full(n, -cfg.r_time)
+        w = cfg.reward_weights
+        per_usv = w[0] * r1 + w[1] * r2 + w[2] * r3 + w[3] * r4
+        terms = {"capture": r1, "guide": r2, "collision": r3, "time": r4}
+        fleet = float(per_usv[act].mean()) if act.any() else 0.0
+        if cfg.shared_reward:
+            rewards = np.where(act, fleet, 0.0)
+        else:
+            rewards = np.where(act, per_usv, 0.0)
+        terms = {k: np.where(act, v, 0.0) for k, v in terms.items()}
+        terms["fleet"] = fleet
+        return rewards, terms
+
+    # ------------------------------------------------------------------ observation
+    def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+        cfg = self.config
+        n, m = cfg.n_usvs, cfg.n_evaders
+        act = self.usv_active
+        vel_u = self.usv.velocity
+        vel_e = self.evader.velocity
+        psi_u = self.usv.psi
+        vmax = cfg.usv_v_max
+
+        # Friends: other active USVs within d_comm, nearest first.
+        f_ok = act[:, None] & act[None, :] & ~np.eye(n, dtype=bool) & (self._uu_dist < cfg.d_comm)
+        bearing_ij = np.arctan2(self._uu_rel[..., 1], self._uu_rel[..., 0])
+        f_feat = np.stack(
+            [
+                self._uu_dist / cfg.d_comm,
+                self._uu_rel[..., 0] / cfg.d_comm,
+                self._uu_rel[..., 1] / cfg.d_comm,
+                (self.usv.v[None, :] - self.usv.v[:, None]) / vmax,
+                (vel_u[None, :, 0] - vel_u[:, None, 0]) / (2 * vmax),
+                (vel_u[None, :, 1] - vel_u[:, None, 1]) / (2 * vmax),
+                wrap_angle(bearing_ij - psi_u[:, None]) / np.pi,
+                wrap_angle(bearing_ij + np.pi - psi_u[None, :]) / np.pi,
+            ],
+            axis=-1,
+        )
+        friends, friends_mask = _gather_sorted(f_feat, self._uu_dist, f_ok, self._k_friends)
+
+        # Evaders: uncaptured evaders within d_obs, nearest first.
+        e_ok = act[:, None] & ~self.captured[None, :] & (self._ue_dist < cfg.d_obs)
+        bearing_im = np.arctan2(self._ue_rel[..., 1], self._ue_rel[..., 0])
+        e_feat = np.stack(
+            [
+                self._ue_dist / cfg.d_obs,
+                self._ue_rel[..., 0] / cfg.d_obs,
+                self._ue_rel[..., 1] / cfg.d_obs,
+                (self.evader.v[None, :] - self.usv.v[:, None]) / vmax,
+                (vel_e[None, :, 0] - vel_u[:, None, 0]) / (2 * vmax),
+                (vel_e[None, :, 1] - vel_u[:, None, 1]) / (2 * vmax),
+                wrap_angle(bearing_im - psi_u[:, None]) / np.pi,
+                wrap_angle(bearing_im + np.pi - self.evader.psi[None, :]) / np.pi,
+                np.broadcast_to(self._kappa[None, :], (n, m)),
+            ],
+            axis=-1,
+        )
+        evaders, evaders_mask = _gather_sorted(e_feat, self._ue_dist, e_ok, m)
+
+        own = np.concatenate([vel_u / vmax, self.prev_action], axis=1)
+
+        # Global state relative to each USV (critic only; no range limit).
+        g_usv = np.concatenate(
+            [
+                self._uu_rel / cfg.d_comm,
+                np.broadcast_to(vel_u[None] / vmax, (n, n, 2)),
+                np.broadcast_to(act[None, :, None], (n, n, 1)),
+                np.eye(n)[..., None],
+                np.broadcast_to(self._encircle[None], (n, n, 2)),
+                np.broadcast_to(self.prev_action[None], (n, n, 2)),
+            ],
+            axis=-1,
+        )
+        g_ev = np.concatenate(
+            [
+                self._ue_rel / cfg.d_comm,
+                np.broadcast_to(vel_e[None] / vmax, (n, m, 2)),
+                np.broadcast_to(self.captured[None, :, None], (n, m, 1)),
+                np.broadcast_to(np.where(self.captured, 0.0, self._kappa)[None, :, None], (n, m, 1)),
+            ],
+            axis=-1,
+        )
+        alive = act.astype(np.float32)
+        batch = {
+            "friends": np.clip(friends, -1.0, 1.0),
+            "friends_mask": friends_mask,
+            "evaders": np.clip(evaders, -1.0, 1.0),
+            "evaders_mask": evaders_mask,
+            "encircle": np.clip(self._encircle, -1.0, 1.0),
+            "self": np.clip(own, -1.0, 1.0),
+            "global_usvs": g_usv,
+            "global_usvs_mask": np.ones((n, n)),
+            "global_evaders": g_ev,
+            "global_evaders_mask": np.ones((n, m)),
+        }
+        # A failed USV sees nothing at all.
+        batch = {k: (v * alive.reshape((n,) + (1,) * (v.ndim - 1))).astype(np.float32) for k, v in batch.items()}
+        return {agent: {k: v[i] for k, v in batch.items()} for i, agent in enumerate(self.possible_agents)}
+
+    def state(self) -> np.ndarray:
+        """World state as a flat vector (PettingZoo API): per USV x, y, psi, v, omega, active;
+        per evader x, y, psi, v, omega, captured."""
+        u = np.stack([*self.usv.xy.T, self.usv.psi, self.usv.v, self.usv.omega, self.usv_active], axis=1)
+        e = np.stack([*self.evader.xy.T, self.evader.psi, self.evader.v, self.evader.omega, self.captured], axis=1)
+        return np.concatenate([u.ravel(), e.ravel()]).astype(np.float32)
+
+    # ------------------------------------------------------------------ rendering
+    def _snapshot(self) -> dict[str, np.ndarray]:
+        return {
+            "usv_xy": self.usv.xy.copy(),
+            "usv_psi": self.usv.psi.copy(),
+            "usv_active": self.usv_active.copy(),
+            "evader_xy": self.evader.xy.copy(),
+            "evader_psi": self.evader.psi.copy(),
+            "captured": self.captured.copy(),
+            "t": np.array(self._t * self.config.dt),
+            "d_cap": np.array(self._d_cap),
+        }
+
+    def render(self) -> np.ndarray | None:
+        """Draw the current frame (``rgb_array``: returns an RGB array; ``human``: shows it)."""
+        if self.render_mode is None:
+            return None
+        from .rendering import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.config, self.render_mode)
+        return self._renderer.render(self.trajectory)
+
+    def close(self) -> None:
+        """Release the renderer."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def _gather_sorted(features: np.ndarray, dist: np.ndarray, ok: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows that are ``ok``, nearest first, padded with zeros to ``k`` rows per agent."""
+    key = np.where(ok, dist, np.inf)
+    order = np.argsort(key, axis=1, kind="stable")[:, :k]
+    rows = np.take_along_axis(features, order[..., None], axis=1)
+    mask = np.take_along_axis(ok, order, axis=1)
+    out = np.zeros((features.shape[0], k, features.shape[-1]))
+    width = rows.shape[1]
+    out[:, :width] = rows * mask[..., None]
+    full_mask = np.zeros((features.shape[0], k))
+    full_mask[:, :width] = mask
+    return out, full_mask
+
+
+def _option(options: dict[str, Any], key: str, default: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    if key not in options:
+        return default
+    value = np.asarray(options[key], dtype=np.float64)
+    if value.shape != shape:
+        raise ValueError(f"reset option {key!r} must have shape {shape}, got {value.shape}")
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"reset option {key!r} must be finite")
+    return value.copy()

@@ -1,0 +1,195 @@
+"""Scripted policies: a yardstick for learned ones and a test oracle for the world.
+
+Both act on the *decentralised* observation only (the keys an actor may read), batched
+over agents: ``policy(obs) -> actions`` with ``obs[key]`` of shape ``(B, ...)`` and actions
+``(B, 2)`` in [-1, 1].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from ..config import HuntConfig
+
+__all__ = ["RandomPolicy", "HeuristicPolicy", "stack_observations", "SCRIPTED_POLICIES"]
+
+
+def stack_observations(observations: Mapping[str, Mapping[str, np.ndarray]], agents: list[str]) -> dict:
+    """Stack per-agent Dict observations into batch-first arrays.
+
+    :param observations: ``{agent: {key: array}}`` as returned by the ParallelEnv.
+    :param agents: agent order of the batch.
+    :return: ``{key: array of shape (len(agents), ...)}``.
+    """
+    keys = observations[agents[0]].keys()
+    return {k: np.stack([observations[a][k] for a in agents]) for k in keys}
+
+
+class RandomPolicy:
+    """Uniform random actions in [-1, 1]^2.
+
+    :param seed: seed of the policy's own generator.
+    """
+
+    def __init__(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Actions for a batch of observations.
+
+        :param obs: batch-first observation dict.
+        """
+        return self.rng.uniform(-1.0, 1.0, size=(len(obs["self"]), 2)).astype(np.float32)
+
+
+class HeuristicPolicy:
+    """A decentralised hunter that reads only what a USV observes.
+
+    Each USV picks a target among the evaders it sees, by distance and demand kappa
+    (staying with an evader it is already within ``d_cap`` of), takes an evenly spaced
+    slot on a ring of radius ``ring_fraction * d_cap`` around it (equalising its azimuth
+    gaps with the friends hunting the same evader), tracks the slot with a feed-forward of
+    the evader's velocity, and keeps clear of friends. With no evader in sight it closes on
+    the friends it sees (where they are, the hunt is).
+
+    :param config: the world's parameters (scales of the observation, d_cap, speeds).
+    :param ring_fraction: ring radius over d_cap.
+    :param demand_weight: metres of distance one unit of kappa is worth.
+    :param join_weight: metres of distance each friend already around an evader is worth.
+    :param group_radius: friends within this many d_cap of an evader count as its hunters.
+    :param gain: proportional gain (1/s) on the slot position error.
+    :param separation: distance (m) below which friends repel.
+    :param forget_fraction: a remembered spot closer than this many d_obs is forgotten.
+    """
+
+    def __init__(
+        self,
+        config: HuntConfig,
+        ring_fraction: float = 0.6,
+        demand_weight: float = 100.0,
+        join_weight: float = 150.0,
+        group_radius: float = 2.5,
+        gain: float = 0.08,
+        separation: float = 40.0,
+        forget_fraction: float = 0.5,
+    ) -> None:
+        self.config = config
+        self.ring = ring_fraction * config.d_cap
+        self.demand_weight = demand_weight
+        self.join_weight = join_weight
+        self.group_radius = group_radius
+        self.gain = gain
+        self.separation = separation
+        self.forget_fraction = forget_fraction
+        self._mem: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the remembered evader positions (all, or the rows where ``mask`` is True).
+
+        :param mask: optional (B,) bool of rows whose episode starts.
+        """
+        if mask is None or self._mem is None:
+            self._mem = None
+            return
+        self._mem[1][np.asarray(mask, dtype=bool)] = False
+
+    def _memory(self, b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._mem is None or self._mem[0].shape[:2] != (b, m):
+            self._mem = (np.zeros((b, m, 2)), np.zeros((b, m), dtype=bool), np.zeros((b, m, 2)))
+        return self._mem
+
+    def __call__(self, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
+        """Actions for a batch of observations.
+
+        The policy remembers where it last saw evaders; pass ``episode_start`` (or call
+        :meth:`reset`) when episodes begin.
+
+        :param obs: batch-first observation dict with the local keys of ``usv_hunt_v0``.
+        :param episode_start: optional (B,) bool, rows whose episode starts with this observation.
+        :return: (B, 2) actions in [-1, 1].
+        """
+        if episode_start is not None:
+            self.reset(episode_start)
+        cfg = self.config
+        vmax = cfg.usv_v_max
+        ev, ev_mask = obs["evaders"], obs["evaders_mask"] > 0.5
+        fr, fr_mask = obs["friends"], obs["friends_mask"] > 0.5
+        b = ev.shape[0]
+        rows = np.arange(b)
+        own_v = obs["self"][:, :2] * vmax
+        ev_xy = ev[..., 1:3] * cfg.d_obs  # relative to me
+        ev_d = ev[..., 0] * cfg.d_obs
+        ev_vel = own_v[:, None, :] + ev[..., 4:6] * 2 * vmax
+        fr_xy = fr[..., 1:3] * cfg.d_comm
+
+        # Target: count the friends already around each evader I see (within 2.5 d_cap, not only
+        # d_cap as kappa does, so that hunters on their way count). Join groups that still need
+        # hunters, skip full ones, and stay with an evader whose ring I belong to.
+        n_req = cfg.n_required
+        fr_to_ev = np.hypot(*(fr_xy[:, None, :, :] - ev_xy[:, :, None, :]).transpose(3, 0, 1, 2))  # (B, M, K)
+        hunters = ((fr_to_ev < self.group_radius * cfg.d_cap) & fr_mask[:, None, :]).sum(axis=2)
+        mine = ev_d < self.group_radius * cfg.d_cap
+        full = (hunters >= n_req) & ~mine
+        cost = ev_d - self.join_weight * np.minimum(hunters, n_req - 1) - self.demand_weight * ev[..., 8]
+        cost = cost + np.where(full, 1e4, 0.0) - np.where(ev_d < cfg.d_cap, 1e3, 0.0)
+        cost = np.where(ev_mask, cost, np.inf)
+        tgt = np.argmin(cost, axis=1)
+        has_tgt = ev_mask[rows, tgt]
+        t_xy = ev_xy[rows, tgt]
+        t_vel = ev_vel[rows, tgt]
+
+        # Hunters of my target: friends near it, plus me. Equalise my two azimuth gaps.
+        near = fr_mask & (fr_to_ev[rows, tgt] < self.group_radius * cfg.d_cap)
+        az_me = np.arctan2(-t_xy[:, 1], -t_xy[:, 0])
+        f_rel = fr_xy - t_xy[:, None, :]
+        az_f = np.arctan2(f_rel[..., 1], f_rel[..., 0])
+        delta = np.mod(az_f - az_me[:, None], 2 * np.pi)  # ccw offset of each friend from me
+        ccw = np.where(near, delta, np.inf).min(axis=1)
+        cw = 2 * np.pi - np.where(near, delta, 0.0).max(axis=1)
+        lone = ~near.any(axis=1)
+        shift = np.where(lone, 0.0, np.clip((ccw - cw) / 2.0, -1.2, 1.2))
+        slot_az = az_me + shift
+        slot = t_xy + self.ring * np.stack([np.cos(slot_az), np.sin(slot_az)], axis=1)
+        v_hunt = t_vel + self.gain * slot
+
+        # No evader in sight: go where evaders were last seen (dead-reckoned, in a frame that
+        # moves with me), forgetting a spot once I am close enough to see it is empty; with no
+        # memory either, close on the friends' centroid (where they are, the hunt is).
+        mem_xy, mem_ok, mem_vel = self._memory(b, 2 * ev.shape[1])
+        mem_xy += (mem_vel - own_v[:, None, :]) * cfg.dt
+        # What I can see replaces what I remembered inside my view; the rest is kept.
+        mem_ok &= np.hypot(mem_xy[..., 0], mem_xy[..., 1]) > self.forget_fraction * cfg.d_obs
+        k = ev.shape[1]
+        keep = np.argsort(~mem_ok, axis=1, kind="stable")[:, :k]  # oldest valid entries first
+        kept_xy = np.take_along_axis(mem_xy, keep[..., None], axis=1)
+        kept_vel = np.take_along_axis(mem_vel, keep[..., None], axis=1)
+        kept_ok = np.take_along_axis(mem_ok, keep, axis=1)
+        mem_xy[:] = np.concatenate([kept_xy, ev_xy], axis=1)
+        mem_vel[:] = np.concatenate([kept_vel, ev_vel], axis=1)
+        mem_ok[:] = np.concatenate([kept_ok, ev_mask], axis=1)
+        # Only out-of-sight memories guide the search (what is in sight is hunted directly).
+        out_of_sight = mem_ok.copy()
+        out_of_sight[:, k:] = False
+        mem_d = np.where(out_of_sight, np.hypot(mem_xy[..., 0], mem_xy[..., 1]), np.inf)
+        near_mem = np.argmin(mem_d, axis=1)
+        has_mem = np.isfinite(mem_d[rows, near_mem])
+        centroid = np.where(fr_mask[..., None], fr_xy, 0.0).sum(1) / np.maximum(fr_mask.sum(1), 1)[:, None]
+        c_dist = np.hypot(centroid[:, 0], centroid[:, 1])
+        goal = np.where(has_mem[:, None], mem_xy[rows, near_mem], centroid)
+        speed = np.where(has_mem, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
+        v_search = speed[:, None] * goal / np.maximum(np.hypot(goal[:, 0], goal[:, 1]), 1e-6)[:, None]
+        v_des = np.where(has_tgt[:, None], v_hunt, v_search)
+
+        # Separation from friends that are too close.
+        fd = np.maximum(fr[..., 0] * cfg.d_comm, 1e-3)
+        push = np.clip((self.separation - fd) / self.separation, 0.0, 1.0) * fr_mask
+        v_des -= vmax * (push[..., None] * fr_xy / fd[..., None]).sum(1)
+
+        action = v_des / vmax
+        norm = np.maximum(np.hypot(action[:, 0], action[:, 1]), 1.0)
+        return (action / norm[:, None]).astype(np.float32)
+
+
+SCRIPTED_POLICIES = {"random": RandomPolicy, "heuristic": HeuristicPolicy}
