@@ -21,7 +21,12 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     :param angle: angle(s) in radians.
     :return: the wrapped angle(s), same shape.
     """
-    return np.pi - np.mod(np.pi - np.asarray(angle, dtype=np.float64), TWO_PI)
+    a = np.asarray(angle, dtype=np.float64)
+    wrapped = np.pi - np.mod(np.pi - a, TWO_PI)
+    # np.mod can round up to exactly 2 pi (e.g. just above pi), which would give -pi.
+    wrapped = np.where(wrapped <= -np.pi, np.pi, wrapped)
+    # Angles already in range come back bit-for-bit (exact placement, replays).
+    return np.where((a > -np.pi) & (a <= np.pi), a, wrapped)[()]
 
 
 class RingGaps(NamedTuple):

@@ -80,7 +80,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
 
     :param config: a :class:`HuntConfig`; ``None`` uses the defaults (12v6).
     :param render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
-    :param evader_strategy: optional callable overriding ``config.evader_strategy``.
+    :param evader_strategy: optional callable overriding ``config.evader_strategy``; a string
+        is taken as that config field (a registered strategy name).
     :param config_overrides: field values applied on top of ``config``.
     """
 
@@ -95,11 +96,16 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self,
         config: HuntConfig | None = None,
         render_mode: str | None = None,
-        evader_strategy: EvaderStrategy | None = None,
+        evader_strategy: EvaderStrategy | str | None = None,
         **config_overrides: Any,
     ) -> None:
         EzPickle.__init__(self, config, render_mode, evader_strategy, **config_overrides)
         config = config or HuntConfig()
+        if isinstance(evader_strategy, str):  # a registered name is the HuntConfig field of that name
+            config_overrides["evader_strategy"] = evader_strategy
+            evader_strategy = None
+        elif evader_strategy is not None and not callable(evader_strategy):
+            raise TypeError(f"evader_strategy must be a callable or a registered name, got {evader_strategy!r}")
         if config_overrides:
             config = config.replace(**config_overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -313,7 +319,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         rewards_vec, terms = self._rewards(newly, rings_at_capture)
         collisions = self._count_collisions()
 
-        # Node failure happens after the step so that its effect shows in the next observation.
+        # Node failure happens after the step so that its effect shows in the next observation;
+        # infos report who was active during this step (whose reward is real).
+        active_this_step = self.usv_active.copy()
         if cfg.max_failures > 0 and self._failures < cfg.max_failures:
             period = max(1, int(round(cfg.failure_interval / cfg.dt)))
             if self._t % period == 0 and self.usv_active.any():
@@ -345,7 +353,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         infos: dict[str, dict[str, Any]] = {}
         for i, agent in enumerate(self.possible_agents):
             info = dict(common)
-            info["active"] = bool(self.usv_active[i])
+            info["active"] = bool(active_this_step[i])
+            info["failed_now"] = bool(active_this_step[i] and not self.usv_active[i])
             info["reward_terms"] = {k: float(v[i]) for k, v in step_terms.items()}
             if done or truncated:
                 info.update(self.episode_metrics())

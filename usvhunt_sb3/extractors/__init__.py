@@ -1,5 +1,12 @@
-"""Features extractors for contract Dict observations (see :mod:`usvhunt_sb3.contract`)."""
+"""Features extractors for contract Dict observations (see :mod:`usvhunt_sb3.contract`).
+
+- :class:`FEBExtractor`: the paper's feature embedding block (masked set pooling);
+- :class:`HistogramExtractor`, :class:`MinimapExtractor`: baseline encoders of the same observation
+  (range-azimuth histogram, egocentric image).
+"""
 
 from .feb import FEBExtractor
+from .histogram import HistogramExtractor, SetGeometry
+from .minimap import MinimapExtractor
 
-__all__ = ["FEBExtractor"]
+__all__ = ["FEBExtractor", "HistogramExtractor", "MinimapExtractor", "SetGeometry"]

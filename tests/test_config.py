@@ -1,0 +1,121 @@
+"""Tests of ``HuntConfig`` validation, derived values and scenario parsing."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from usvhunt_sb3.config import HuntConfig, parse_scenario
+
+
+def test_defaults_are_valid_and_match_the_spec():
+    cfg = HuntConfig()
+    assert (cfg.n_usvs, cfg.n_evaders) == (12, 6)
+    assert cfg.d_cap == 150.0 and cfg.alpha_cap == math.pi
+    assert cfg.n_steps == 400
+    assert cfg.scenario == "12v6"
+
+
+@pytest.mark.parametrize(
+    ("alpha_cap", "n_req"), [(math.pi, 3), (2 * math.pi, 2), (math.pi / 2, 5), (2 * math.pi / 3, 4)]
+)
+def test_n_required(alpha_cap, n_req):
+    assert HuntConfig(alpha_cap=alpha_cap).n_required == n_req
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("n_usvs", 0),
+        ("n_usvs", -3),
+        ("n_usvs", 2.5),
+        ("n_usvs", True),
+        ("n_evaders", 0),
+        ("substeps", 0),
+        ("d_cap", -1.0),
+        ("d_cap", 0.0),
+        ("d_comm", -800.0),
+        ("d_obs", -1.0),
+        ("d_threat", -1.0),
+        ("d_collision", -0.5),
+        ("alpha_cap", 0.0),
+        ("alpha_cap", -1.0),
+        ("alpha_cap", 2 * math.pi + 1e-3),
+        ("difficulty", -0.01),
+        ("difficulty", 1.01),
+        ("dt", 0.0),
+        ("t_max", float("nan")),
+        ("usv_v_max", float("inf")),
+        ("evader_v_max", -5.0),
+        ("spawn_inner", 1.0),
+        ("max_failures", -1),
+        ("reward_weights", (1.0, 1.0, 1.0)),
+        ("evader_speed_range", (0.4, 1.0, 2.0)),
+        ("d_cap_range", (0.0, 1.0)),
+        ("evader_strategy", ""),
+        ("r_cap", "big"),
+    ],
+)
+def test_bad_values_are_rejected_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        HuntConfig(**{field: value})
+
+
+def test_max_failures_cannot_exceed_n_usvs():
+    HuntConfig(n_usvs=3, max_failures=3)
+    with pytest.raises(ValueError, match="max_failures"):
+        HuntConfig(n_usvs=3, max_failures=4)
+
+
+def test_alpha_cap_two_pi_is_allowed():
+    assert HuntConfig(alpha_cap=2 * math.pi).alpha_cap == 2 * math.pi
+
+
+def test_from_dict_rejects_unknown_keys():
+    with pytest.raises(ValueError, match="unknown HuntConfig field.*n_usv"):
+        HuntConfig.from_dict({"n_usv": 4})
+    with pytest.raises(ValueError, match="unknown"):
+        HuntConfig.from_dict({"_extra": {}})
+
+
+def test_to_dict_round_trip_and_replace_validates():
+    cfg = HuntConfig(n_usvs=7, n_evaders=4, reward_weights=(1, 2, 3, 4))
+    again = HuntConfig.from_dict(cfg.to_dict())
+    assert again == cfg
+    assert again.reward_weights == (1.0, 2.0, 3.0, 4.0)
+    assert cfg.replace(d_cap=100.0).d_cap == 100.0
+    with pytest.raises(ValueError, match="d_cap"):
+        cfg.replace(d_cap=-1.0)
+
+
+@pytest.mark.parametrize(("name", "expected"), [("12v6", (12, 6)), ("usv_hunt-3v1", (3, 1)), (" 48v24 ", (48, 24))])
+def test_parse_scenario(name, expected):
+    assert parse_scenario(name) == expected
+
+
+@pytest.mark.parametrize("name", ["", "12x6", "v6", "12v", "-1v2", "12v6v", "usv_hunt12v6", "twelve v six", "1.5v2"])
+def test_parse_scenario_rejects_bad_names(name):
+    with pytest.raises(ValueError, match="scenario"):
+        parse_scenario(name)
+
+
+def test_from_scenario():
+    cfg = HuntConfig.from_scenario("usv_hunt-7v4", t_max=30.0)
+    assert (cfg.n_usvs, cfg.n_evaders, cfg.t_max) == (7, 4, 30.0)
+    with pytest.raises(ValueError, match="scenario"):
+        HuntConfig.from_scenario("7by4")
+    with pytest.raises(ValueError, match="n_usvs"):
+        HuntConfig.from_scenario("0v4")
+    with pytest.raises(ValueError, match="unknown"):
+        HuntConfig.from_scenario("7v4", bogus=1)
+
+
+def test_curriculum_endpoints():
+    cfg = HuntConfig()
+    assert cfg.effective_evader_v_max(0.0) == pytest.approx(0.4 * 5.0)
+    assert cfg.effective_evader_v_max(1.0) == pytest.approx(5.0)
+    assert cfg.effective_d_cap(0.0) == pytest.approx(2 * 150.0)
+    assert cfg.effective_d_cap(1.0) == pytest.approx(150.0)
+    assert cfg.effective_d_cap(0.5) == pytest.approx(225.0)
+    assert HuntConfig(difficulty=0.0).effective_d_cap() == pytest.approx(300.0)
