@@ -11,9 +11,10 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from usvhunt_sb3.algos import DPOMHPPO
+from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.extractors import FEBExtractor, HistogramExtractor, MinimapExtractor, SetGeometry
 
-D_COMM, D_OBS = 800.0, 400.0  # HuntConfig defaults, the extractors' default scales
+D_COMM, D_OBS = HuntConfig().d_comm, HuntConfig().d_obs  # the extractors default scales
 ATOL = 1e-6
 
 

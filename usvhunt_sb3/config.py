@@ -54,9 +54,9 @@ class HuntConfig:
     ``t_max``                    400.0      episode time limit (s); truncation, not termination
     ``d_cap``                    150.0      hunting (encirclement) radius at full difficulty (m)
     ``alpha_cap``                pi         valid encirclement angle, in (0, 2 pi]
-    ``d_comm``                   800.0      communication range: friends visible (m)
+    ``d_comm``                   1200.0     communication range: friends visible (m) [changed, see below]
     ``d_obs``                    400.0      observation radius: evaders visible (m)
-    ``d_threat``                 500.0      evader threat-detection radius (m)
+    ``d_threat``                 300.0      evader threat-detection radius (m) [changed, see below]
     ``d_collision``              10.0       USV-USV collision distance (m); counted and penalised
     ``k_v``                      1.0        tracking controller: speed gain (1/s)
     ``k_psi``                    1.0        tracking controller: heading gain (1/s^2)
@@ -85,6 +85,15 @@ class HuntConfig:
     spawn_margin`` along the line and whose short half-axis is ``spawn_depth``: the radii scale
     with the fleet's width and keep most evaders within ``d_obs`` of some USV at the start.
 
+    Changed defaults (ENVIRONMENT.md proposed ``d_comm = 800`` and ``d_threat = 500``): with
+    those, the scripted heuristic, which uses only what a USV observes, captured every evader
+    in only 53 % of 100 12v6 episodes (seeds 0-99). Two causes, each fixed by one value:
+    evaders sensed USVs (500 m) farther than USVs see evaders (400 m), so they fled from
+    hunters that could not see them and were lost; and groups of one or two hunters lost
+    contact with free friends beyond 800 m, so no third hunter ever came. With
+    ``d_threat = 300`` (< ``d_obs``) and ``d_comm = 1200`` the heuristic succeeds in 82 % of
+    the same 100 episodes (``python benchmarks/heuristic_oracle.py --episodes 100``).
+
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """
 
@@ -103,9 +112,9 @@ class HuntConfig:
     t_max: float = 400.0
     d_cap: float = 150.0
     alpha_cap: float = math.pi
-    d_comm: float = 800.0
+    d_comm: float = 1200.0
     d_obs: float = 400.0
-    d_threat: float = 500.0
+    d_threat: float = 300.0
     d_collision: float = 10.0
     k_v: float = 1.0
     k_psi: float = 1.0

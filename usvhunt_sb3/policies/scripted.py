@@ -12,6 +12,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from ..config import HuntConfig
+from ..envs.geometry import wrap_angle
 
 __all__ = ["RandomPolicy", "HeuristicPolicy", "stack_observations", "SCRIPTED_POLICIES"]
 
@@ -61,7 +62,11 @@ class HeuristicPolicy:
     :param group_radius: friends within this many d_cap of an evader count as its hunters.
     :param gain: proportional gain (1/s) on the slot position error.
     :param separation: distance (m) below which friends repel.
-    :param forget_fraction: a remembered spot closer than this many d_obs is forgotten.
+    :param forget_fraction: a remembered spot closer than this many d_obs is forgotten (I would
+        see an evader there).
+    :param memory_s: a remembered spot is forgotten after this many seconds.
+    :param chase_speed: a distant friend faster than this (m/s) is taken to be on a hunt.
+    :param herd_arc: width (rad) of the arc that herding hunters spread over on the far side.
     """
 
     def __init__(
@@ -73,7 +78,10 @@ class HeuristicPolicy:
         group_radius: float = 2.5,
         gain: float = 0.08,
         separation: float = 40.0,
-        forget_fraction: float = 0.5,
+        forget_fraction: float = 0.9,
+        memory_s: float = float("inf"),
+        chase_speed: float = 3.0,
+        herd_arc: float = 2.0,
     ) -> None:
         self.config = config
         self.ring = ring_fraction * config.d_cap
@@ -83,7 +91,10 @@ class HeuristicPolicy:
         self.gain = gain
         self.separation = separation
         self.forget_fraction = forget_fraction
-        self._mem: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.memory_s = memory_s
+        self.chase_speed = chase_speed
+        self.herd_arc = herd_arc
+        self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget the remembered evader positions (all, or the rows where ``mask`` is True).
@@ -95,9 +106,9 @@ class HeuristicPolicy:
             return
         self._mem[1][np.asarray(mask, dtype=bool)] = False
 
-    def _memory(self, b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _memory(self, b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if self._mem is None or self._mem[0].shape[:2] != (b, m):
-            self._mem = (np.zeros((b, m, 2)), np.zeros((b, m), dtype=bool), np.zeros((b, m, 2)))
+            self._mem = (np.zeros((b, m, 2)), np.zeros((b, m), dtype=bool), np.zeros((b, m)), np.zeros((b, m, 2)))
         return self._mem
 
     def __call__(self, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
@@ -119,6 +130,7 @@ class HeuristicPolicy:
         b = ev.shape[0]
         rows = np.arange(b)
         own_v = obs["self"][:, :2] * vmax
+        own_speed = np.hypot(own_v[:, 0], own_v[:, 1])
         ev_xy = ev[..., 1:3] * cfg.d_obs  # relative to me
         ev_d = ev[..., 0] * cfg.d_obs
         ev_vel = own_v[:, None, :] + ev[..., 4:6] * 2 * vmax
@@ -140,7 +152,9 @@ class HeuristicPolicy:
         t_xy = ev_xy[rows, tgt]
         t_vel = ev_vel[rows, tgt]
 
-        # Hunters of my target: friends near it, plus me. Equalise my two azimuth gaps.
+        # Hunters of my target: friends near it, plus me. With a full ring (n_req or more),
+        # equalise my two azimuth gaps. With fewer, herd: spread over an arc on the far side
+        # of the target from my friends, so that its flight drives it towards them.
         near = fr_mask & (fr_to_ev[rows, tgt] < self.group_radius * cfg.d_cap)
         az_me = np.arctan2(-t_xy[:, 1], -t_xy[:, 0])
         f_rel = fr_xy - t_xy[:, None, :]
@@ -148,26 +162,43 @@ class HeuristicPolicy:
         delta = np.mod(az_f - az_me[:, None], 2 * np.pi)  # ccw offset of each friend from me
         ccw = np.where(near, delta, np.inf).min(axis=1)
         cw = 2 * np.pi - np.where(near, delta, 0.0).max(axis=1)
-        lone = ~near.any(axis=1)
-        shift = np.where(lone, 0.0, np.clip((ccw - cw) / 2.0, -1.2, 1.2))
+        n_hunt = near.sum(axis=1) + 1
+        shift = np.where(n_hunt == 1, 0.0, np.clip((ccw - cw) / 2.0, -1.2, 1.2))
         slot_az = az_me + shift
+
+        others = fr_mask & ~near
+        far_c = np.where(others[..., None], fr_xy, 0.0).sum(1) / np.maximum(others.sum(1), 1)[:, None]
+        away = t_xy - far_c
+        far_az = np.arctan2(away[:, 1], away[:, 0])
+        rel_me = wrap_angle(az_me - far_az)
+        rank = (wrap_angle(az_f - far_az[:, None]) < rel_me[:, None]) & near
+        arc = self.herd_arc * (n_hunt - 1) / np.maximum(cfg.n_required - 1, 1)
+        herd_az = far_az - arc / 2 + arc * rank.sum(axis=1) / np.maximum(n_hunt - 1, 1)
+        herding = (n_hunt < cfg.n_required) & others.any(axis=1)
+        slot_az = np.where(herding, herd_az, slot_az)
         slot = t_xy + self.ring * np.stack([np.cos(slot_az), np.sin(slot_az)], axis=1)
         v_hunt = t_vel + self.gain * slot
 
         # No evader in sight: go where evaders were last seen (dead-reckoned, in a frame that
         # moves with me), forgetting a spot once I am close enough to see it is empty; with no
         # memory either, close on the friends' centroid (where they are, the hunt is).
-        mem_xy, mem_ok, mem_vel = self._memory(b, 2 * ev.shape[1])
+        # Remembered evaders are dead-reckoned with their last seen velocity and expire after
+        # ``memory_s`` seconds (a captured one would otherwise be chased off to infinity).
+        mem_xy, mem_ok, mem_age, mem_vel = self._memory(b, 2 * ev.shape[1])
         mem_xy += (mem_vel - own_v[:, None, :]) * cfg.dt
+        mem_age += cfg.dt
         # What I can see replaces what I remembered inside my view; the rest is kept.
         mem_ok &= np.hypot(mem_xy[..., 0], mem_xy[..., 1]) > self.forget_fraction * cfg.d_obs
+        mem_ok &= mem_age <= self.memory_s
         k = ev.shape[1]
-        keep = np.argsort(~mem_ok, axis=1, kind="stable")[:, :k]  # oldest valid entries first
+        keep = np.argsort(~mem_ok, axis=1, kind="stable")[:, :k]  # valid entries first
         kept_xy = np.take_along_axis(mem_xy, keep[..., None], axis=1)
+        kept_age = np.take_along_axis(mem_age, keep, axis=1)
         kept_vel = np.take_along_axis(mem_vel, keep[..., None], axis=1)
+        mem_vel[:] = np.concatenate([kept_vel, ev_vel], axis=1)
         kept_ok = np.take_along_axis(mem_ok, keep, axis=1)
         mem_xy[:] = np.concatenate([kept_xy, ev_xy], axis=1)
-        mem_vel[:] = np.concatenate([kept_vel, ev_vel], axis=1)
+        mem_age[:] = np.concatenate([kept_age, np.zeros_like(ev_mask, dtype=float)], axis=1)
         mem_ok[:] = np.concatenate([kept_ok, ev_mask], axis=1)
         # Only out-of-sight memories guide the search (what is in sight is hunted directly).
         out_of_sight = mem_ok.copy()
@@ -175,10 +206,18 @@ class HeuristicPolicy:
         mem_d = np.where(out_of_sight, np.hypot(mem_xy[..., 0], mem_xy[..., 1]), np.inf)
         near_mem = np.argmin(mem_d, axis=1)
         has_mem = np.isfinite(mem_d[rows, near_mem])
+        # No memory: follow the nearest friend that is far and on the move (likely tailing an
+        # evader I cannot see), else gather near the friends' centroid.
+        fr_speed = own_speed[:, None] + fr[..., 3] * vmax
+        fr_d = fr[..., 0] * cfg.d_comm
+        chaser = fr_mask & (fr_speed > self.chase_speed) & (fr_d > 300.0)
+        near_chaser = np.argmin(np.where(chaser, fr_d, np.inf), axis=1)
+        has_chaser = chaser[rows, near_chaser]
         centroid = np.where(fr_mask[..., None], fr_xy, 0.0).sum(1) / np.maximum(fr_mask.sum(1), 1)[:, None]
         c_dist = np.hypot(centroid[:, 0], centroid[:, 1])
-        goal = np.where(has_mem[:, None], mem_xy[rows, near_mem], centroid)
-        speed = np.where(has_mem, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
+        goal = np.where(has_chaser[:, None], fr_xy[rows, near_chaser], centroid)
+        goal = np.where(has_mem[:, None], mem_xy[rows, near_mem], goal)
+        speed = np.where(has_mem | has_chaser, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
         v_search = speed[:, None] * goal / np.maximum(np.hypot(goal[:, 0], goal[:, 1]), 1e-6)[:, None]
         v_des = np.where(has_tgt[:, None], v_hunt, v_search)
 

@@ -1,0 +1,153 @@
+"""Tests of usvhunt_sb3.evaluation: fixed-seed evaluation, confidence intervals, cross-size loading."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+
+from usvhunt_sb3.algos import DPOMHPPO
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.evaluation import (
+    EVAL_SEED_BASE,
+    METRICS,
+    confidence_interval,
+    evaluate,
+    load_model,
+    resolve_checkpoint,
+)
+from usvhunt_sb3.policies.scripted import HeuristicPolicy, RandomPolicy
+from usvhunt_sb3.vec_env import make_vec_env
+
+RECORD_KEYS = {
+    "seed",
+    "is_success",
+    "completion_time_s",
+    "reward_per_step",
+    "collisions",
+    "captures",
+    "failures",
+    "episode_steps",
+}
+STAT_KEYS = {"mean", "std", "ci95_low", "ci95_high", "ci95_half_width", "n"}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def tiny_model_path(tmp_path_factory):
+    """A DPOMH-PPO model trained for one short rollout on 6v3, saved to disk."""
+    th.set_num_threads(1)
+    venv = make_vec_env("6v3", n_envs=1, seed=0, t_max=20.0)
+    model = DPOMHPPO(
+        env=venv,
+        n_steps=8,
+        batch_size=24,
+        n_epochs=1,
+        seed=0,
+        policy_kwargs={"lstm_hidden_size": 8, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
+    )
+    model.learn(48)
+    path = tmp_path_factory.mktemp("model") / "tiny.zip"
+    model.save(path)
+    return path
+
+
+def check_result(result: dict, episodes: int, scenario: str) -> None:
+    assert result["scenario"] == scenario and result["episodes"] == episodes
+    assert result["seeds"] == [EVAL_SEED_BASE + k for k in range(episodes)]
+    assert result["difficulty"] == 1.0
+    assert [r["seed"] for r in result["records"]] == result["seeds"]
+    for record in result["records"]:
+        assert set(record) == RECORD_KEYS
+        assert 0 < record["completion_time_s"] <= result["t_max"]
+    assert set(result["metrics"]) == set(METRICS)
+    for metric, stats in result["metrics"].items():
+        assert set(stats) == STAT_KEYS and stats["n"] == episodes
+        assert result[metric] == stats["mean"]
+        if episodes > 1:
+            assert stats["ci95_low"] <= stats["mean"] <= stats["ci95_high"]
+        else:
+            assert stats["std"] == 0.0 and math.isnan(stats["ci95_half_width"])
+    assert 0.0 <= result["success_rate"] <= 1.0
+
+
+@pytest.mark.parametrize("scenario", ["3v1", "6v3"])
+@pytest.mark.parametrize("policy", ["heuristic", "random"])
+def test_scripted_policies(scenario, policy):
+    result = evaluate(policy, scenario, episodes=2, t_max=30.0)
+    check_result(result, 2, scenario)
+    # fixed seeds: the same episodes again
+    assert evaluate(policy, scenario, episodes=2, t_max=30.0)["records"] == result["records"]
+
+
+def test_callable_policies_and_config_overrides():
+    cfg = HuntConfig.from_scenario("3v1", t_max=30.0)
+    result = evaluate(HeuristicPolicy(cfg), cfg, seeds=[5, 6, 7], max_failures=1, failure_interval=5.0)
+    assert result["seeds"] == [5, 6, 7] and result["max_failures"] == 1
+    assert all(r["failures"] == 1 or r["is_success"] for r in result["records"])
+    # a plain callable that sees only the actor's keys
+    seen = []
+
+    def still(obs):
+        seen.append(set(obs))
+        return np.zeros((len(obs["self"]), 2), dtype=np.float32)
+
+    evaluate(still, cfg, episodes=1)
+    assert seen and not any(k.startswith("global_") for k in seen[0])
+    assert evaluate(RandomPolicy(seed=1), cfg, episodes=1)["episodes"] == 1
+    with pytest.raises(ValueError, match="at least one episode"):
+        evaluate("random", cfg, episodes=0)
+    with pytest.raises(ValueError, match="difficulty"):
+        evaluate("random", cfg, episodes=1, difficulty=2.0)
+
+
+def test_confidence_interval():
+    stats = confidence_interval([1.0, 2.0, 3.0])
+    assert stats["mean"] == 2.0 and stats["std"] == pytest.approx(1.0)
+    assert stats["ci95_half_width"] == pytest.approx(4.303 / math.sqrt(3))
+    # large samples approach the normal quantile; df 60 -> t = 2.000
+    many = confidence_interval(np.tile([0.0, 1.0], 30 + 1)[:61])
+    assert many["ci95_half_width"] / (many["std"] / math.sqrt(61)) == pytest.approx(2.000, abs=2e-3)
+    one = confidence_interval([4.0])
+    assert one["std"] == 0.0 and math.isnan(one["ci95_half_width"])
+    rate = confidence_interval([0.0, 1.0], bounds=(0.0, 1.0))
+    assert (rate["ci95_low"], rate["ci95_high"]) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        confidence_interval([])
+
+
+def test_trained_model_and_cross_size_loading(tiny_model_path):
+    model = DPOMHPPO.load(tiny_model_path)
+    result = evaluate(model, "6v3", episodes=2, t_max=20.0)
+    check_result(result, 2, "6v3")
+    assert result["records"] == evaluate(model, "6v3", episodes=2, t_max=20.0)["records"]  # deterministic
+    # the 6v3 model cannot act on 12v6 as loaded ...
+    with pytest.raises(ValueError, match="load_model"):
+        evaluate(model, "12v6", episodes=1, t_max=10.0)
+    # ... but load_model rebuilds it for the new set capacities, with the same weights
+    big = load_model(tiny_model_path, "12v6")
+    assert big.observation_space["friends"].shape == (11, 8)
+    for (name, a), b in zip(model.policy.state_dict().items(), big.policy.state_dict().values(), strict=True):
+        assert th.equal(a, b), name
+    check_result(evaluate(big, "12v6", episodes=1, t_max=10.0), 1, "12v6")
+    # a checkpoint path works directly, and without the .zip suffix
+    by_path = evaluate(str(tiny_model_path.with_suffix("")), "12v6", episodes=1, t_max=10.0)
+    assert by_path["policy"].endswith("tiny")
+
+
+def test_missing_checkpoint(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"checkpoint not found: .*nothing\.zip.*model\.save"):
+        load_model(tmp_path / "nothing.zip", "12v6")
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        evaluate(str(tmp_path / "nothing.zip"), "6v3", episodes=1)
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        resolve_checkpoint(tmp_path)  # a directory without model.zip

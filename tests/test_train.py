@@ -1,0 +1,341 @@
+"""Tests of the hyperparameter loader (usvhunt_sb3.zoo) and the training entry points (usvhunt_sb3.train)."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.torch_layers import CombinedExtractor
+from torch import nn
+
+from usvhunt_sb3.extractors import FEBExtractor
+from usvhunt_sb3.train import (
+    ALGOS,
+    AlgoSpec,
+    TrainingInterrupted,
+    find_last_checkpoint,
+    main,
+    resolve_hyperparams,
+    run_dir_for,
+    train,
+)
+from usvhunt_sb3.zoo import (
+    CONF_DIR,
+    HYPERPARAM_KEYS,
+    algo_kwargs,
+    load_hyperparams,
+    merge_hyperparams,
+    parse_overrides,
+    resolve_name,
+)
+
+# Tiny networks and rollouts: 1 world of 6 USVs, 16 steps -> 96 timesteps per rollout.
+TINY = {
+    "n_envs": 1,
+    "n_steps": 16,
+    "batch_size": 48,
+    "n_epochs": 2,
+    "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [32], "features_extractor_kwargs": {"embed_dim": 8}},
+}
+SHORT = {"t_max": 30.0}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    # Small networks on a shared CPU: one thread is many times faster than torch's default.
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(before)
+
+
+def write(tmp_path: Path, text: str, name: str = "conf.yml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+BASE = """
+default:
+  n_timesteps: 1000
+  n_envs: 2
+  n_steps: 32
+  batch_size: 64
+  gamma: 0.99
+  policy_kwargs:
+    lstm_hidden_size: 32
+    activation_fn: torch.nn.ReLU
+  env_kwargs:
+    t_max: 100
+usv_hunt-6v3:
+  n_timesteps: !!float 5e3
+  policy_kwargs:
+    lstm_hidden_size: 16
+"""
+
+
+# ---------------------------------------------------------------------------------- YAML loading
+def test_default_merged_with_env_section(tmp_path):
+    hp = load_hyperparams(write(tmp_path, BASE), "usv_hunt-6v3")
+    assert hp["n_timesteps"] == 5000 and isinstance(hp["n_timesteps"], int)
+    assert hp["n_envs"] == 2 and hp["gamma"] == 0.99
+    # mapping-valued keys merge one level deep
+    assert hp["policy_kwargs"] == {"lstm_hidden_size": 16, "activation_fn": "torch.nn.ReLU"}
+    assert hp["env_kwargs"] == {"t_max": 100}
+    # the short scenario name works too
+    assert load_hyperparams(write(tmp_path, BASE), "6v3") == hp
+
+
+@pytest.mark.parametrize("env_id", ["usv_hunt-8v4", "usv_hunt-7v2", "30v15"])
+def test_any_scenario_falls_back_to_default(tmp_path, env_id):
+    hp = load_hyperparams(write(tmp_path, BASE), env_id)
+    assert hp["n_timesteps"] == 1000 and hp["policy_kwargs"]["lstm_hidden_size"] == 32
+
+
+@pytest.mark.parametrize("scenario", [f"{2 * k}v{k}" for k in range(3, 13)] + ["36v18", "48v24"])
+def test_bundled_config_is_valid_for_paper_scenarios(scenario):
+    hp = load_hyperparams(None, f"usv_hunt-{scenario}")
+    assert hp["policy"] == "DPOMHPolicy" and hp["curriculum"]["schedule"] == "linear"
+    kwargs = algo_kwargs(hp)
+    assert kwargs["policy_kwargs"]["activation_fn"] is nn.ReLU
+    assert kwargs["policy_kwargs"]["features_extractor_class"] is FEBExtractor
+    assert callable(kwargs["learning_rate"]) and kwargs["learning_rate"](1.0) == pytest.approx(3e-4)
+    assert kwargs["learning_rate"](0.5) == pytest.approx(1.5e-4)
+    assert not {"n_timesteps", "n_envs", "env_kwargs", "curriculum"} & set(kwargs)
+
+
+def test_unknown_keys_are_rejected_with_the_valid_ones(tmp_path):
+    path = write(tmp_path, BASE + "  normalize: true\n")
+    with pytest.raises(ValueError, match="unknown hyperparameter.*normalize") as err:
+        load_hyperparams(path, "6v3")
+    assert "n_steps" in str(err.value) and "curriculum" in str(err.value)
+    with pytest.raises(ValueError, match="neither 'default' nor an env id"):
+        load_hyperparams(write(tmp_path, BASE + "CartPole-v1: {}\n"), "6v3")
+    with pytest.raises(ValueError, match="unknown key.*not_a_kwarg.*valid keys"):
+        load_hyperparams(write(tmp_path, BASE), "6v3", overrides={"policy_kwargs": {"not_a_kwarg": 1}})
+    with pytest.raises(ValueError, match="unknown HuntConfig field"):
+        load_hyperparams(write(tmp_path, BASE), "6v3", overrides={"env_kwargs": {"bogus": 1}})
+    with pytest.raises(ValueError, match="curriculum: unknown key"):
+        load_hyperparams(write(tmp_path, BASE), "6v3", overrides={"curriculum": {"speed": 2}})
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("n_steps", -16, r"n_steps=-16 is out of range"),
+        ("n_steps", 0, r"n_steps=0 is out of range"),
+        ("n_envs", 2.5, r"n_envs=2.5 is out of range"),
+        ("n_epochs", 0, r"n_epochs=0"),
+        ("n_timesteps", "many", r"n_timesteps must be an integer"),
+        ("batch_size", 1, r"batch_size=1 is out of range: must be an integer >= 2"),
+        ("batch_size", 100, r"batch_size=100 must divide the rollout size .* = 384"),
+        ("learning_rate", 0.0, r"learning_rate=0.0 is invalid: allowed a number > 0 or 'lin_"),
+        ("learning_rate", -1e-3, r"learning_rate"),
+        ("learning_rate", "lin_-3e-4", r"learning_rate"),
+        ("learning_rate", "cosine", r"learning_rate"),
+        ("clip_range", 0, r"clip_range"),
+        ("gamma", 0.0, r"gamma=0.0 is out of range: allowed \(0, 1\]"),
+        ("gamma", 1.5, r"gamma=1.5 is out of range"),
+        ("gae_lambda", 1.2, r"gae_lambda=1.2 is out of range: allowed \[0, 1\]"),
+        ("ent_coef", -0.1, r"ent_coef"),
+        ("vf_coef", -1, r"vf_coef"),
+        ("max_grad_norm", 0, r"max_grad_norm=0 is out of range"),
+        ("target_kl", -0.1, r"target_kl"),
+        ("normalize_advantage", "yes", r"normalize_advantage"),
+        ("policy", "NoSuchPolicy", r"policy='NoSuchPolicy' is unknown"),
+        ("policy_kwargs", "dict(net_arch=[64])", r"policy_kwargs must be a mapping \(rl-zoo3"),
+        ("env_kwargs", {"t_max": -5}, r"env_kwargs: t_max=-5"),
+        ("env_kwargs", {"n_usvs": 12}, r"env_kwargs may not set \['n_usvs'\]"),
+        ("curriculum", {"schedule": "cosine"}, r"curriculum: unknown schedule"),
+    ],
+)
+def test_bad_values_name_the_field(tmp_path, key, value, message):
+    with pytest.raises(ValueError, match=message):
+        load_hyperparams(write(tmp_path, BASE), "6v3", overrides={key: value})
+
+
+def test_numbers_as_strings_and_lin_schedules(tmp_path):
+    hp = load_hyperparams(write(tmp_path, BASE), "6v3", overrides={"n_timesteps": "1e6", "learning_rate": "lin_1e-3"})
+    assert hp["n_timesteps"] == 1_000_000
+    assert algo_kwargs(hp)["learning_rate"](0.25) == pytest.approx(2.5e-4)
+
+
+def test_malformed_yaml_names_file_and_line(tmp_path):
+    path = write(tmp_path, "default:\n  n_steps: 16\n  policy_kwargs: {a: [1, 2}\n", name="broken.yml")
+    with pytest.raises(ValueError, match=r"malformed YAML in broken\.yml at line 3"):
+        load_hyperparams(path, "6v3")
+    with pytest.raises(ValueError, match="top level must map env ids"):
+        load_hyperparams(write(tmp_path, "- 1\n- 2\n"), "6v3")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_hyperparams(tmp_path / "missing.yml", "6v3")
+
+
+def test_yaml_is_never_executed(tmp_path):
+    path = write(tmp_path, "default: !!python/object/apply:os.system ['echo pwned']\n")
+    with pytest.raises(ValueError, match="malformed YAML"):
+        load_hyperparams(path, "6v3")
+
+
+def test_dotted_names_resolve_from_the_allow_list_only(tmp_path):
+    assert resolve_name("torch.nn.ReLU") is nn.ReLU
+    assert resolve_name("nn.Tanh") is nn.Tanh
+    assert resolve_name("usvhunt_sb3.extractors.FEBExtractor") is FEBExtractor
+    assert resolve_name("stable_baselines3.common.torch_layers.CombinedExtractor") is CombinedExtractor
+    assert resolve_name("torch.optim.Adam") is th.optim.Adam
+    for bad in ("os.system", "builtins.eval", "subprocess.run", "torch.load", "torch.nnx.Foo", "sys.modules"):
+        with pytest.raises(ValueError, match="not importable from the allowed modules"):
+            resolve_name(bad)
+    with pytest.raises(ValueError, match="private"):
+        resolve_name("usvhunt_sb3.zoo._read_yaml")
+    with pytest.raises(ValueError, match="is not a dotted name"):
+        resolve_name("__import__('os').system")
+    with pytest.raises(ValueError, match="does not exist"):
+        resolve_name("torch.nn.NoSuchLayer")
+    # through a file: rejected at load time, naming policy_kwargs
+    path = write(tmp_path, BASE)
+    with pytest.raises(ValueError, match="policy_kwargs: 'os.system' is not importable"):
+        load_hyperparams(path, "6v3", overrides={"policy_kwargs": {"activation_fn": "os.system"}})
+    with pytest.raises(ValueError, match="must name a class"):
+        load_hyperparams(path, "6v3", overrides={"policy_kwargs": {"features_extractor_class": "torch.nn.init"}})
+
+
+def test_parse_overrides_and_merge():
+    out = parse_overrides(["n_steps=64", "learning_rate=lin_1e-3", "policy_kwargs.pre_rnn_arch=[64, 64]", "gamma=0.9"])
+    assert out == {
+        "n_steps": 64,
+        "learning_rate": "lin_1e-3",
+        "policy_kwargs": {"pre_rnn_arch": [64, 64]},
+        "gamma": 0.9,
+    }
+    with pytest.raises(ValueError, match="key=value"):
+        parse_overrides(["n_steps"])
+    base = {
+        "policy_kwargs": {
+            "features_extractor_class": "usvhunt_sb3.extractors.FEBExtractor",
+            "features_extractor_kwargs": {"embed_dim": 8},
+            "rnn_type": "gru",
+        }
+    }
+    # a new extractor class without kwargs of its own does not inherit the FEB's
+    swapped = merge_hyperparams(base, {"policy_kwargs": {"features_extractor_class": CombinedExtractor}})
+    assert "features_extractor_kwargs" not in swapped["policy_kwargs"] and swapped["policy_kwargs"]["rnn_type"] == "gru"
+    same = merge_hyperparams(base, {"policy_kwargs": {"features_extractor_class": FEBExtractor}})
+    assert same["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 8}
+    assert set(HYPERPARAM_KEYS) >= {"n_timesteps", "policy", "n_envs", "policy_kwargs", "env_kwargs", "curriculum"}
+
+
+def test_registry_layers_policy_kwargs(monkeypatch):
+    il = resolve_hyperparams("il", "6v3")
+    assert il["policy_kwargs"]["centralised_critic"] is False
+    assert resolve_hyperparams("dpomh", "6v3")["policy_kwargs"]["centralised_critic"] is True
+    monkeypatch.setitem(
+        ALGOS, "combined", AlgoSpec(ALGOS["dpomh"].cls, {"features_extractor_class": CombinedExtractor})
+    )
+    hp = resolve_hyperparams("combined", "6v3", policy_kwargs={"lstm_hidden_size": 8})
+    pk = hp["policy_kwargs"]
+    assert pk["features_extractor_class"] == "stable_baselines3.common.torch_layers.CombinedExtractor"
+    assert "features_extractor_kwargs" not in pk and pk["lstm_hidden_size"] == 8
+    assert algo_kwargs(hp)["policy_kwargs"]["features_extractor_class"] is CombinedExtractor
+    with pytest.raises(ValueError, match="unknown algo 'ppo2'"):
+        resolve_hyperparams("ppo2", "6v3")
+    assert (CONF_DIR / "dpomh.yml").is_file()
+
+
+# ---------------------------------------------------------------------------------- training
+class StartRecorder(BaseCallback):
+    """Records the step counter at training start; optionally raises KeyboardInterrupt at a step."""
+
+    def __init__(self, interrupt_at: int | None = None) -> None:
+        super().__init__()
+        self.interrupt_at = interrupt_at
+        self.start_steps: int | None = None
+
+    def _on_training_start(self) -> None:
+        self.start_steps = self.model.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.interrupt_at is not None and self.num_timesteps >= self.interrupt_at:
+            raise KeyboardInterrupt
+        return True
+
+
+def tb_tags(run_dir: Path) -> set[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags: set[str] = set()
+    for events in (run_dir / "tb").rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(events))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    return tags
+
+
+def test_train_then_resume_continues_the_step_counter(tmp_path):
+    common = dict(log_folder=tmp_path, env_kwargs=SHORT, hyperparams=TINY, save_freq=96, verbose=0)
+    model, run_dir = train("dpomh", "usv_hunt-6v3", n_timesteps=200, eval_freq=150, eval_episodes=1, **common)
+    assert run_dir == run_dir_for(tmp_path, "dpomh", "6v3", 0) == tmp_path / "dpomh" / "usv_hunt-6v3_0"
+    first = model.num_timesteps
+    assert first == 288  # three rollouts of 96
+    for name in ("model.zip", "best_model.zip", "config.yml"):
+        assert (run_dir / name).is_file(), name
+    assert model.policy.centralised_critic is True
+    tags = tb_tags(run_dir)
+    assert {"eval/success_rate", "eval/completion_time_s", "eval/reward_per_step", "hunt/difficulty"} <= tags
+    zip_path, state = find_last_checkpoint(run_dir)
+    assert zip_path.name == "rl_model_288_steps.zip" and state["num_timesteps"] == 288
+    assert state["curriculum"]["schedule"] == "linear" and state["evaluation"]["best_score"] is not None
+    config = (run_dir / "config.yml").read_text()
+    assert "hunt_config:" in config and "t_max: 30.0" in config
+
+    with pytest.raises(FileExistsError, match="--resume"):
+        train("dpomh", "usv_hunt-6v3", n_timesteps=200, **common)
+    with pytest.raises(ValueError, match=r"\['n_steps'\] differ"):
+        train("dpomh", "usv_hunt-6v3", resume=True, **{**common, "hyperparams": {**TINY, "n_steps": 8}})
+
+    recorder = StartRecorder()
+    model, _ = train("dpomh", "usv_hunt-6v3", n_timesteps=380, resume=True, callback=recorder, **common)
+    assert recorder.start_steps == first  # did not restart from 0
+    assert model.num_timesteps == 384 > first
+    steps = sorted(int(p.stem.split("_")[2]) for p in (run_dir / "checkpoints").glob("*.zip"))
+    assert steps[-1] == 384 and len(steps) <= 3
+    # one TensorBoard run, continued
+    assert [p.name for p in (run_dir / "tb").iterdir()] == ["dpomh_1"]
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path):
+    common = dict(log_folder=tmp_path, env_kwargs=SHORT, hyperparams=TINY, save_freq=0, verbose=0)
+    with pytest.raises(TrainingInterrupted) as stop:
+        train("il", "6v3", n_timesteps=250, callback=StartRecorder(interrupt_at=120), **common)
+    assert isinstance(stop.value, KeyboardInterrupt)
+    assert stop.value.checkpoint.is_file() and stop.value.num_timesteps >= 120
+    assert not (stop.value.run_dir / "model.zip").exists()
+    state = json.loads(stop.value.checkpoint.with_suffix(".json").read_text())
+    assert state["num_timesteps"] == stop.value.num_timesteps
+
+    recorder = StartRecorder()
+    model, run_dir = train("il", "6v3", n_timesteps=250, resume=True, callback=recorder, **common)
+    assert recorder.start_steps == stop.value.num_timesteps
+    assert model.num_timesteps >= 250 and (run_dir / "model.zip").is_file()
+    assert model.policy.centralised_critic is False
+
+
+def test_cli(tmp_path, capsys):
+    argv = [
+        "--algo", "dpomh", "--env", "usv_hunt-3v1", "-n", "40", "--seed", "3", "--log-folder", str(tmp_path),
+        "--no-progress", "--verbose", "0", "--num-threads", "1", "--env-kwargs", "t_max=20",
+        "--hyperparams", "n_envs=1", "n_steps=8", "batch_size=12", "n_epochs=1",
+        "policy_kwargs.lstm_hidden_size=8", "policy_kwargs.pre_rnn_arch=[16]",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    run_dir = tmp_path / "dpomh" / "usv_hunt-3v1_3"
+    assert (run_dir / "model.zip").is_file()
+    assert "python -m usvhunt_sb3.train --algo dpomh" in (run_dir / "config.yml").read_text()
+    assert main([*argv, "--resume", "-n", "60"]) == 0
+    assert "48 timesteps" in capsys.readouterr().out
+    # errors are reported without a traceback
+    assert main(["--env", "usv_hunt-3v1", "--log-folder", str(tmp_path), "--hyperparams", "gamma=2"]) == 2
+    assert "gamma=2" in capsys.readouterr().err

@@ -1,0 +1,209 @@
+"""Tests of usvhunt_sb3.vec_env: the SuperSuit VecEnv of hunting worlds and its fixes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecMonitor
+
+from usvhunt_sb3.algos import DPOMHPPO
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.vec_env import HUNT_INFO_KEYWORDS, HuntVecEnv, find_hunt_vec_env, make_vec_env
+
+SMALL_POLICY = dict(lstm_hidden_size=16, pre_rnn_arch=[32], features_extractor_kwargs=dict(embed_dim=8))
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    # The CI box has 2 shared cores; several torch threads only contend.
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def _slot(obs: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
+    return {k: v[i] for k, v in obs.items()}
+
+
+def _zeros(venv) -> np.ndarray:
+    return np.zeros((venv.num_envs, 2), dtype=np.float32)
+
+
+def test_slots_spaces_and_step_values():
+    venv = make_vec_env("6v3", n_envs=2, seed=0, t_max=10)
+    assert isinstance(venv, VecMonitor) and isinstance(venv.venv, HuntVecEnv)
+    assert venv.num_envs == 12 and venv.agents_per_world == 6 and len(venv.hunt_envs) == 2
+    assert venv.hunt_envs[0] is not venv.hunt_envs[1]
+    assert isinstance(venv.observation_space, spaces.Dict) and venv.action_space.shape == (2,)
+    obs = venv.reset()
+    assert set(obs) == set(venv.observation_space.spaces)
+    for key, space in venv.observation_space.spaces.items():
+        assert obs[key].shape == (12, *space.shape) and obs[key].dtype == np.float32, key
+    assert obs["friends"].shape == (12, 5, 8) and obs["evaders"].shape == (12, 3, 9)
+    assert len(venv.reset_infos) == 12
+    # env_checker-style: every slot's observation lies in the (per-agent) space.
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        obs, rewards, dones, infos = venv.step(rng.uniform(-1, 1, (12, 2)).astype(np.float32))
+        assert all(venv.observation_space.contains(_slot(obs, i)) for i in range(12))
+        assert rewards.shape == (12,) and rewards.dtype == np.float32 and np.all(np.isfinite(rewards))
+        assert dones.shape == (12,) and dones.dtype == bool and not dones.any()
+        assert len(infos) == 12 and all(isinstance(i, dict) for i in infos)
+        assert not infos[0]["TimeLimit.truncated"]
+    venv.close()
+
+
+def test_config_forms_and_overrides():
+    cfg = HuntConfig.from_scenario("6v3", t_max=30)
+    assert make_vec_env(cfg, monitor=False).hunt_envs[0].config == cfg
+    venv = make_vec_env(cfg, monitor=False, t_max=12)
+    assert isinstance(venv, HuntVecEnv) and venv.hunt_envs[0].config.t_max == 12
+    assert make_vec_env(None, n_usvs=4, n_evaders=2, monitor=False).num_envs == 4
+    assert make_vec_env("usv_hunt-3v1", n_envs=3).num_envs == 9
+
+
+@pytest.mark.parametrize("n_envs", [0, -1, 1.5, True, "2"])
+def test_bad_n_envs(n_envs):
+    with pytest.raises(ValueError, match="n_envs"):
+        make_vec_env("6v3", n_envs=n_envs)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="seed"):
+        make_vec_env("6v3", seed=-1)
+    with pytest.raises(TypeError, match="config"):
+        make_vec_env(12)
+    with pytest.raises(ValueError, match="unknown HuntConfig field"):
+        make_vec_env("6v3", not_a_field=1)
+    with pytest.raises(ValueError, match="scenario"):
+        make_vec_env("six-v-three")
+
+
+def test_seeding_per_copy_and_reproducible():
+    def first_obs(seed):
+        venv = make_vec_env("3v2", n_envs=2, seed=seed)
+        return venv.reset()["global_evaders"]
+
+    a, b, c = first_obs(3), first_obs(3), first_obs(4)
+    np.testing.assert_array_equal(a, b)  # reproducible
+    assert not np.array_equal(a[:3], a[3:])  # the two copies differ
+    np.testing.assert_array_equal(c[:3], a[3:])  # copy k gets seed + k
+    # seed() re-seeds the next reset (what PPO(seed=...) calls); one seed per slot, by world.
+    venv = make_vec_env("3v2", n_envs=2, seed=None)
+    assert venv.seed(3) == [3, 3, 3, 4, 4, 4]
+    np.testing.assert_array_equal(venv.reset()["global_evaders"], a)
+    # Trajectories are reproducible too (auto-resets included).
+    runs = []
+    for _ in range(2):
+        venv = make_vec_env("3v2", n_envs=2, seed=5, t_max=4)
+        venv.reset()
+        rng = np.random.default_rng(1)
+        runs.append([venv.step(rng.uniform(-1, 1, (6, 2)).astype(np.float32))[0]["friends"] for _ in range(6)])
+    for x, y in zip(*runs, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_truncation_info_terminal_observation_and_monitor():
+    venv = make_vec_env("3v2", n_envs=2, seed=0, t_max=3)
+    venv.reset()
+    for _ in range(2):
+        _, _, dones, infos = venv.step(_zeros(venv))
+        assert not dones.any() and not any(i["TimeLimit.truncated"] for i in infos)
+        assert not any("terminal_observation" in i or "episode" in i for i in infos)
+    obs, _, dones, infos = venv.step(_zeros(venv))
+    assert dones.all()
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True  # reaches SB3 -> time-limit bootstrapping
+        terminal = info["terminal_observation"]
+        assert venv.observation_space.contains(terminal)
+        assert set(info["episode"]) == {"r", "l", "t", *HUNT_INFO_KEYWORDS}
+        assert info["episode"]["l"] == 3 and info["episode"]["completion_time"] == 3.0
+    # The returned observation is already the next episode's first one.
+    assert not np.array_equal(obs["global_evaders"][0], infos[0]["terminal_observation"]["global_evaders"])
+
+
+def test_env_access_and_set_difficulty():
+    venv = make_vec_env("3v2", n_envs=2, seed=0, t_max=5)
+    hunt = find_hunt_vec_env(venv)
+    assert hunt is venv.venv and venv.hunt_envs is hunt.hunt_envs
+    assert list(hunt.world_slots) == [0, 3]
+    assert venv.get_attr("difficulty") == [1.0] * 6
+    assert venv.env_method("set_difficulty", 0.3) == [None] * 6
+    assert [e.difficulty for e in venv.hunt_envs] == [0.3, 0.3]
+    venv.env_method("set_difficulty", 0.6, indices=[4])  # a slot of world 1 only
+    assert [e.difficulty for e in venv.hunt_envs] == [0.3, 0.6]
+    assert venv.get_attr("difficulty", indices=[0, 5]) == [0.3, 0.6]
+    venv.set_difficulty(0.5)  # the wrapper's own method, found through VecMonitor
+    venv.set_attr("render_mode", None, indices=2)
+    assert [e.difficulty for e in venv.hunt_envs] == [0.5, 0.5]
+    assert venv.env_is_wrapped(VecMonitor) == [False] * 6
+    with pytest.raises(ValueError, match="difficulty"):
+        venv.set_difficulty(1.5)
+    with pytest.raises(IndexError):
+        venv.get_attr("difficulty", indices=[6])
+    # Takes effect at the next reset: d_cap doubles at d = 0.
+    venv.set_difficulty(0.0)
+    venv.reset()
+    cfg = venv.hunt_envs[0].config
+    assert all(float(e.trajectory[-1]["d_cap"]) == cfg.effective_d_cap(0.0) for e in venv.hunt_envs)
+    assert venv.step(_zeros(venv))[3][0]["difficulty"] == 0.0
+    # Reset options reach every world too (the env's own "difficulty" option).
+    venv.set_options({"difficulty": 0.25})
+    venv.reset()
+    assert [e.difficulty for e in venv.hunt_envs] == [0.25, 0.25]
+    with pytest.raises(ValueError, match="options"):
+        venv.set_options([{"difficulty": 0.1}] * 3 + [{}] * 3)
+
+
+def _learn(seed: int = 0, **kwargs) -> DPOMHPPO:
+    env = make_vec_env("6v3", n_envs=2, seed=0, t_max=40)
+    model = DPOMHPPO("DPOMHPolicy", env, n_steps=32, batch_size=64, seed=seed, **kwargs)
+    return model.learn(128)
+
+
+def test_dpomh_learns_and_is_deterministic():
+    # PPO(seed=...) must work (SuperSuit alone raises) and make the run reproducible.
+    a = _learn(policy_kwargs=SMALL_POLICY, n_epochs=2)
+    b = _learn(policy_kwargs=SMALL_POLICY, n_epochs=2)
+    assert a.num_timesteps == 384
+    sa, sb = a.policy.state_dict(), b.policy.state_dict()
+    assert all(th.equal(sa[k], sb[k]) for k in sa)
+    np.testing.assert_array_equal(a.rollout_buffer.observations["friends"], b.rollout_buffer.observations["friends"])
+
+
+def test_ep_info_buffer_has_hunting_metrics():
+    env = make_vec_env("3v2", n_envs=2, seed=0, t_max=8)
+    model = DPOMHPPO("DPOMHPolicy", env, n_steps=8, batch_size=24, n_epochs=1, seed=0, policy_kwargs=SMALL_POLICY)
+    model.learn(48)
+    assert len(model.ep_info_buffer) == 6  # each agent slot counts as an episode (SB3 convention)
+    assert all(set(HUNT_INFO_KEYWORDS) <= set(ep) for ep in model.ep_info_buffer)
+
+
+# ---------------------------------------------------------------------- benchmark smoke runs (no timing asserted)
+def _run_benchmark(name: str, argv: list[str]) -> dict:
+    import json
+    import pathlib
+    import runpy
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    main = runpy.run_path(str(path), run_name=f"bench_{name}")["main"]
+    out = pathlib.Path(argv[argv.index("--out") + 1])
+    assert main(argv) == 0
+    return json.loads(out.read_text())
+
+
+def test_env_throughput_quick(tmp_path):
+    data = _run_benchmark("env_throughput", ["--quick", "--out", str(tmp_path / "env.json")])
+    assert data["package_version"] and data["command"]
+    methods = {(r["scenario"], r["method"]) for r in data["records"]}
+    assert ("6v3", "raw_parallel_env") in methods and ("6v3", "vec_env_n2") in methods
+    assert ("12v6", "trainer_dpomh_ppo") in methods and data["env_over_trainer"]["env_over_trainer"] > 0
+
+
+def test_trainer_throughput_quick(tmp_path):
+    data = _run_benchmark("trainer_throughput", ["--quick", "--out", str(tmp_path / "trainer.json")])
+    assert [r["method"] for r in data["records"]] == ["recurrent_ppo", "dpomh_ppo_gru", "dpomh_ppo_lstm", "ppo"]
+    assert "dpomh_ppo_gru/recurrent_ppo" in data["ratios"] and data["package_version"]

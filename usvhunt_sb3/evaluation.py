@@ -1,0 +1,446 @@
+"""Evaluation of trained and scripted hunting policies on fixed seeds, with confidence intervals.
+
+:func:`evaluate` plays whole episodes on raw :class:`~usvhunt_sb3.envs.usv_hunt.USVHuntEnv` worlds,
+one world at a time, at full difficulty (ENVIRONMENT.md section 10) and on a fixed list of reset
+seeds (:data:`EVAL_SEED_BASE` + k by default; :func:`usvhunt_sb3.train.train` seeds world copy k
+with ``seed + k``, and above ``2**20`` when resuming, so these are unused in training as long as
+``seed + n_envs <= 10_000``). The N agents of a world are batched into one ``predict`` call per step,
+and a recurrent model keeps its RNN state across the steps of an episode.
+
+Metrics (ENVIRONMENT.md section 11), one record per episode, and their mean, sample standard
+deviation (``ddof=1``) and 95 % confidence interval of the mean over episodes, using Student's
+t-distribution with ``n - 1`` degrees of freedom (``mean +- t * std / sqrt(n)``; the interval of
+``success_rate`` is clipped to [0, 1]; with a single episode ``std`` is 0 and the interval NaN):
+
+=========================  ====================================================================
+``success_rate``           fraction of episodes where every evader was captured before T_max
+``completion_time_s``      time of the last capture (s), T_max when not completed
+``reward_per_step``        mean fleet reward per step
+``collisions_per_episode`` USV-USV contacts per episode
+``captures_per_episode``   evaders captured per episode
+=========================  ====================================================================
+
+:func:`load_model` loads a checkpoint onto a fleet of any size (the FEB's weights do not depend on
+the set capacities), which plain ``DPOMHPPO.load`` refuses because the observation spaces differ.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+from .config import HuntConfig
+from .contract import is_critic_key
+from .envs.usv_hunt import USVHuntEnv
+from .policies.scripted import SCRIPTED_POLICIES, HeuristicPolicy, RandomPolicy, stack_observations
+
+__all__ = [
+    "EVAL_SEED_BASE",
+    "METRICS",
+    "HuntEvalCallback",
+    "confidence_interval",
+    "evaluate",
+    "eval_seeds",
+    "load_model",
+    "resolve_checkpoint",
+    "summarise",
+]
+
+#: Evaluation episode k is reset with seed ``EVAL_SEED_BASE + k``.
+EVAL_SEED_BASE = 10_000
+
+#: Aggregated metric -> per-episode record key.
+METRICS: dict[str, str] = {
+    "success_rate": "is_success",
+    "completion_time_s": "completion_time_s",
+    "reward_per_step": "reward_per_step",
+    "collisions_per_episode": "collisions",
+    "captures_per_episode": "captures",
+}
+
+# Two-sided 95 % quantiles t_{0.975, df} for df = 1..30; larger df use a Cornish-Fisher expansion.
+_T975 = (
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+    2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
+    2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+)  # fmt: skip
+_Z975 = 1.959963984540054
+
+Policy = BaseAlgorithm | Callable[[Mapping[str, np.ndarray]], np.ndarray] | str | Path
+
+
+# ---------------------------------------------------------------------------------- statistics
+def _t975(df: int) -> float:
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = _Z975
+    return (
+        z
+        + (z**3 + z) / (4 * df)
+        + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+        + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * df**3)
+    )
+
+
+def confidence_interval(values: Sequence[float], bounds: tuple[float, float] | None = None) -> dict[str, float]:
+    """Mean, sample std and the 95 % Student-t confidence interval of the mean.
+
+    :param values: one value per episode.
+    :param bounds: optional ``(low, high)`` to clip the interval to (e.g. ``(0, 1)`` for a rate).
+    :return: ``mean``, ``std`` (ddof=1; 0 for one value), ``ci95_low``, ``ci95_high``,
+        ``ci95_half_width`` (NaN for one value) and ``n``.
+    :raises ValueError: if ``values`` is empty.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    n = int(x.size)
+    if n == 0:
+        raise ValueError("confidence_interval needs at least one value")
+    mean = float(x.mean())
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    half = _t975(n - 1) * std / math.sqrt(n) if n > 1 else math.nan
+    low, high = mean - half, mean + half
+    if bounds is not None and n > 1:
+        low, high = max(low, bounds[0]), min(high, bounds[1])
+    return {"mean": mean, "std": std, "ci95_low": low, "ci95_high": high, "ci95_half_width": half, "n": n}
+
+
+def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:
+    """Aggregate episode records into :data:`METRICS` statistics.
+
+    :param records: per-episode records of :func:`evaluate`.
+    :return: ``{metric: confidence_interval(...)}``.
+    """
+    out = {}
+    for metric, key in METRICS.items():
+        values = [float(r[key]) for r in records]
+        out[metric] = confidence_interval(values, bounds=(0.0, 1.0) if metric == "success_rate" else None)
+    return out
+
+
+# ---------------------------------------------------------------------------------- loading
+def resolve_checkpoint(path: str | Path) -> Path:
+    """The zip file a path refers to: the file itself, ``path + ".zip"``, or a run dir's ``model.zip``.
+
+    :param path: a ``.zip`` written by ``model.save`` (the suffix may be omitted) or a run directory.
+    :return: the existing zip file.
+    :raises FileNotFoundError: if no checkpoint exists there.
+    """
+    p = Path(path)
+    candidates = [p / "model.zip", p / "best_model.zip"] if p.is_dir() else [p, p.with_name(p.name + ".zip")]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(
+        f"checkpoint not found: {str(p)!r} (expected a .zip written by model.save(), e.g. "
+        "<run_dir>/model.zip, <run_dir>/best_model.zip or <run_dir>/checkpoints/rl_model_<steps>_steps.zip)"
+    )
+
+
+def load_model(
+    path: str | Path,
+    config: HuntConfig | str | None = None,
+    algo_class: type[BaseAlgorithm] | None = None,
+    device: str = "auto",
+    **overrides: Any,
+) -> BaseAlgorithm:
+    """Load a saved model to act in the world of ``config``, whatever fleet size it was trained at.
+
+    Uses ``DPOMHPPO.load(path, allow_capacity_change=True, observation_space=...)`` with the
+    observation space of ``config``'s world, so a 6v3 model runs on 12v6 (or 48v24).
+
+    :param path: checkpoint zip (see :func:`resolve_checkpoint`).
+    :param config: the target world (HuntConfig or scenario name such as ``"12v6"``); None: defaults.
+    :param algo_class: class to load with (default :class:`~usvhunt_sb3.algos.DPOMHPPO`).
+    :param device: torch device.
+    :param overrides: HuntConfig fields applied on top of ``config``.
+    :return: the model (no env attached; use :meth:`predict` or :func:`evaluate`).
+    :raises FileNotFoundError: if the checkpoint does not exist.
+    :raises ValueError: if the observation spaces differ beyond set capacities.
+    """
+    from .algos import DPOMHPPO
+
+    zip_path = resolve_checkpoint(path)
+    cfg = _resolve_config(config, overrides)
+    algo_class = algo_class or DPOMHPPO
+    env = USVHuntEnv(cfg)
+    space = env.observation_space(env.possible_agents[0])
+    env.close()
+    if issubclass(algo_class, DPOMHPPO):
+        return algo_class.load(zip_path, env=None, device=device, allow_capacity_change=True, observation_space=space)
+    return algo_class.load(zip_path, env=None, device=device)
+
+
+def _resolve_config(config: HuntConfig | str | None, overrides: Mapping[str, Any]) -> HuntConfig:
+    if config is None:
+        return HuntConfig.from_dict(dict(overrides))
+    if isinstance(config, str):
+        return HuntConfig.from_scenario(config, **overrides)
+    if isinstance(config, HuntConfig):
+        return config.replace(**overrides) if overrides else config
+    raise TypeError(f"config must be a HuntConfig, a scenario name like '12v6' or None, got {type(config).__name__}")
+
+
+def eval_seeds(episodes: int, base: int = EVAL_SEED_BASE) -> list[int]:
+    """The default evaluation seeds ``base + k`` for ``k < episodes``.
+
+    :param episodes: number of episodes.
+    :param base: first seed.
+    """
+    return [base + k for k in range(episodes)]
+
+
+# ---------------------------------------------------------------------------------- evaluation
+class _Actor:
+    """Uniform step interface over SB3 models and batched scripted callables."""
+
+    def __init__(self, policy: Policy, config: HuntConfig, deterministic: bool, seed: int) -> None:
+        self.deterministic = deterministic
+        if isinstance(policy, str) and policy in SCRIPTED_POLICIES:
+            policy = HeuristicPolicy(config) if policy == "heuristic" else RandomPolicy(seed)
+        elif isinstance(policy, str | Path):
+            policy = load_model(policy, config)
+        self.policy = policy
+        self.is_model = isinstance(policy, BaseAlgorithm)
+        if not self.is_model and not callable(policy):
+            raise TypeError(
+                "policy must be an SB3 model, a batched callable obs -> (B, 2) actions, a scripted policy "
+                f"name {sorted(SCRIPTED_POLICIES)} or a checkpoint path; got {type(policy).__name__}"
+            )
+        self.state: Any = None
+
+    def check_space(self, env: USVHuntEnv) -> None:
+        if not self.is_model:
+            return
+        space = env.observation_space(env.possible_agents[0])
+        if self.policy.observation_space != space:
+            from .algos import check_capacity_compatible
+
+            check_capacity_compatible(self.policy.observation_space, space)
+            raise ValueError(
+                f"the model's observation space is for another fleet size than {env.config.scenario}; "
+                "load it with usvhunt_sb3.evaluation.load_model(path, config) to run it on this world"
+            )
+
+    def reset(self) -> None:
+        self.state = None
+        if not self.is_model and hasattr(self.policy, "reset"):
+            self.policy.reset()
+
+    def act(self, obs: dict[str, np.ndarray], episode_start: np.ndarray) -> np.ndarray:
+        if self.is_model:
+            actions, self.state = self.policy.predict(
+                obs, state=self.state, episode_start=episode_start, deterministic=self.deterministic
+            )
+            return np.asarray(actions)
+        # Scripted policies are decentralised: they get the actor's keys only.
+        return np.asarray(self.policy({k: v for k, v in obs.items() if not is_critic_key(k)}))
+
+
+def _describe(policy: Policy) -> str:
+    if isinstance(policy, str | Path):
+        return str(policy)
+    return type(policy).__name__
+
+
+def evaluate(
+    policy: Policy,
+    config: HuntConfig | str | None = None,
+    episodes: int = 10,
+    seeds: Sequence[int] | None = None,
+    deterministic: bool = True,
+    difficulty: float = 1.0,
+    progress: bool = False,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Play ``episodes`` full episodes and aggregate the hunting metrics.
+
+    :param policy: an SB3 model (recurrent or not; ``predict`` gets the N agents of a world as one
+        batch and keeps the RNN state across steps), a batched callable ``obs -> (B, 2)`` actions
+        (given the actor's keys only; its ``reset()`` is called at each episode start), one of
+        ``"heuristic"`` / ``"random"``, or a checkpoint path (loaded with :func:`load_model`).
+    :param config: the world: a HuntConfig, a scenario name (``"12v6"``) or None (defaults).
+    :param episodes: number of episodes, ignored when ``seeds`` is given.
+    :param seeds: reset seed of each episode; default :func:`eval_seeds` (``10_000 + k``).
+    :param deterministic: use the model's mean action (ignored by scripted policies).
+    :param difficulty: curriculum difficulty d of the evaluation worlds; 1 is the real task.
+    :param progress: show a tqdm progress bar over episodes.
+    :param overrides: HuntConfig fields applied on top of ``config``, e.g. ``max_failures=3,
+        failure_interval=15.0`` for the robustness experiment or ``t_max``.
+    :return: ``scenario``, ``policy``, ``episodes``, ``seeds``, ``deterministic``, ``difficulty``,
+        ``max_failures``, ``failure_interval``, ``t_max``, ``wall_time_s``, ``records`` (one dict per
+        episode: ``seed``, ``is_success``, ``completion_time_s``, ``reward_per_step``,
+        ``collisions``, ``captures``, ``failures``, ``episode_steps``), ``metrics``
+        (``{metric: {mean, std, ci95_low, ci95_high, ci95_half_width, n}}`` for :data:`METRICS`),
+        ``ci_method``, and each metric's mean as a flat float (``result["success_rate"]``).
+    :raises ValueError: on no episodes, a bad difficulty or config, or a model whose observation
+        space belongs to another fleet size.
+    :raises FileNotFoundError: if ``policy`` is a path that does not exist.
+    """
+    cfg = _resolve_config(config, {**overrides, "difficulty": float(difficulty)})
+    seed_list = [int(s) for s in (eval_seeds(int(episodes)) if seeds is None else seeds)]
+    if not seed_list:
+        raise ValueError("evaluate needs at least one episode (episodes >= 1 or a non-empty seeds list)")
+    actor = _Actor(policy, cfg, deterministic, seed=seed_list[0])
+    env = USVHuntEnv(cfg)
+    actor.check_space(env)
+    agents = list(env.possible_agents)
+    iterator: Any = seed_list
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(seed_list, desc=f"evaluate {cfg.scenario}", unit="episode")
+    start = time.perf_counter()
+    records = []
+    try:
+        for seed in iterator:
+            records.append(_run_episode(env, actor, agents, seed))
+    finally:
+        env.close()
+    stats = summarise(records)
+    result: dict[str, Any] = {
+        "scenario": cfg.scenario,
+        "policy": _describe(policy),
+        "episodes": len(records),
+        "seeds": seed_list,
+        "deterministic": bool(deterministic),
+        "difficulty": cfg.difficulty,
+        "max_failures": cfg.max_failures,
+        "failure_interval": cfg.failure_interval,
+        "t_max": cfg.t_max,
+        "wall_time_s": time.perf_counter() - start,
+        "records": records,
+        "metrics": stats,
+        "ci_method": "Student t, 95%, sample std (ddof=1); success_rate clipped to [0, 1]",
+    }
+    result.update({metric: s["mean"] for metric, s in stats.items()})
+    return result
+
+
+def _run_episode(env: USVHuntEnv, actor: _Actor, agents: list[str], seed: int) -> dict[str, Any]:
+    observations, _ = env.reset(seed=seed)
+    actor.reset()
+    episode_start = np.ones(len(agents), dtype=bool)
+    while True:
+        obs = stack_observations(observations, agents)
+        actions = actor.act(obs, episode_start)
+        episode_start = np.zeros(len(agents), dtype=bool)
+        observations, _, terminations, truncations, infos = env.step({a: actions[i] for i, a in enumerate(agents)})
+        if any(terminations.values()) or any(truncations.values()):
+            info = infos[agents[0]]
+            return {
+                "seed": seed,
+                "is_success": bool(info["is_success"]),
+                "completion_time_s": float(info["completion_time"]),
+                "reward_per_step": float(info["reward_per_step"]),
+                "collisions": int(info["collisions_total"]),
+                "captures": int(info["captures"]),
+                "failures": int(info["failures"]),
+                "episode_steps": int(info["episode_steps"]),
+            }
+
+
+# ---------------------------------------------------------------------------------- during training
+class HuntEvalCallback(BaseCallback):
+    """Evaluate the training model on the full-difficulty task every ``eval_freq`` timesteps.
+
+    Runs between rollouts (after the previous update), logs ``eval/success_rate``,
+    ``eval/completion_time_s``, ``eval/reward_per_step`` (and ``eval/collisions_per_episode``),
+    and saves ``best_model.zip`` when the score (success rate, then shorter completion time, then
+    reward per step) improves. ``eval_freq`` counts timesteps over all slots, like ``n_timesteps``.
+
+    :param config: the training world's config (its difficulty is replaced by 1).
+    :param eval_freq: timesteps between evaluations (> 0).
+    :param episodes: episodes per evaluation (seeds :func:`eval_seeds`, the same every time).
+    :param best_model_path: where to save the best model (None: do not save).
+    :param deterministic: use the mean action.
+    :param verbose: 1 prints each evaluation.
+    """
+
+    def __init__(
+        self,
+        config: HuntConfig,
+        eval_freq: int,
+        episodes: int = 5,
+        best_model_path: str | Path | None = None,
+        deterministic: bool = True,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if eval_freq <= 0:
+            raise ValueError(f"eval_freq={eval_freq} must be > 0 (timesteps between evaluations)")
+        if episodes < 1:
+            raise ValueError(f"episodes={episodes} must be >= 1")
+        self.config = config.replace(difficulty=1.0)
+        self.eval_freq = int(eval_freq)
+        self.episodes = int(episodes)
+        self.best_model_path = None if best_model_path is None else Path(best_model_path)
+        self.deterministic = deterministic
+        self.best_score: tuple[float, float, float] | None = None
+        self.last_eval_step = 0
+        self.last_result: dict[str, Any] | None = None
+
+    @staticmethod
+    def score(result: Mapping[str, Any]) -> tuple[float, float, float]:
+        """Order of evaluation results: higher success rate, then faster, then more reward."""
+        return (result["success_rate"], -result["completion_time_s"], result["reward_per_step"])
+
+    def _on_training_start(self) -> None:
+        # Resumed runs restart the cadence at their step counter, not at 0.
+        self.last_eval_step = max(self.last_eval_step, self.num_timesteps - self.num_timesteps % self.eval_freq)
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps - self.last_eval_step >= self.eval_freq:
+            self.run_evaluation()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.num_timesteps > self.last_eval_step:
+            self.run_evaluation()
+            self.logger.dump(self.num_timesteps)
+
+    def run_evaluation(self) -> dict[str, Any]:
+        """Evaluate now, log, and save the best model.
+
+        :return: the :func:`evaluate` result.
+        """
+        result = evaluate(self.model, self.config, episodes=self.episodes, deterministic=self.deterministic)
+        self.last_eval_step = self.num_timesteps
+        self.last_result = result
+        for metric in ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode"):
+            self.logger.record(f"eval/{metric}", result[metric])
+        score = self.score(result)
+        if self.best_score is None or score > self.best_score:
+            self.best_score = score
+            if self.best_model_path is not None:
+                self.model.save(self.best_model_path)
+        if self.verbose >= 1:
+            print(
+                f"eval at {self.num_timesteps} steps: success {result['success_rate']:.2f}, "
+                f"completion {result['completion_time_s']:.1f} s, reward/step {result['reward_per_step']:.4f}"
+            )
+        return result
+
+    def state_dict(self) -> dict[str, Any]:
+        """Serialisable state for checkpoints (best score and cadence)."""
+        return {
+            "best_score": None if self.best_score is None else list(self.best_score),
+            "last_eval_step": self.last_eval_step,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` output.
+
+        :param state: a saved state.
+        """
+        best = state.get("best_score")
+        self.best_score = None if best is None else tuple(float(v) for v in best)  # type: ignore[assignment]
+        self.last_eval_step = int(state.get("last_eval_step", 0))

@@ -1,0 +1,603 @@
+"""Train DPOMH-PPO (and its variants) on the hunting world, rl-zoo3 style.
+
+Command line::
+
+    python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 \\
+        [--conf zoo_configs/dpomh.yml] [--n-timesteps N] [--seed S] [--log-folder logs] \\
+        [--tensorboard-log DIR] [--eval-freq N] [--eval-episodes K] [--save-freq N] \\
+        [--keep-checkpoints K] [--resume] [--progress | --no-progress] [--num-threads 1] \\
+        [--device cpu] [--verbose 1] [--env-kwargs t_max=200 max_failures=2] \\
+        [--hyperparams n_steps=64 learning_rate=lin_1e-3 policy_kwargs.lstm_hidden_size=64]
+
+Python: :func:`train` (same arguments) returns ``(model, run_dir)``.
+
+Run directory ``<log-folder>/<algo>/<env_id>_<seed>/``:
+
+====================================  ==========================================================
+``config.yml``                        algo, env id, seed, resolved hyperparameters, HuntConfig,
+                                      version, command line
+``checkpoints/rl_model_<n>_steps.*``  ``.zip`` (the model) + ``.json`` (step counter, curriculum
+                                      and best-evaluation state); the last few are kept
+``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``)
+``model.zip``                         the final model
+``tb/``                               TensorBoard events (unless ``--tensorboard-log`` is given)
+====================================  ==========================================================
+
+Step counts (``n_timesteps``, ``--save-freq``, ``--eval-freq``) count transitions over all VecEnv
+slots, as SB3's ``num_timesteps`` does: one world step of ``n_envs`` worlds of N USVs is
+``n_envs * N`` timesteps.
+
+``--resume`` continues from the last checkpoint of the run directory (after a crash, or Ctrl-C,
+which saves a checkpoint first): the step counter (``reset_num_timesteps=False``), the TensorBoard
+run, the curriculum and the best evaluation score continue. The saved ``config.yml`` is
+authoritative; options given again must agree with it, except ``--n-timesteps``, which may grow.
+Without a checkpoint, ``--resume`` starts a fresh run.
+
+Algorithms are entries of :data:`ALGOS` (name -> class and policy_kwargs overrides);
+:func:`register_algo` adds more (the encoder baselines do).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch as th
+import yaml
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ProgressBarCallback
+
+from . import __version__
+from .algos import DPOMHPPO
+from .callbacks import CurriculumCallback, HuntMetricsCallback
+from .config import HuntConfig
+from .evaluation import HuntEvalCallback
+from .vec_env import make_vec_env
+from .zoo import (
+    CONF_DIR,
+    algo_kwargs,
+    canonical_env_id,
+    default_conf_path,
+    load_hyperparams,
+    merge_hyperparams,
+    parse_overrides,
+    to_plain,
+    validate_hyperparams,
+)
+
+__all__ = [
+    "ALGOS",
+    "AlgoSpec",
+    "CheckpointCallback",
+    "TrainingInterrupted",
+    "find_last_checkpoint",
+    "main",
+    "register_algo",
+    "resolve_hyperparams",
+    "run_dir_for",
+    "train",
+]
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """An entry of the algorithm registry.
+
+    :param cls: the algorithm class (a :class:`~usvhunt_sb3.algos.DPOMHPPO` subclass or compatible).
+    :param policy_kwargs: overrides of the YAML ``policy_kwargs`` (classes or dotted names).
+    :param conf: name of the default hyperparameter file (``zoo_configs/<conf>.yml``).
+    """
+
+    cls: type[BaseAlgorithm]
+    policy_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    conf: str = "dpomh"
+
+
+#: Algorithm name -> spec. ``dpomh``: the paper's method (centralised critic); ``il``: independent
+#: learners (the same actor, a critic that reads local observations only).
+ALGOS: dict[str, AlgoSpec] = {
+    "dpomh": AlgoSpec(DPOMHPPO, {"centralised_critic": True}),
+    "il": AlgoSpec(DPOMHPPO, {"centralised_critic": False}),
+}
+
+
+def register_algo(
+    name: str,
+    cls: type[BaseAlgorithm] = DPOMHPPO,
+    policy_kwargs: Mapping[str, Any] | None = None,
+    conf: str = "dpomh",
+) -> None:
+    """Add (or replace) an algorithm, e.g. a baseline with another features extractor.
+
+    Example: ``register_algo("hist", policy_kwargs={"features_extractor_class": HistogramExtractor})``.
+    A ``features_extractor_class`` that differs from the YAML's drops the YAML's
+    ``features_extractor_kwargs`` unless the override gives its own.
+
+    :param name: the ``--algo`` name.
+    :param cls: algorithm class.
+    :param policy_kwargs: overrides of the YAML ``policy_kwargs``.
+    :param conf: default hyperparameter file name.
+    """
+    ALGOS[name] = AlgoSpec(cls, dict(policy_kwargs or {}), conf)
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`train`, after a checkpoint was saved (resume with ``resume=True``).
+
+    :param run_dir: the run directory.
+    :param checkpoint: the checkpoint just written.
+    :param num_timesteps: the step counter at the interruption.
+    """
+
+    def __init__(self, run_dir: Path, checkpoint: Path, num_timesteps: int) -> None:
+        super().__init__(f"training interrupted at {num_timesteps} timesteps; checkpoint {checkpoint}")
+        self.run_dir = run_dir
+        self.checkpoint = checkpoint
+        self.num_timesteps = num_timesteps
+
+
+# ---------------------------------------------------------------------------------- checkpoints
+_PREFIX = "rl_model"
+_RESUME_SEED_OFFSET = 2**20
+
+
+class CheckpointCallback(BaseCallback):
+    """Save ``rl_model_<n>_steps.zip`` + ``.json`` every ``save_freq`` timesteps, keep the last few.
+
+    Saves between rollouts (after the update, so the step counter matches the data trained on) and
+    at the end of training. The JSON side file holds the step counter and the state of the
+    curriculum and of the evaluation callback, and is written after the zip: a checkpoint counts
+    only when both exist.
+
+    :param save_path: checkpoint folder.
+    :param save_freq: timesteps between checkpoints; <= 0 saves only at the end (and on Ctrl-C).
+    :param keep: number of checkpoints kept (>= 1).
+    :param curriculum: the curriculum callback whose state to save, if any.
+    :param evaluation: the evaluation callback whose state to save, if any.
+    :param verbose: 1 prints each save.
+    """
+
+    def __init__(
+        self,
+        save_path: str | Path,
+        save_freq: int,
+        keep: int = 3,
+        curriculum: CurriculumCallback | None = None,
+        evaluation: HuntEvalCallback | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if keep < 1:
+            raise ValueError(f"keep={keep} must be >= 1 (checkpoints kept)")
+        self.save_path = Path(save_path)
+        self.save_freq = int(save_freq)
+        self.keep = int(keep)
+        self.curriculum = curriculum
+        self.evaluation = evaluation
+        self.last_save_step = 0
+
+    def _on_training_start(self) -> None:
+        self.last_save_step = max(self.last_save_step, self.num_timesteps)
+
+    def _on_rollout_start(self) -> None:
+        if self.save_freq > 0 and self.num_timesteps - self.last_save_step >= self.save_freq:
+            self.save()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.save()
+
+    def save(self) -> Path:
+        """Write a checkpoint now.
+
+        :return: the zip path.
+        """
+        self.save_path.mkdir(parents=True, exist_ok=True)
+        steps = int(self.model.num_timesteps)
+        stem = self.save_path / f"{_PREFIX}_{steps}_steps"
+        tmp = stem.with_name(stem.name + ".tmp.zip")
+        self.model.save(tmp)
+        os.replace(tmp, stem.with_suffix(".zip"))
+        state = {
+            "num_timesteps": steps,
+            "curriculum": None if self.curriculum is None else self.curriculum.state_dict(),
+            "evaluation": None if self.evaluation is None else self.evaluation.state_dict(),
+        }
+        tmp_json = stem.with_name(stem.name + ".tmp.json")
+        tmp_json.write_text(json.dumps(state, indent=2))
+        os.replace(tmp_json, stem.with_suffix(".json"))
+        self.last_save_step = steps
+        self._prune()
+        if self.verbose >= 1:
+            print(f"saved checkpoint {stem.with_suffix('.zip')}")
+        return stem.with_suffix(".zip")
+
+    def _prune(self) -> None:
+        for zip_path, json_path, _ in _checkpoints(self.save_path)[: -self.keep]:
+            zip_path.unlink(missing_ok=True)
+            json_path.unlink(missing_ok=True)
+
+
+def _checkpoints(folder: Path) -> list[tuple[Path, Path, int]]:
+    """Complete checkpoints in ``folder``, oldest first: ``(zip, json, num_timesteps)``."""
+    found = []
+    for json_path in folder.glob(f"{_PREFIX}_*_steps.json"):
+        zip_path = json_path.with_suffix(".zip")
+        try:
+            steps = int(json_path.stem[len(_PREFIX) + 1 : -len("_steps")])
+        except ValueError:
+            continue
+        if zip_path.is_file():
+            found.append((zip_path, json_path, steps))
+    return sorted(found, key=lambda c: c[2])
+
+
+def find_last_checkpoint(run_dir: str | Path) -> tuple[Path, dict[str, Any]] | None:
+    """The newest complete checkpoint of a run directory.
+
+    :param run_dir: the run directory.
+    :return: ``(zip path, state)`` or None if there is none.
+    """
+    found = _checkpoints(Path(run_dir) / "checkpoints")
+    if not found:
+        return None
+    zip_path, json_path, _ = found[-1]
+    return zip_path, json.loads(json_path.read_text())
+
+
+def run_dir_for(log_folder: str | Path, algo: str, env_id: str, seed: int) -> Path:
+    """``<log_folder>/<algo>/<env_id>_<seed>``.
+
+    :param log_folder: root of the logs.
+    :param algo: algorithm name.
+    :param env_id: env id (normalised to ``usv_hunt-NvM``).
+    :param seed: run seed.
+    """
+    return Path(log_folder) / algo / f"{canonical_env_id(env_id)}_{seed}"
+
+
+# ---------------------------------------------------------------------------------- training
+def _resolve_hyperparams(
+    spec: AlgoSpec,
+    algo: str,
+    env_id: str,
+    conf: str | Path | None,
+    n_timesteps: int | None,
+    env_kwargs: Mapping[str, Any] | None,
+    hyperparams: Mapping[str, Any] | None,
+    policy_kwargs: Mapping[str, Any] | None,
+    saved: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """YAML (or the saved run config) < algo spec < ``hyperparams`` < ``env_kwargs`` < ``policy_kwargs``."""
+    layers: dict[str, Any] = {}
+    if saved is None and spec.policy_kwargs:
+        layers = merge_hyperparams(layers, {"policy_kwargs": to_plain(dict(spec.policy_kwargs))})
+    layers = merge_hyperparams(layers, to_plain(dict(hyperparams or {})))
+    if env_kwargs:
+        layers = merge_hyperparams(layers, {"env_kwargs": to_plain(dict(env_kwargs))})
+    if policy_kwargs:
+        layers = merge_hyperparams(layers, {"policy_kwargs": to_plain(dict(policy_kwargs))})
+    if n_timesteps is not None:
+        layers["n_timesteps"] = int(n_timesteps)
+    if saved is None:
+        if conf is None:  # an algo's own file, else its spec's (the variants share dpomh.yml)
+            conf = default_conf_path(algo) if (CONF_DIR / f"{algo}.yml").is_file() else default_conf_path(spec.conf)
+        return load_hyperparams(conf, env_id, algo=algo, overrides=layers)
+    hp = validate_hyperparams(merge_hyperparams(saved, layers), env_id)
+    changed = sorted(k for k in set(hp) | set(saved) if k != "n_timesteps" and hp.get(k) != saved.get(k))
+    if changed:
+        raise ValueError(
+            f"--resume: {changed} differ from the run's config.yml; a resumed run keeps its hyperparameters "
+            "(only n_timesteps may change). Start a new run (another --seed or --log-folder) instead."
+        )
+    return hp
+
+
+def resolve_hyperparams(
+    algo: str,
+    env_id: str,
+    conf: str | Path | None = None,
+    n_timesteps: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    hyperparams: Mapping[str, Any] | None = None,
+    policy_kwargs: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The hyperparameters :func:`train` would use for a fresh run (plain, YAML-serialisable).
+
+    Precedence, lowest first: the YAML (``default`` then the env id's section), the algo spec's
+    ``policy_kwargs``, ``hyperparams``, ``env_kwargs``, ``policy_kwargs``, ``n_timesteps``.
+
+    :param algo: registry name.
+    :param env_id: ``usv_hunt-NvM``.
+    :param conf: YAML file; None: the algo's default file.
+    :param n_timesteps: total timesteps override.
+    :param env_kwargs: HuntConfig overrides.
+    :param hyperparams: hyperparameter overrides.
+    :param policy_kwargs: policy_kwargs overrides.
+    :return: validated hyperparameters (pass them through :func:`~usvhunt_sb3.zoo.algo_kwargs` to build).
+    :raises ValueError: on an unknown algo or bad hyperparameters.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; registered: {sorted(ALGOS)}")
+    return _resolve_hyperparams(
+        ALGOS[algo], algo, canonical_env_id(env_id), conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, None
+    )
+
+
+def train(
+    algo: str = "dpomh",
+    env_id: str = "usv_hunt-12v6",
+    conf: str | Path | None = None,
+    n_timesteps: int | None = None,
+    seed: int = 0,
+    log_folder: str | Path = "logs",
+    tensorboard_log: str | Path | None = None,
+    eval_freq: int = 0,
+    eval_episodes: int = 5,
+    save_freq: int | None = None,
+    keep_checkpoints: int = 3,
+    resume: bool = False,
+    progress: bool = False,
+    env_kwargs: Mapping[str, Any] | None = None,
+    hyperparams: Mapping[str, Any] | None = None,
+    policy_kwargs: Mapping[str, Any] | None = None,
+    verbose: int = 0,
+    device: str = "auto",
+    num_threads: int | None = None,
+    callback: BaseCallback | Sequence[BaseCallback] | None = None,
+    command: str | None = None,
+) -> tuple[BaseAlgorithm, Path]:
+    """Train an algorithm of :data:`ALGOS` on a hunting scenario; see the module docstring.
+
+    :param algo: registry name (``dpomh``, ``il``, ...).
+    :param env_id: ``usv_hunt-NvM`` (or ``NvM``).
+    :param conf: hyperparameter YAML; None: ``zoo_configs/<algo conf>.yml``.
+    :param n_timesteps: total timesteps (over all slots); None: the YAML's.
+    :param seed: seed of the model and of the world copies (``seed + k``); names the run directory.
+    :param log_folder: root of the run directories.
+    :param tensorboard_log: TensorBoard folder; None: ``<run_dir>/tb``; ``""``: no TensorBoard.
+    :param eval_freq: timesteps between full-difficulty evaluations (``eval/*`` scalars,
+        ``best_model.zip``); 0 disables them.
+    :param eval_episodes: episodes per evaluation (seeds ``10_000 + k``).
+    :param save_freq: timesteps between checkpoints; None: a tenth of ``n_timesteps`` (at least one
+        rollout); <= 0: only at the end and on Ctrl-C.
+    :param keep_checkpoints: checkpoints kept.
+    :param resume: continue from the run directory's last checkpoint (fresh start if there is none).
+    :param progress: show SB3's progress bar (tqdm + rich).
+    :param env_kwargs: HuntConfig overrides (merged over the YAML's ``env_kwargs``).
+    :param hyperparams: hyperparameter overrides (merged over the YAML, see :mod:`usvhunt_sb3.zoo`).
+    :param policy_kwargs: policy_kwargs overrides applied last (after the algo spec's).
+    :param verbose: SB3 verbosity (1: print the training tables and checkpoints).
+    :param device: torch device.
+    :param num_threads: torch CPU threads (``torch.set_num_threads``); None leaves torch's default. With
+        these small networks 1 thread is often fastest, and far faster on a loaded machine.
+    :param callback: extra SB3 callback(s), run after the built-in ones.
+    :param command: command line recorded in ``config.yml`` (the CLI passes its own).
+    :return: ``(model, run_dir)``.
+    :raises ValueError: on an unknown algo or bad hyperparameters.
+    :raises FileExistsError: if the run directory holds a run and ``resume`` is False.
+    :raises TrainingInterrupted: on Ctrl-C, after saving a checkpoint.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; registered: {sorted(ALGOS)}")
+    spec = ALGOS[algo]
+    if num_threads is not None and num_threads > 0:
+        th.set_num_threads(int(num_threads))
+    env_id = canonical_env_id(env_id)
+    run_dir = run_dir_for(log_folder, algo, env_id, seed)
+    config_path = run_dir / "config.yml"
+    last = find_last_checkpoint(run_dir) if resume else None
+    if not resume and run_dir.exists() and any(run_dir.iterdir()):
+        raise FileExistsError(
+            f"run directory {str(run_dir)!r} already holds a run; pass --resume to continue it, "
+            "or choose another --seed or --log-folder"
+        )
+    saved = None
+    if last is not None:
+        if not config_path.is_file():
+            raise FileNotFoundError(f"cannot resume: {config_path} is missing")
+        saved = yaml.safe_load(config_path.read_text())["hyperparams"]
+    elif resume and verbose >= 1:
+        print(f"--resume: no checkpoint in {run_dir}, starting a fresh run")
+    hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
+    hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = {
+        "algo": algo,
+        "env_id": env_id,
+        "seed": seed,
+        "conf": None if conf is None else str(conf),
+        "version": __version__,
+        "command": command,
+        "hyperparams": hp,
+        "hunt_config": hunt_config.to_dict(),
+    }
+    config_path.write_text(yaml.safe_dump(to_plain(record), sort_keys=False))
+
+    tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)
+    # One TensorBoard run per run directory; a shared folder needs distinguishable names.
+    tb_name = algo if tensorboard_log is None else f"{algo}_{env_id}_{seed}"
+    n_envs = hp.get("n_envs", 1)
+    n_timesteps_total = hp["n_timesteps"]
+
+    if last is None:
+        venv = make_vec_env(hunt_config, n_envs=n_envs, seed=seed)
+        model = spec.cls(env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp))
+        state: dict[str, Any] = {}
+    else:
+        zip_path, state = last
+        steps = int(state["num_timesteps"])
+        # Fresh episodes rather than a replay of the first run's: offset the seeds by the step count,
+        # above 2**20 to stay clear of the evaluation seeds (10_000 + k).
+        resume_seed = seed + _RESUME_SEED_OFFSET + steps
+        venv = make_vec_env(hunt_config, n_envs=n_envs, seed=resume_seed)
+        model = spec.cls.load(zip_path, env=venv, device=device, tensorboard_log=tb_dir, verbose=verbose)
+        model.set_random_seed(resume_seed)
+        if verbose >= 1:
+            print(f"resuming {run_dir} from {zip_path.name} ({model.num_timesteps} timesteps)")
+
+    curriculum = None
+    if hp.get("curriculum") is not None:
+        curriculum = CurriculumCallback(**{"verbose": verbose, **hp["curriculum"]})
+        if state.get("curriculum"):
+            # The callback resumes from ``model.curriculum_state`` at training start; the worlds get the
+            # saved d now, so that the reset in learn() already starts their episodes at it.
+            model.curriculum_state = state["curriculum"]
+            venv.env_method("set_difficulty", float(state["curriculum"]["difficulty"]))
+    evaluation = None
+    if eval_freq and eval_freq > 0:
+        evaluation = HuntEvalCallback(
+            hunt_config, eval_freq, episodes=eval_episodes, best_model_path=run_dir / "best_model.zip", verbose=verbose
+        )
+        if state.get("evaluation"):
+            evaluation.load_state_dict(state["evaluation"])
+    rollout = model.n_steps * venv.num_envs
+    if save_freq is None:
+        save_freq = max(rollout, n_timesteps_total // 10)
+    checkpoint = CheckpointCallback(
+        run_dir / "checkpoints",
+        save_freq,
+        keep=keep_checkpoints,
+        curriculum=curriculum,
+        evaluation=evaluation,
+        verbose=verbose,
+    )
+    if last is not None:
+        checkpoint.last_save_step = model.num_timesteps
+    # Order matters at rollout start: the curriculum sets d, evaluation updates the best score,
+    # then the checkpoint saves both.
+    callbacks: list[BaseCallback] = [
+        c for c in (curriculum, HuntMetricsCallback(), evaluation, checkpoint) if c is not None
+    ]
+    if isinstance(callback, BaseCallback):
+        callbacks.append(callback)
+    elif callback is not None:
+        callbacks.extend(callback)
+    bar = ProgressBarCallback() if progress else None
+    if bar is not None:
+        callbacks.append(bar)
+
+    remaining = n_timesteps_total - model.num_timesteps
+    if remaining <= 0:
+        if verbose >= 1:
+            print(f"{run_dir}: already trained for {model.num_timesteps} >= {n_timesteps_total} timesteps")
+        if not (run_dir / "model.zip").exists():
+            model.save(run_dir / "model.zip")
+        return model, run_dir
+    try:
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList(callbacks),
+            tb_log_name=tb_name,
+            reset_num_timesteps=last is None,
+            progress_bar=False,
+        )
+    except KeyboardInterrupt:
+        if bar is not None and getattr(bar, "pbar", None) is not None:
+            bar.pbar.close()
+        path = checkpoint.save()
+        _close_logger(model)
+        raise TrainingInterrupted(run_dir, path, int(model.num_timesteps)) from None
+    model.save(run_dir / "model.zip")
+    _close_logger(model)
+    return model, run_dir
+
+
+def _close_logger(model: BaseAlgorithm) -> None:
+    """Flush and close the TensorBoard writer (a later ``learn()`` configures a new logger)."""
+    logger = getattr(model, "_logger", None)
+    if logger is not None:
+        logger.close()
+
+
+# ---------------------------------------------------------------------------------- CLI
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m usvhunt_sb3.train",
+        description="Train DPOMH-PPO (or a registered variant) on a USV hunting scenario.",
+    )
+    p.add_argument("--algo", default="dpomh", choices=sorted(ALGOS), help="algorithm (default: dpomh)")
+    p.add_argument("--env", default="usv_hunt-12v6", help="env id usv_hunt-NvM (default: usv_hunt-12v6)")
+    p.add_argument("--conf", "--conf-file", default=None, help="hyperparameter YAML (default: zoo_configs/dpomh.yml)")
+    p.add_argument("-n", "--n-timesteps", type=int, default=None, help="total timesteps over all slots")
+    p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    p.add_argument("-f", "--log-folder", default="logs", help="root of the run directories (default: logs)")
+    p.add_argument("-tb", "--tensorboard-log", default=None, help="TensorBoard folder (default: <run_dir>/tb)")
+    p.add_argument("--eval-freq", type=int, default=0, help="timesteps between evaluations (default: 0, off)")
+    p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (default: 5)")
+    p.add_argument("--save-freq", type=int, default=None, help="timesteps between checkpoints (default: 10%%)")
+    p.add_argument("--keep-checkpoints", type=int, default=3, help="checkpoints kept (default: 3)")
+    p.add_argument("--resume", action="store_true", help="continue from the run directory's last checkpoint")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
+    p.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY=VALUE", help="HuntConfig overrides")
+    p.add_argument(
+        "--hyperparams", nargs="+", default=[], metavar="KEY=VALUE", help="hyperparameter overrides (YAML values)"
+    )
+    p.add_argument("--device", default="auto", help="torch device (default: auto)")
+    p.add_argument(
+        "--num-threads", type=int, default=-1, help="torch CPU threads; -1 keeps torch's default (try 1 on CPU)"
+    )
+    p.add_argument("--verbose", type=int, default=1, help="SB3 verbosity (default: 1)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point.
+
+    :param argv: arguments (default ``sys.argv[1:]``).
+    :return: exit status (0, or 130 after Ctrl-C).
+    """
+    args = _parser().parse_args(argv)
+    argv_list = list(sys.argv[1:] if argv is None else argv)
+    try:
+        env_kwargs = parse_overrides(args.env_kwargs)
+        hyperparams = parse_overrides(args.hyperparams)
+    except ValueError as err:
+        _parser().error(str(err))
+    try:
+        model, run_dir = train(
+            algo=args.algo,
+            env_id=args.env,
+            conf=args.conf,
+            n_timesteps=args.n_timesteps,
+            seed=args.seed,
+            log_folder=args.log_folder,
+            tensorboard_log=args.tensorboard_log,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+            save_freq=args.save_freq,
+            keep_checkpoints=args.keep_checkpoints,
+            resume=args.resume,
+            progress=args.progress,
+            env_kwargs=env_kwargs,
+            hyperparams=hyperparams,
+            verbose=args.verbose,
+            device=args.device,
+            num_threads=args.num_threads,
+            command=shlex.join(["python", "-m", "usvhunt_sb3.train", *argv_list]),
+        )
+    except TrainingInterrupted as stop:
+        print(
+            f"\ninterrupted at {stop.num_timesteps} timesteps; checkpoint saved to {stop.checkpoint}\n"
+            f"continue with: python -m usvhunt_sb3.train {shlex.join(argv_list)} --resume",
+            file=sys.stderr,
+        )
+        return 130
+    except (ValueError, FileExistsError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"model saved to {run_dir / 'model.zip'} ({model.num_timesteps} timesteps)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

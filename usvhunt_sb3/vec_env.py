@@ -1,0 +1,273 @@
+"""The training VecEnv: the hunting world through SuperSuit, with the fixes the stack needs.
+
+:func:`make_vec_env` builds the stack prescribed by the architecture::
+
+    USVHuntEnv (one world, N agents)
+      -> supersuit.pettingzoo_env_to_vec_env_v1      (MarkovVectorEnv: one slot per agent)
+      -> supersuit.concat_vec_envs_v1(num_cpus=0)    (ConcatVecEnv of n_envs world copies,
+                                                      SB3VecEnvWrapper on top)
+      -> HuntVecEnv                                  (this module: the fixes below)
+      -> stable_baselines3 VecMonitor                (episode stats and hunting metrics)
+
+giving ``n_envs * N`` slots; slot ``i`` is agent ``i % N`` of world copy ``i // N``.
+
+:class:`HuntVecEnv` is a thin :class:`~stable_baselines3.common.vec_env.VecEnvWrapper` over
+SuperSuit's ``SB3VecEnvWrapper``; it changes nothing on the step path except the dtype of
+``dones``. What it fixes (SuperSuit 3.11, stable-baselines3 2.x):
+
+- ``seed()``: SuperSuit's ``ConcatVecEnv`` has none, so ``PPO(seed=...)`` raises. Here
+  ``seed(s)`` stores ``s`` and the next ``reset()`` calls ``ConcatVecEnv.reset(seed=s)``,
+  which seeds world copy ``k`` with ``s + k`` (SB3's "one seed per env, incremented"
+  semantics, per world rather than per slot: the slots of a world share its RNG).
+  ``set_options()`` goes the same way (SB3VecEnvWrapper forwards it to the missing method too).
+- ``get_attr`` / ``set_attr`` / ``env_method`` / ``env_is_wrapped``: missing from
+  ``ConcatVecEnv``. They act on the raw :class:`USVHuntEnv` copies (kept in
+  :attr:`HuntVecEnv.hunt_envs`); slot indices map to their world, and a method is called
+  once per world, not once per slot (``env_method("set_difficulty", d)`` or
+  :meth:`HuntVecEnv.set_difficulty` reach every world exactly once).
+- ``dones``: SuperSuit returns a uint8 array; SB3 expects booleans.
+
+Verified, not changed: ``SB3VecEnvWrapper`` merges terminated and truncated into ``dones``;
+the environment itself puts ``TimeLimit.truncated`` in every agent's info, and
+``MarkovVectorEnv`` adds ``terminal_observation`` to every slot's info at the world's end,
+so RecurrentPPO's time-limit bootstrapping works. ``ProcConcatVec`` (``num_cpus >= 2``)
+returns malformed reset infos, hence ``num_cpus=0``. One quirk stays: at a world's last
+step SuperSuit merges the *reset* infos into the final infos, so the final ``active`` flag
+reads True (the reset value).
+
+With ``seed=None`` no seed is set: SuperSuit's copies are rebuilt by ``EzPickle`` and each
+draws fresh OS entropy, so the worlds still differ (but runs are not reproducible).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import supersuit as ss
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from .config import HuntConfig
+from .envs.usv_hunt import USVHuntEnv
+
+__all__ = ["HUNT_INFO_KEYWORDS", "HuntVecEnv", "make_vec_env", "find_hunt_vec_env"]
+
+#: Episode-end info keys copied into ``info["episode"]`` by VecMonitor (so ``model.ep_info_buffer`` has them).
+HUNT_INFO_KEYWORDS: tuple[str, ...] = (
+    "is_success",
+    "completion_time",
+    "captures",
+    "collisions_total",
+    "reward_per_step",
+)
+
+
+class HuntVecEnv(VecEnvWrapper):
+    """Thin wrapper over SuperSuit's SB3 VecEnv of hunting worlds: seeding and env access.
+
+    :param venv: SuperSuit's ``SB3VecEnvWrapper`` (over a ``ConcatVecEnv``) whose world copies
+        are ``hunt_envs``, in slot order.
+    :param hunt_envs: the raw :class:`USVHuntEnv` of each world copy, in slot order.
+    :raises ValueError: if the slot count is not ``len(hunt_envs) * N``.
+    """
+
+    def __init__(self, venv: VecEnv, hunt_envs: Sequence[USVHuntEnv]) -> None:
+        if not hunt_envs:
+            raise ValueError("hunt_envs must hold at least one USVHuntEnv")
+        # Set before VecEnvWrapper.__init__: VecEnv.__init__ already calls get_attr("render_mode").
+        self.hunt_envs: list[USVHuntEnv] = list(hunt_envs)
+        self.n_worlds = len(self.hunt_envs)
+        self.agents_per_world = len(self.hunt_envs[0].possible_agents)
+        if venv.num_envs != self.n_worlds * self.agents_per_world:
+            raise ValueError(
+                f"venv has {venv.num_envs} slots, expected n_worlds * agents_per_world = "
+                f"{self.n_worlds} * {self.agents_per_world}"
+            )
+        super().__init__(venv)
+        #: First slot of every world copy (slot ``k * N``): one slot per world, to count world episodes.
+        self.world_slots = np.arange(0, self.num_envs, self.agents_per_world)
+        self._pending_seed: int | None = None
+        self._pending_options: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------ seeding and reset
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        """Seed the world copies at the next :meth:`reset`: copy ``k`` gets ``seed + k``.
+
+        :param seed: base seed; ``None`` draws one at random (as SB3's ``VecEnv.seed``).
+        :return: the seed of each slot's world, one entry per slot.
+        """
+        if seed is None:
+            # Legacy global RNG on purpose: as SB3, so that set_random_seed() makes it reproducible.
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))  # noqa: NPY002
+        self._pending_seed = int(seed)
+        return [self._pending_seed + w for w in self._worlds_of(range(self.num_envs))]
+
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        """Reset options for the next :meth:`reset` (e.g. ``{"difficulty": 0.5}``), the same for every world.
+
+        :param options: a dict, or one dict per slot (they must all be equal: SuperSuit's
+            ``ConcatVecEnv`` passes one set of options to every copy).
+        :raises ValueError: if the per-slot options differ.
+        """
+        if isinstance(options, list | tuple):
+            if any(o != options[0] for o in options):
+                raise ValueError("per-slot reset options must all be equal (every world copy gets the same)")
+            options = options[0] if options else None
+        self._pending_options = dict(options) if options else None
+
+    def reset(self) -> VecEnvObs:
+        """Reset every world copy (with the pending seed and options, if any).
+
+        :return: the stacked observations of all slots.
+        """
+        seed, self._pending_seed = self._pending_seed, None
+        options, self._pending_options = self._pending_options, None
+        if seed is None and options is None:
+            obs = self.venv.reset()
+            self.reset_infos = list(self.venv.reset_infos)
+        else:
+            # SB3VecEnvWrapper.reset(seed) would call the missing ConcatVecEnv.seed(); call the
+            # ConcatVecEnv directly, which resets copy k with seed + k.
+            obs, infos = self.venv.venv.reset(seed=seed, options=options)
+            self.venv.reset_infos = self.reset_infos = list(infos)
+        return obs
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Finish the step: SuperSuit's result with boolean ``dones``.
+
+        :return: ``(observations, rewards, dones, infos)``.
+        """
+        obs, rewards, dones, infos = self.venv.step_wait()
+        return obs, rewards, np.asarray(dones, dtype=bool), infos
+
+    # ------------------------------------------------------------------ env access
+    def _worlds_of(self, indices: VecEnvIndices) -> list[int]:
+        """World copy of each slot index."""
+        out = []
+        for i in self._get_indices(indices):
+            if not -self.num_envs <= i < self.num_envs:
+                raise IndexError(f"slot index {i} out of range for {self.num_envs} slots")
+            out.append((i % self.num_envs) // self.agents_per_world)
+        return out
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attribute of the raw world behind each slot.
+
+        :param attr_name: attribute name.
+        :param indices: slot indices (default: all).
+        :return: one value per slot.
+        """
+        return [getattr(self.hunt_envs[w], attr_name) for w in self._worlds_of(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set an attribute on the raw world of each slot (once per world).
+
+        :param attr_name: attribute name.
+        :param value: new value.
+        :param indices: slot indices (default: all).
+        """
+        for w in dict.fromkeys(self._worlds_of(indices)):
+            setattr(self.hunt_envs[w], attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        """Call a method of the raw worlds, once per world copy that the slots cover.
+
+        :param method_name: method name.
+        :param method_args: positional arguments.
+        :param indices: slot indices (default: all).
+        :param method_kwargs: keyword arguments.
+        :return: one result per slot (slots of one world share its result).
+        """
+        worlds = self._worlds_of(indices)
+        results = {
+            w: getattr(self.hunt_envs[w], method_name)(*method_args, **method_kwargs) for w in dict.fromkeys(worlds)
+        }
+        return [results[w] for w in worlds]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        """The worlds are PettingZoo envs, never wrapped in a gymnasium wrapper.
+
+        :param wrapper_class: wrapper class to test for.
+        :param indices: slot indices (default: all).
+        :return: False for every slot.
+        """
+        return [False for _ in self._get_indices(indices)]
+
+    def set_difficulty(self, difficulty: float) -> None:
+        """Set the curriculum difficulty of every world (takes effect at each world's next reset).
+
+        :param difficulty: d in [0, 1].
+        :raises ValueError: if ``difficulty`` is out of range.
+        """
+        for env in self.hunt_envs:
+            env.set_difficulty(difficulty)
+
+
+def find_hunt_vec_env(venv: VecEnv) -> HuntVecEnv | None:
+    """The :class:`HuntVecEnv` inside a chain of VecEnv wrappers, if any.
+
+    :param venv: a VecEnv, possibly wrapped (VecMonitor, VecNormalize, ...).
+    :return: the HuntVecEnv, or None.
+    """
+    while venv is not None:
+        if isinstance(venv, HuntVecEnv):
+            return venv
+        venv = getattr(venv, "venv", None) if isinstance(venv, VecEnvWrapper) else None
+    return None
+
+
+def make_vec_env(
+    config: HuntConfig | str | None = None,
+    n_envs: int = 1,
+    seed: int | None = 0,
+    monitor: bool = True,
+    **overrides: Any,
+) -> VecEnv:
+    """SB3 VecEnv of ``n_envs`` hunting worlds, one slot per USV (``n_envs * N`` slots).
+
+    :param config: a :class:`HuntConfig`, a scenario name such as ``"12v6"``, or None (defaults).
+    :param n_envs: number of world copies (>= 1).
+    :param seed: base seed, copy ``k`` is seeded with ``seed + k`` at the first reset; None: unseeded.
+        A model's own ``seed`` (``PPO(..., seed=s)``) re-seeds it the same way.
+    :param monitor: wrap in :class:`~stable_baselines3.common.vec_env.VecMonitor` recording
+        :data:`HUNT_INFO_KEYWORDS` (so ``model.ep_info_buffer`` holds them; every slot counts
+        as its own episode there).
+    :param overrides: HuntConfig fields applied on top of ``config``.
+    :return: the VecEnv (a VecMonitor over a :class:`HuntVecEnv` when ``monitor``).
+    :raises ValueError: on ``n_envs < 1``, a negative seed, or a bad config/override.
+    :raises TypeError: if ``config`` is of another type.
+    """
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs must be an integer >= 1 (the number of world copies), got {n_envs!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0):
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    cfg = _resolve_config(config, overrides)
+
+    template = USVHuntEnv(cfg)
+    # SuperSuit copies the template n_envs times (cloudpickle, i.e. EzPickle's re-construction).
+    venv = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(template), int(n_envs), num_cpus=0, base_class="stable_baselines3"
+    )
+    template.close()
+    hunt_envs = [markov.par_env for markov in venv.venv.vec_envs]
+    vec: VecEnv = HuntVecEnv(venv, hunt_envs)
+    if seed is not None:
+        vec.seed(int(seed))
+    if monitor:
+        vec = VecMonitor(vec, info_keywords=HUNT_INFO_KEYWORDS)
+    return vec
+
+
+def _resolve_config(config: HuntConfig | str | None, overrides: dict[str, Any]) -> HuntConfig:
+    if config is None:
+        return HuntConfig.from_dict(overrides)
+    if isinstance(config, str):
+        return HuntConfig.from_scenario(config, **overrides)
+    if isinstance(config, HuntConfig):
+        return config.replace(**overrides) if overrides else config
+    raise TypeError(f"config must be a HuntConfig, a scenario name like '12v6' or None, got {type(config).__name__}")
