@@ -159,7 +159,11 @@ def test_env_respects_limits_for_usvs_and_evaders(actions, seed, failures):
     calls = run_recording_substeps(env, steps)
     assert calls
     for before, after, a_v, a_om, lim, h in calls:
-        assert lim in (env._usv_limits, env._evader_limits)
+        # USVs and evaders integrate as one batch with per-body limits: rows :N are USVs.
+        assert lim is env._limits
+        assert np.all(lim.v_max[:4] == CFG.usv_v_max) and np.all(lim.v_max[4:] == CFG.evader_v_max)
+        assert np.all(lim.a_omega_max[:4] == CFG.usv_a_omega_max)
+        assert np.all(lim.a_omega_max[4:] == CFG.evader_a_omega_max)
         assert_substep_within_limits(before, after, a_v, a_om, lim, h)
 
 

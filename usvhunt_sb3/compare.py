@@ -909,6 +909,16 @@ def run_comparison(settings: Settings) -> ComparisonResult:
             log.info("experiment %s: %d runs", experiment, len(jobs))
             for outcome in _execute(jobs, settings, desc=experiment):
                 job = outcome.job
+                log.info(
+                    "run %s %s seed %d: %s, %d evaluated, %d reused, %d failed",
+                    job.method,
+                    job.train_scenario or "(scripted)",
+                    job.seed,
+                    "trained" if outcome.trained else "training reused" if outcome.train_skipped else "no training",
+                    outcome.evaluated,
+                    outcome.eval_skipped,
+                    len(outcome.errors),
+                )
                 stats["trained"] += outcome.trained
                 stats["train_skipped"] += outcome.train_skipped
                 stats["evaluated"] += outcome.evaluated
@@ -1289,7 +1299,7 @@ def render_markdown(
                 f"Models trained on {settings.base_scenario}, evaluated unchanged on larger fleets (Fig. 16).",
                 "",
             ]
-            for title, key, digits in _COLUMNS[:3]:
+            for title, key, digits in (_COLUMNS[2], _COLUMNS[1], _COLUMNS[0]):
                 keys, body = _pivot(rows, methods, "scenario", key, digits)
                 parts += [f"**{title}**", "", _table(["method", *keys], body), ""]
         elif experiment == "robustness":

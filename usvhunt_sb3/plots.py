@@ -72,15 +72,22 @@ def _value(row: Row, key: str) -> float:
     return math.nan if v is None else float(v)
 
 
-def _errorbar(ax: Axes, rows: Sequence[Row], x_key: str, metric: str, method: str, index: int) -> None:
+def _errorbar(
+    ax: Axes, rows: Sequence[Row], x_key: str, metric: str, method: str, index: int, dodge: float = 0.0
+) -> None:
+    """Mean with its 95 % CI; ``dodge`` shifts the x positions so that methods' bars do not overlap."""
     rows = sorted(rows, key=lambda r: r[x_key])
-    x = np.array([r[x_key] for r in rows], dtype=float)
+    x = np.array([r[x_key] for r in rows], dtype=float) + dodge
     y = np.array([_value(r, metric) for r in rows])
     low = np.array([_value(r, f"{metric}_ci95_low") for r in rows])
     high = np.array([_value(r, f"{metric}_ci95_high") for r in rows])
     err = np.vstack([np.nan_to_num(y - low), np.nan_to_num(high - y)])
     style = _style(method, index)
     ax.errorbar(x, y, yerr=np.clip(err, 0, None), capsize=3, linewidth=1.5, markersize=5, **style)
+
+
+def _dodge(index: int, n_methods: int, step: float) -> float:
+    return (index - (n_methods - 1) / 2) * step
 
 
 def _by_method(rows: Sequence[Row], methods: Sequence[str] | None) -> list[tuple[str, list[Row]]]:
@@ -176,17 +183,20 @@ def _vs_size(
     panels: Sequence[tuple[str, str]],
     title: str,
     methods: Sequence[str] | None,
-    xlabel: str = "USVs (N; evaders N/2)",
+    xlabel: str = "fleet size (USVs v evaders)",
 ) -> Path | None:
     if not rows:
         return None
     fig, axes = _figure(1, len(panels))
-    sizes = sorted({int(r["n_usvs"]) for r in rows})
+    ticks = {int(r["n_usvs"]): r["scenario"] for r in rows}
+    sizes = sorted(ticks)
+    step = 0.012 * (max(sizes) - min(sizes) or 1)
+    groups = _by_method(rows, methods)
     for col, (metric, ylabel) in enumerate(panels):
         ax = axes[0, col]
-        for index, (method, mrows) in enumerate(_by_method(rows, methods)):
-            _errorbar(ax, mrows, "n_usvs", metric, method, index)
-        ax.set_xticks(sizes)
+        for index, (method, mrows) in enumerate(groups):
+            _errorbar(ax, mrows, "n_usvs", metric, method, index, _dodge(index, len(groups), step))
+        ax.set_xticks(sizes, [ticks[n] for n in sizes])
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
@@ -237,8 +247,10 @@ def plot_robustness(rows: Sequence[Row], path: str | Path, methods: Sequence[str
         return None
     fig, axes = _figure(1, 2)
     failures = sorted({int(r["failures"]) for r in rows})
-    for index, (method, mrows) in enumerate(_by_method(rows, methods)):
-        _errorbar(axes[0, 0], mrows, "failures", "completion_time_s", method, index)
+    groups = _by_method(rows, methods)
+    for index, (method, mrows) in enumerate(groups):
+        dodge = _dodge(index, len(groups), 0.04)
+        _errorbar(axes[0, 0], mrows, "failures", "completion_time_s", method, index, dodge)
         mrows = sorted(mrows, key=lambda r: r["failures"])
         style = _style(method, index)
         axes[0, 1].plot(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import wrap_angle
+from .geometry import wrap_angle_fast
 
 __all__ = ["Limits", "Bodies", "track", "integrate", "action_to_command"]
 
@@ -24,16 +24,18 @@ __all__ = ["Limits", "Bodies", "track", "integrate", "action_to_command"]
 class Limits:
     """Kinematic limits of one kind of vehicle.
 
+    Fields may be floats or per-body arrays (one row per body of a mixed batch).
+
     :param v_max: speed limit (m/s).
     :param a_v_max: acceleration limit (m/s^2).
     :param omega_max: turn-rate limit (rad/s).
     :param a_omega_max: turn-acceleration limit (rad/s^2).
     """
 
-    v_max: float
-    a_v_max: float
-    omega_max: float
-    a_omega_max: float
+    v_max: float | np.ndarray
+    a_v_max: float | np.ndarray
+    omega_max: float | np.ndarray
+    a_omega_max: float | np.ndarray
 
 
 @dataclass
@@ -96,9 +98,10 @@ def track(
     :param k_omega: turn-rate damping.
     :return: ``(a_v, a_omega)``, each (K,), within the limits.
     """
-    a_v = np.clip(k_v * (v_exp - bodies.v), -limits.a_v_max, limits.a_v_max)
-    err = wrap_angle(psi_exp - bodies.psi)
-    a_omega = np.clip(k_psi * err - k_omega * bodies.omega, -limits.a_omega_max, limits.a_omega_max)
+    a_v = np.minimum(np.maximum(k_v * (v_exp - bodies.v), -limits.a_v_max), limits.a_v_max)
+    err = wrap_angle_fast(psi_exp - bodies.psi)
+    a_omega = k_psi * err - k_omega * bodies.omega
+    a_omega = np.minimum(np.maximum(a_omega, -limits.a_omega_max), limits.a_omega_max)
     return a_v, a_omega
 
 
@@ -111,7 +114,10 @@ def integrate(bodies: Bodies, a_v: np.ndarray, a_omega: np.ndarray, limits: Limi
     :param limits: kinematic limits.
     :param h: sub-step (s).
     """
-    bodies.v = np.clip(bodies.v + a_v * h, 0.0, limits.v_max)
-    bodies.omega = np.clip(bodies.omega + a_omega * h, -limits.omega_max, limits.omega_max)
-    bodies.psi = wrap_angle(bodies.psi + bodies.omega * h)
-    bodies.xy = bodies.xy + h * bodies.v[:, None] * np.stack([np.cos(bodies.psi), np.sin(bodies.psi)], axis=1)
+    bodies.v = np.minimum(np.maximum(bodies.v + a_v * h, 0.0), limits.v_max)
+    bodies.omega = np.minimum(np.maximum(bodies.omega + a_omega * h, -limits.omega_max), limits.omega_max)
+    psi = bodies.psi + bodies.omega * h
+    # |omega h| is far below pi, so one conditional shift keeps psi in (-pi, pi] exactly.
+    bodies.psi = np.where(psi > np.pi, psi - 2 * np.pi, np.where(psi <= -np.pi, psi + 2 * np.pi, psi))
+    step = h * bodies.v
+    bodies.xy = bodies.xy + np.column_stack([step * np.cos(bodies.psi), step * np.sin(bodies.psi)])

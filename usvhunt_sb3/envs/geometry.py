@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["wrap_angle", "RingGaps", "ring_gaps", "is_encircled"]
+__all__ = ["wrap_angle", "wrap_angle_fast", "RingGaps", "ring_gaps", "is_encircled"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -27,6 +27,15 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     wrapped = np.where(wrapped <= -np.pi, np.pi, wrapped)
     # Angles already in range come back bit-for-bit (exact placement, replays).
     return np.where((a > -np.pi) & (a <= np.pi), a, wrapped)[()]
+
+
+def wrap_angle_fast(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi] in one ufunc (hot paths, where the value at exactly +-pi and
+    bit-exact pass-through of in-range angles do not matter; use :func:`wrap_angle` otherwise).
+
+    :param angle: angle(s) in radians.
+    """
+    return np.pi - np.mod(np.pi - angle, TWO_PI)
 
 
 class RingGaps(NamedTuple):

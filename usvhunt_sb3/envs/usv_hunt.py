@@ -58,7 +58,7 @@ from pettingzoo import ParallelEnv
 from ..config import HuntConfig
 from .dynamics import Bodies, Limits, action_to_command, integrate, track
 from .evaders import EvaderStrategy, EvaderView, get_evader_strategy
-from .geometry import TWO_PI, RingGaps, ring_gaps, wrap_angle
+from .geometry import TWO_PI, RingGaps, ring_gaps, wrap_angle, wrap_angle_fast
 
 __all__ = [
     "USVHuntEnv",
@@ -199,6 +199,11 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             cfg.evader_omega_max,
             cfg.evader_a_omega_max,
         )
+        self._ev_v_max = self._evader_limits.v_max
+        u, e = self._usv_limits, self._evader_limits
+        self._limits = Limits(
+            *(np.concatenate([np.full(n, a), np.full(m, b)]) for a, b in zip(_limit_tuple(u), _limit_tuple(e)))
+        )
         usv, evader = self._spawn()
         usv.xy = _option(options, "usv_xy", usv.xy, (n, 2))
         usv.psi = wrap_angle(_option(options, "usv_psi", usv.psi, (n,)))
@@ -265,43 +270,40 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         cfg = self.config
         n = cfg.n_usvs
-        act = np.zeros((n, 2))
-        for i, agent in enumerate(self.possible_agents):
-            if agent not in actions:
-                raise ValueError(f"no action for agent {agent!r}; step() needs one for every agent in env.agents")
-            a = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
-            if a.shape != (2,):
-                raise ValueError(f"action for {agent!r} must have shape (2,), got {np.shape(actions[agent])}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"action for {agent!r} is not finite: {a.tolist()} (NaN/inf actions are rejected)")
-            act[i] = a
-        act = np.clip(act, -1.0, 1.0)
+        act = self._check_actions(actions)
+        act = np.minimum(np.maximum(act, -1.0), 1.0)
         act[~self.usv_active] = 0.0
 
-        v_exp, psi_exp = action_to_command(act, cfg.usv_v_max)
+        # USVs and evaders integrate together as one batch of bodies (one controller and one
+        # integrator call per sub-step); rows n: are the evaders.
+        v_cmd = np.empty(n + cfg.n_evaders)
+        psi_cmd = np.empty(n + cfg.n_evaders)
+        v_cmd[:n], psi_cmd[:n] = action_to_command(act, cfg.usv_v_max)
+        bodies = Bodies(
+            np.concatenate([self.usv.xy, self.evader.xy]),
+            np.concatenate([self.usv.psi, self.evader.psi]),
+            np.concatenate([self.usv.v, self.evader.v]),
+            np.concatenate([self.usv.omega, self.evader.omega]),
+        )
         h = cfg.dt / cfg.substeps
         active_ev = ~self.captured
+        dead = np.flatnonzero(~self.usv_active)
+        frozen = n + np.flatnonzero(self.captured)
         for _ in range(cfg.substeps):
-            a_v, a_om = track(self.usv, v_exp, psi_exp, self._usv_limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
-            # Failed USVs have no thrust nor rudder: they coast to rest and stop turning.
-            dead = ~self.usv_active
-            a_v[dead] = -self._usv_limits.a_v_max
-            a_om[dead] = np.clip(-self.usv.omega[dead] / h, -cfg.usv_a_omega_max, cfg.usv_a_omega_max)
             ev_view = EvaderView(
-                self.evader.xy,
-                self.evader.psi,
-                active_ev,
-                self.usv.xy,
-                self.usv_active,
-                self._evader_limits.v_max,
-                cfg.d_threat,
+                bodies.xy[n:], bodies.psi[n:], active_ev, bodies.xy[:n], self.usv_active, self._ev_v_max, cfg.d_threat
             )
-            ev_v, ev_psi = self._strategy(ev_view)
-            e_av, e_aom = track(self.evader, ev_v, ev_psi, self._evader_limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
-            e_av[~active_ev] = 0.0
-            e_aom[~active_ev] = 0.0
-            integrate(self.usv, a_v, a_om, self._usv_limits, h)
-            integrate(self.evader, e_av, e_aom, self._evader_limits, h)
+            v_cmd[n:], psi_cmd[n:] = self._strategy(ev_view)
+            a_v, a_om = track(bodies, v_cmd, psi_cmd, self._limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
+            if dead.size:  # failed USVs have no thrust nor rudder: they coast to rest and stop turning
+                a_v[dead] = -cfg.usv_a_v_max
+                a_om[dead] = np.clip(-bodies.omega[dead] / h, -cfg.usv_a_omega_max, cfg.usv_a_omega_max)
+            if frozen.size:  # captured evaders are neutralised
+                a_v[frozen] = 0.0
+                a_om[frozen] = 0.0
+            integrate(bodies, a_v, a_om, self._limits, h)
+        self.usv = Bodies(bodies.xy[:n], bodies.psi[:n], bodies.v[:n], bodies.omega[:n])
+        self.evader = Bodies(bodies.xy[n:], bodies.psi[n:], bodies.v[n:], bodies.omega[n:])
         self.prev_action = act
         self._t += 1
 
@@ -364,6 +366,30 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
+
+    def _check_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        """Stack the agents' actions, rejecting missing, misshapen and non-finite ones."""
+        try:
+            act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        except KeyError as exc:
+            raise ValueError(
+                f"no action for agent {exc.args[0]!r}; step() needs one for every agent in env.agents"
+            ) from None
+        except (TypeError, ValueError):
+            act = None
+        n = self.config.n_usvs
+        if act is None or act.shape != (n, 2):
+            for agent in self.possible_agents:
+                if np.size(actions[agent]) != 2:
+                    raise ValueError(f"action for {agent!r} must have shape (2,), got {np.shape(actions[agent])}")
+            act = np.array([np.asarray(actions[a], dtype=np.float64).reshape(2) for a in self.possible_agents])
+        if not np.isfinite(act).all():
+            i = int(np.flatnonzero(~np.isfinite(act).all(axis=1))[0])
+            raise ValueError(
+                f"action for {self.possible_agents[i]!r} is not finite: {act[i].tolist()} "
+                "(NaN/inf actions are rejected)"
+            )
+        return act
 
     def episode_metrics(self) -> dict[str, Any]:
         """Metrics of the episode so far (ENVIRONMENT.md section 11).
@@ -478,8 +504,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
                 (self.usv.v[None, :] - self.usv.v[:, None]) / vmax,
                 (vel_u[None, :, 0] - vel_u[:, None, 0]) / (2 * vmax),
                 (vel_u[None, :, 1] - vel_u[:, None, 1]) / (2 * vmax),
-                wrap_angle(bearing_ij - psi_u[:, None]) / np.pi,
-                wrap_angle(bearing_ij + np.pi - psi_u[None, :]) / np.pi,
+                wrap_angle_fast(bearing_ij - psi_u[:, None]) / np.pi,
+                wrap_angle_fast(bearing_ij + np.pi - psi_u[None, :]) / np.pi,
             ],
             axis=-1,
         )
@@ -496,8 +522,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
                 (self.evader.v[None, :] - self.usv.v[:, None]) / vmax,
                 (vel_e[None, :, 0] - vel_u[:, None, 0]) / (2 * vmax),
                 (vel_e[None, :, 1] - vel_u[:, None, 1]) / (2 * vmax),
-                wrap_angle(bearing_im - psi_u[:, None]) / np.pi,
-                wrap_angle(bearing_im + np.pi - self.evader.psi[None, :]) / np.pi,
+                wrap_angle_fast(bearing_im - psi_u[:, None]) / np.pi,
+                wrap_angle_fast(bearing_im + np.pi - self.evader.psi[None, :]) / np.pi,
                 np.broadcast_to(self._kappa[None, :], (n, m)),
             ],
             axis=-1,
@@ -541,7 +567,10 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             "global_evaders_mask": np.ones((n, m)),
         }
         # A failed USV sees nothing at all.
-        batch = {k: (v * alive.reshape((n,) + (1,) * (v.ndim - 1))).astype(np.float32) for k, v in batch.items()}
+        if act.all():
+            batch = {k: v.astype(np.float32) for k, v in batch.items()}
+        else:
+            batch = {k: (v * alive.reshape((n,) + (1,) * (v.ndim - 1))).astype(np.float32) for k, v in batch.items()}
         return {agent: {k: v[i] for k, v in batch.items()} for i, agent in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:
@@ -579,6 +608,10 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _limit_tuple(limits: Limits) -> tuple[float, float, float, float]:
+    return (limits.v_max, limits.a_v_max, limits.omega_max, limits.a_omega_max)
 
 
 def _gather_sorted(features: np.ndarray, dist: np.ndarray, ok: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

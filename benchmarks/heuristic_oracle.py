@@ -1,0 +1,79 @@
+"""Scripted yardsticks: how well do the heuristic and random policies hunt?
+
+The heuristic uses only what a USV observes; with the default parameters it must capture
+every evader in at least 80 % of 12v6 episodes before T_max, and random must almost never do
+so (issue: the environment). This script measures both on the fixed evaluation seeds used
+for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and writes JSON::
+
+    python benchmarks/heuristic_oracle.py --scenarios 12v6 --episodes 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from usvhunt_sb3 import __version__
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.evaluation import eval_seeds, evaluate
+
+METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    """Run the scripted policies and return the result records.
+
+    :param argv: command-line arguments (default: ``sys.argv[1:]``).
+    """
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenarios", default="12v6", help="comma-separated NvM list (default: 12v6)")
+    parser.add_argument("--policies", default="heuristic,random", help="comma-separated: heuristic,random")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and policy")
+    parser.add_argument("--failures", type=int, default=0, help="max_failures (one USV every 15 s)")
+    parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes={args.episodes} must be >= 1")
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    for p in policies:
+        if p not in ("heuristic", "random"):
+            parser.error(f"unknown policy {p!r}; choose from heuristic, random")
+
+    records = []
+    for scenario in args.scenarios.split(","):
+        config = HuntConfig.from_scenario(scenario.strip(), max_failures=args.failures)
+        for name in policies:
+            start = time.perf_counter()
+            result = evaluate(name, config, episodes=args.episodes, progress=True)
+            rec = {
+                "method": name,
+                "scenario": config.scenario,
+                "seed": None,
+                "timesteps": 0,
+                "episodes": args.episodes,
+                "failures": args.failures,
+                "eval_seeds": [eval_seeds(args.episodes)[0], eval_seeds(args.episodes)[-1]],
+                "seconds": time.perf_counter() - start,
+            }
+            for key in METRICS:
+                rec[key] = result["metrics"][key]["mean"]
+                rec[key + "_ci95"] = result["metrics"][key]["ci95_half_width"]
+            records.append(rec)
+            print(
+                f"{config.scenario:>6} {name:>9}: success {rec['success_rate']:.2f} "
+                f"+- {rec['success_rate_ci95']:.2f}, completion {rec['completion_time_s']:.0f} s, "
+                f"reward/step {rec['reward_per_step']:.4f}, collisions {rec['collisions_per_episode']:.2f}"
+            )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"command": " ".join([sys.executable, *sys.argv]), "package_version": __version__, "records": records}
+    out.write_text(json.dumps(payload, indent=2))
+    print(f"wrote {out}")
+    return records
+
+
+if __name__ == "__main__":
+    main()

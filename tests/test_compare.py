@@ -1,0 +1,226 @@
+"""Tests of the method comparison (usvhunt_sb3.compare, benchmarks/compare.py) at smoke size."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+import torch as th
+
+from usvhunt_sb3 import compare
+from usvhunt_sb3.compare import EXPERIMENTS, METHODS, PRESETS, build_settings, main, plan_jobs
+
+ALL_METHODS = "dpomh,il,hist,minimap,heuristic,random"
+REQUIRED = {
+    "experiment": str,
+    "method": str,
+    "scenario": str,
+    "seed": int,
+    "timesteps": int,
+    "episodes": int,
+    "success_rate": float,
+    "completion_time_s": float,
+    "reward_per_step": float,
+    "collisions_per_episode": float,
+    "failures": int,
+    "command": str,
+    "package_version": str,
+}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    # Small networks on a shared CPU: one thread is many times faster than torch's default.
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(before)
+
+
+def smoke_args(out: Path, *extra: str, methods: str = ALL_METHODS) -> list[str]:
+    return ["--preset", "smoke", "--methods", methods, "--out", str(out), "--no-progress", *extra]
+
+
+def results(out: Path) -> dict:
+    return json.loads((out / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def smoke_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One end-to-end smoke comparison of all six methods, shared (copy it before changing it)."""
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    out = tmp_path_factory.mktemp("cmp") / "smoke"
+    try:
+        assert main(smoke_args(out)) == 0
+    finally:
+        th.set_num_threads(before)
+    return out
+
+
+def copy_of(smoke_out: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "out"
+    shutil.copytree(smoke_out, out)
+    return out
+
+
+# ---------------------------------------------------------------------------------- end to end
+def test_smoke_writes_every_output(smoke_out: Path) -> None:
+    for name in ("results.json", "records.csv", "summary.csv", "results.md", "curves.csv", "compare.log"):
+        assert (smoke_out / name).is_file(), name
+    pngs = list((smoke_out / "plots").glob("*.png"))
+    assert pngs and all(p.stat().st_size > 1000 for p in pngs)
+    for method in ("dpomh", "il", "hist", "minimap"):
+        run = smoke_out / "runs" / method / "usv_hunt-3v1_0"
+        assert (run / "model.zip").is_file() and (run / "config.yml").is_file()
+        assert list((run / "tb").rglob("events.out.tfevents.*")), f"{method}: no TensorBoard log"
+
+
+def test_smoke_records_have_the_results_keys(smoke_out: Path) -> None:
+    doc = results(smoke_out)
+    assert doc["complete"] is True and doc["failed"] == []
+    assert doc["package_version"] and "--preset smoke" in doc["command"]
+    records = doc["records"]
+    assert sorted(r["method"] for r in records) == sorted(ALL_METHODS.split(","))
+    for record in records:
+        for key, kind in REQUIRED.items():
+            assert isinstance(record[key], kind), (record["method"], key, record[key])
+        assert record["experiment"] == "training" and record["scenario"] == "3v1" and record["episodes"] == 2
+        assert 0.0 <= record["success_rate"] <= 1.0
+        assert 0.0 < record["completion_time_s"] <= 30.0
+        assert math.isfinite(record["reward_per_step"])
+        assert record["timesteps"] == (0 if METHODS[record["method"]].algo is None else 192)
+    assert len(doc["summary"]) == 6
+    assert {"reward_per_step_ci95_low", "reward_per_step_ci95_high", "n_seeds"} <= set(doc["summary"][0])
+    header = (smoke_out / "records.csv").read_text().splitlines()[0].split(",")
+    assert {"method", "scenario", "seed", "timesteps", "episodes", "success_rate", "reward_per_step"} <= set(header)
+
+
+def test_smoke_markdown_table_lists_every_method(smoke_out: Path) -> None:
+    md = (smoke_out / "results.md").read_text()
+    assert "| method | scenario |" in md
+    for method in ALL_METHODS.split(","):
+        assert f"| {method} | 3v1 |" in md
+
+
+def test_rerun_skips_finished_runs(smoke_out: Path, tmp_path: Path) -> None:
+    out = copy_of(smoke_out, tmp_path)
+    record = out / "records" / "dpomh" / "3v1_seed0__3v1_f0.json"
+    model = out / "runs" / "dpomh" / "usv_hunt-3v1_0" / "model.zip"
+    stamps = (record.stat().st_mtime_ns, model.stat().st_mtime_ns)
+    assert main(smoke_args(out)) == 0
+    stats = results(out)["stats"]
+    assert stats == {"trained": 0, "train_skipped": 4, "evaluated": 0, "eval_skipped": 6, "failed": 0}
+    assert (record.stat().st_mtime_ns, model.stat().st_mtime_ns) == stamps
+    # A changed evaluation setting redoes the evaluations, not the trainings.
+    assert main(smoke_args(out, "--episodes", "3")) == 0
+    stats = results(out)["stats"]
+    assert (stats["trained"], stats["evaluated"]) == (0, 6)
+    assert all(r["episodes"] == 3 for r in results(out)["records"])
+
+
+def test_failing_run_is_reported_and_the_others_go_on(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken_train(*args, **kwargs):
+        raise RuntimeError("simulated divergence")
+
+    monkeypatch.setattr(compare, "train", broken_train)
+    out = tmp_path / "out"
+    assert main(smoke_args(out, methods="il,heuristic,random")) == 1
+    doc = results(out)
+    assert [(f["method"], f["stage"]) for f in doc["failed"]] == [("il", "train")]
+    assert "simulated divergence" in doc["failed"][0]["error"]
+    trace = Path(doc["failed"][0]["traceback"])
+    assert trace.is_file() and "RuntimeError: simulated divergence" in trace.read_text()
+    assert sorted(r["method"] for r in doc["records"]) == ["heuristic", "random"]
+    assert "## Failed runs" in (out / "results.md").read_text()
+
+
+def test_generalization_and_robustness_reuse_the_models(smoke_out: Path, tmp_path: Path) -> None:
+    out = copy_of(smoke_out, tmp_path)
+    args = smoke_args(out, "--experiment", "generalization,robustness", methods="dpomh,heuristic")
+    assert main(args) == 0
+    doc = results(out)
+    assert doc["stats"]["trained"] == 0
+    gen = [r for r in doc["summary"] if r["experiment"] == "generalization"]
+    assert {(r["method"], r["scenario"]) for r in gen} == {
+        (m, s) for m in ("dpomh", "heuristic") for s in ("3v1", "6v2")
+    }
+    assert all(r["train_scenario"] == "3v1" for r in gen if r["method"] == "dpomh")
+    rob = [r for r in doc["records"] if r["experiment"] == "robustness"]
+    assert sorted((r["method"], r["failures"]) for r in rob) == [
+        ("dpomh", 0),
+        ("dpomh", 1),
+        ("heuristic", 0),
+        ("heuristic", 1),
+    ]
+    for r in rob:
+        assert "efficiency" in r and r["failure_interval"] == (10.0 if r["failures"] else None)
+        if r["failures"] == 0 and r["reward_per_step"] > 0:
+            assert r["efficiency"] == pytest.approx(1.0)
+    # The training results of the first invocation stay in the same results file.
+    assert "training" in doc["experiments"] and any(r["experiment"] == "training" for r in doc["records"])
+    assert (out / "plots" / "generalization.png").is_file() and (out / "plots" / "robustness.png").is_file()
+
+
+# ---------------------------------------------------------------------------------- settings
+def test_presets_and_plans() -> None:
+    assert set(PRESETS) == {"smoke", "quick", "paper"}
+    quick = build_settings("quick", out="unused")
+    assert quick.scenarios == ("12v6",) and quick.episodes == 20 and quick.experiments == ("training",)
+    paper = build_settings("paper", methods="dpomh", experiments="all", out="unused")
+    assert paper.seeds == (0, 1, 2) and paper.scenarios[0] == "6v3" and paper.scenarios[-1] == "24v12"
+    assert paper.experiments == EXPERIMENTS
+    s = build_settings("smoke", methods="heuristic,dpomh", experiments="all", out="x", seeds="0,1", timesteps="2e3")
+    assert s.timesteps == 2000
+    jobs = plan_jobs(s, "robustness")
+    assert [(j.method, j.seed, len(j.evals)) for j in jobs] == [("heuristic", 0, 2), ("dpomh", 0, 2), ("dpomh", 1, 2)]
+    gen = plan_jobs(s, "generalization")
+    assert {e.scenario for j in gen for e in j.evals} == {"3v1", "6v2"}
+
+
+def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(smoke_args(tmp_path / "out", "--dry-run", "--experiment", "all")) == 0
+    text = capsys.readouterr().out
+    assert "robustness: " in text and "dpomh" in text
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--methods", "dpomh,ppo"], "valid methods: dpomh, il, hist, minimap, heuristic, random"),
+        (["--preset", "huge"], "valid presets: smoke, quick, paper"),
+        (["--experiment", "speed"], "valid experiments: training, scaling, generalization, robustness or 'all'"),
+        (["--scenarios", "12x6"], "scenarios: scenario '12x6' is not of the form 'NvM'"),
+        (["--generalization-scenarios", "24v"], "generalization_scenarios:"),
+        (["--seeds", "0,a"], "seeds: expected an integer >= 0"),
+        (["--episodes", "0"], "episodes: expected an integer >= 1"),
+        (["--t-max", "-5"], "t_max: expected a number > 0"),
+        (["--experiment", "robustness", "--max-failures", "9"], "max_failures: 9 exceeds the 3 USVs"),
+        (["--hyperparams", "n_stepz=3"], "n_stepz"),
+    ],
+)
+def test_bad_arguments_name_the_field(args: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--preset", "smoke", "--out", "unused", "--dry-run", *args])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_build_settings_errors() -> None:
+    with pytest.raises(ValueError, match="valid presets"):
+        build_settings("medium")
+    with pytest.raises(ValueError, match="unknown setting"):
+        build_settings("smoke", out="x", timestep=5)
+
+
+@pytest.mark.slow
+def test_workers_run_trainings_in_parallel(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    assert main(smoke_args(out, "--workers", "2", methods="dpomh,il,heuristic")) == 0
+    doc = results(out)
+    assert doc["stats"]["trained"] == 2 and doc["failed"] == []
+    assert sorted(r["method"] for r in doc["records"]) == ["dpomh", "heuristic", "il"]

@@ -1,0 +1,72 @@
+"""Scripted policies: the heuristic hunts with local observations only; random does not hunt."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.contract import is_critic_key
+from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
+from usvhunt_sb3.evaluation import evaluate
+from usvhunt_sb3.policies import HeuristicPolicy, RandomPolicy, stack_observations
+
+
+def _batch(env: USVHuntEnv, obs: dict) -> dict:
+    return stack_observations(obs, env.possible_agents)
+
+
+def test_heuristic_reads_only_local_keys():
+    cfg = HuntConfig(n_usvs=6, n_evaders=3)
+    env = USVHuntEnv(cfg)
+    obs, _ = env.reset(seed=1)
+    batch = _batch(env, obs)
+    local = {k: v for k, v in batch.items() if not is_critic_key(k)}
+    scrambled = {
+        k: (np.random.default_rng(0).normal(size=v.shape) if is_critic_key(k) else v) for k, v in batch.items()
+    }
+    a_local = HeuristicPolicy(cfg)(local)
+    a_scrambled = HeuristicPolicy(cfg)(scrambled)
+    np.testing.assert_array_equal(a_local, a_scrambled)
+    assert a_local.shape == (6, 2) and np.all(np.abs(a_local) <= 1.0)
+
+
+def test_heuristic_memory_resets_with_episode_start():
+    cfg = HuntConfig(n_usvs=6, n_evaders=3)
+    env = USVHuntEnv(cfg)
+    pol = HeuristicPolicy(cfg)
+    obs, _ = env.reset(seed=2)
+    first = pol(_batch(env, obs))
+    for _ in range(20):
+        obs, *_ = env.step({a: first[i] for i, a in enumerate(env.possible_agents)})
+    obs, _ = env.reset(seed=2)
+    again = pol(_batch(env, obs), episode_start=np.ones(6, dtype=bool))
+    np.testing.assert_array_equal(first, again)
+
+
+def test_random_policy_is_seeded_and_in_range():
+    obs = {"self": np.zeros((5, 4))}
+    a, b = RandomPolicy(seed=3)(obs), RandomPolicy(seed=3)(obs)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (5, 2) and np.all(np.abs(a) <= 1.0)
+
+
+def test_heuristic_hunts_and_random_does_not_12v6():
+    """A cheap version of the oracle check on 4 evaluation seeds (the full one is slow)."""
+    cfg = HuntConfig.from_scenario("12v6")
+    heur = evaluate("heuristic", cfg, episodes=4)
+    rand = evaluate("random", cfg, episodes=4)
+    assert heur["metrics"]["captures_per_episode"]["mean"] >= 5.0
+    assert rand["metrics"]["success_rate"]["mean"] == 0.0
+    assert rand["metrics"]["captures_per_episode"]["mean"] < heur["metrics"]["captures_per_episode"]["mean"]
+
+
+@pytest.mark.slow
+def test_heuristic_oracle_meets_the_80_percent_bar():
+    """Issue requirement: with default parameters the heuristic captures every evader before
+    T_max in >= 80 % of 12v6 episodes; random almost never does. 100 fixed evaluation seeds."""
+    cfg = HuntConfig.from_scenario("12v6")
+    heur = evaluate("heuristic", cfg, episodes=100)
+    rand = evaluate("random", cfg, episodes=100)
+    assert heur["metrics"]["success_rate"]["mean"] >= 0.8
+    assert rand["metrics"]["success_rate"]["mean"] <= 0.02
