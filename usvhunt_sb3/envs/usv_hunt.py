@@ -201,9 +201,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         )
         self._ev_v_max = self._evader_limits.v_max
         u, e = self._usv_limits, self._evader_limits
-        self._limits = Limits(
-            *(np.concatenate([np.full(n, a), np.full(m, b)]) for a, b in zip(_limit_tuple(u), _limit_tuple(e)))
-        )
+        pairs = zip(_limit_tuple(u), _limit_tuple(e), strict=True)
+        self._limits = Limits(*(np.concatenate([np.full(n, a), np.full(m, b)]) for a, b in pairs))
         usv, evader = self._spawn()
         usv.xy = _option(options, "usv_xy", usv.xy, (n, 2))
         usv.psi = wrap_angle(_option(options, "usv_psi", usv.psi, (n,)))
