@@ -544,7 +544,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--device", default="auto", help="torch device (default: auto)")
     p.add_argument(
-        "--num-threads", type=int, default=-1, help="torch CPU threads; -1 keeps torch's default (try 1 on CPU)"
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default: 1, fastest for these small networks on a busy CPU; -1 keeps torch's)",
     )
     p.add_argument("--verbose", type=int, default=1, help="SB3 verbosity (default: 1)")
     return p
