@@ -13,6 +13,8 @@ They exist for the critic during training only and never reach the actor.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from gymnasium import spaces
 
 MASK_SUFFIX = "_mask"
@@ -63,3 +65,33 @@ def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:
                 raise ValueError(f"flat key {key!r} must be a Box, got {type(space).__name__}")
             flat_keys.append(key)
     return set_keys, flat_keys
+
+
+def select_keys(
+    observation_space: spaces.Dict,
+    exclude_keys: Sequence[str] | str = (),
+    exclude_critic_keys: bool = False,
+) -> tuple[list[str], list[str], list[str]]:
+    """Keys an extractor reads after exclusions, validating the names to exclude.
+
+    :param observation_space: a Dict observation space following the contract.
+    :param exclude_keys: set or flat keys to ignore (a set's mask goes with it).
+    :param exclude_critic_keys: also ignore every critic-only key (the actor's view).
+    :return: ``(kept, set_keys, flat_keys)``: the kept keys sorted by name, and all set and
+        flat keys of the space.
+    :raises ValueError: on an unknown key name in ``exclude_keys``.
+    """
+    if isinstance(exclude_keys, str):  # a lone string would otherwise be read as characters
+        exclude_keys = (exclude_keys,)
+    set_keys, flat_keys = split_keys(observation_space)
+    available = sorted(set_keys + flat_keys)
+    unknown = sorted(set(exclude_keys) - set(available))
+    if unknown:
+        raise ValueError(
+            f"unknown exclude_keys {unknown}; available keys: {available} "
+            f"(exclude a set by its name, its {MASK_SUFFIX!r} key goes with it)"
+        )
+    excluded = set(exclude_keys)
+    if exclude_critic_keys:
+        excluded |= {k for k in available if is_critic_key(k)}
+    return [k for k in available if k not in excluded], set_keys, flat_keys

@@ -23,7 +23,7 @@ import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from usvhunt_sb3.contract import MASK_SUFFIX, is_critic_key, split_keys
+from usvhunt_sb3.contract import MASK_SUFFIX, select_keys
 
 __all__ = ["FEBExtractor", "MaskedRunningStandardizer", "SetEmbedding"]
 
@@ -211,24 +211,12 @@ class FEBExtractor(BaseFeaturesExtractor):
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
         if not (use_max or use_mean):
             raise ValueError("at least one of use_max and use_mean must be True")
-        if isinstance(exclude_keys, str):  # a lone string would otherwise be read as characters
-            exclude_keys = (exclude_keys,)
-
-        set_keys, flat_keys = split_keys(observation_space)
-        available = sorted(set_keys + flat_keys)
-        unknown = sorted(set(exclude_keys) - set(available))
-        if unknown:
-            raise ValueError(
-                f"unknown exclude_keys {unknown}; available keys: {available} "
-                f"(exclude a set by its name, its {MASK_SUFFIX!r} key goes with it)"
-            )
-        excluded = set(exclude_keys)
-        if exclude_critic_keys:
-            excluded |= {k for k in available if is_critic_key(k)}
-        keys = [k for k in available if k not in excluded]
+        keys, set_keys, flat_keys = select_keys(observation_space, exclude_keys, exclude_critic_keys)
         if not keys:
             raise ValueError(
-                f"no observation key left after exclusion (available: {available}, excluded: {sorted(excluded)})"
+                f"no observation key left after exclusion (available: {sorted(set_keys + flat_keys)}, "
+                f"excluded: {sorted(exclude_keys) if not isinstance(exclude_keys, str) else [exclude_keys]}, "
+                f"exclude_critic_keys={exclude_critic_keys})"
             )
 
         layout: dict[str, slice] = {}

@@ -39,7 +39,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from usvhunt_sb3.config import HuntConfig
-from usvhunt_sb3.contract import CRITIC_KEY_PREFIX, MASK_SUFFIX, is_critic_key, split_keys
+from usvhunt_sb3.contract import CRITIC_KEY_PREFIX, MASK_SUFFIX, is_critic_key, select_keys
 from usvhunt_sb3.extractors.feb import MASK_THRESHOLD, FEBExtractor
 
 __all__ = [
@@ -143,21 +143,7 @@ class SetGridExtractor(BaseFeaturesExtractor):
                 f"(sets NAME + NAME{MASK_SUFFIX}, flat Box keys), got {type(observation_space).__name__}"
             )
         grid_features_dim = _check_int("grid features dim", grid_features_dim, 1)
-        if isinstance(exclude_keys, str):  # a lone string would otherwise be read as characters
-            exclude_keys = (exclude_keys,)
-
-        set_keys, flat_keys = split_keys(observation_space)
-        available = sorted(set_keys + flat_keys)
-        unknown = sorted(set(exclude_keys) - set(available))
-        if unknown:
-            raise ValueError(
-                f"unknown exclude_keys {unknown}; available keys: {available} "
-                f"(exclude a set by its name, its {MASK_SUFFIX!r} key goes with it)"
-            )
-        excluded = set(exclude_keys)
-        if exclude_critic_keys:
-            excluded |= {k for k in available if is_critic_key(k)}
-        kept = [k for k in available if k not in excluded]
+        kept, set_keys, flat_keys = select_keys(observation_space, exclude_keys, exclude_critic_keys)
         local_sets = [k for k in kept if k in set_keys and not is_critic_key(k)]
         local_flat = [k for k in kept if k in flat_keys and not is_critic_key(k)]
         critic_keys = [k for k in kept if is_critic_key(k)]
