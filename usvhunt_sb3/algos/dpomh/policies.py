@@ -28,6 +28,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from usvhunt_sb3.algos.dpomh.fast_gru import fast_gru_applies, fast_gru_forward
 from usvhunt_sb3.contract import is_critic_key
 from usvhunt_sb3.extractors.feb import FEBExtractor
 
@@ -162,6 +163,12 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
     :param pre_rnn_arch: widths of the FC layers between the extractor and the RNN, a list (same for
         both) or ``dict(pi=..., vf=...)``; default ``[128, 128]`` (the paper's two-layer FC).
     :param fast_sequence: use the single-call sequence path when its precondition holds.
+    :param fast_gru: in that path, run a GRU through
+        :func:`~usvhunt_sb3.algos.dpomh.fast_gru.fast_gru_forward` (same outputs as ``nn.GRU``, a
+        hand-written backward) when :func:`~usvhunt_sb3.algos.dpomh.fast_gru.fast_gru_applies`
+        (1-layer unidirectional GRU, CPU, grad mode on, more than one time step): PyTorch has no
+        fused CPU training kernel for ``nn.GRU``, so training is several times slower than with an
+        LSTM otherwise. False always calls the module. No effect on an LSTM.
     :raises TypeError: if ``observation_space`` is not a Dict space.
     :raises ValueError: on an unknown ``rnn_type`` or incompatible sharing options.
     """
@@ -194,6 +201,7 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
         centralised_critic: bool = True,
         pre_rnn_arch: Sequence[int] | dict[str, Sequence[int]] = (128, 128),
         fast_sequence: bool = True,
+        fast_gru: bool = True,
     ) -> None:
         if not isinstance(observation_space, spaces.Dict):
             raise TypeError(
@@ -222,6 +230,7 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
         self.pre_rnn_arch = pre_rnn_arch
         self._pre_rnn_arch = arch
         self.fast_sequence = fast_sequence
+        self.fast_gru = fast_gru
         # ActorCriticPolicy.__init__ calls make_features_extractor() twice: actor first, then critic.
         self._n_encoders_built = 0
         self._encoder_activation_fn = activation_fn
@@ -311,16 +320,29 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
                 centralised_critic=self.centralised_critic,
                 pre_rnn_arch=self.pre_rnn_arch,
                 fast_sequence=self.fast_sequence,
+                fast_gru=self.fast_gru,
             )
         )
         return data
 
     # ------------------------------------------------------------------ sequence processing
     @staticmethod
-    def _rnn_step(rnn: nn.Module, inputs: th.Tensor, states: RNNState) -> tuple[th.Tensor, RNNState]:
-        """One RNN call on ``(T, n_seq, F)`` inputs with ``(h, c)`` states (``c`` is a dummy for a GRU)."""
+    def _rnn_step(
+        rnn: nn.Module, inputs: th.Tensor, states: RNNState, fast_gru: bool = False
+    ) -> tuple[th.Tensor, RNNState]:
+        """One RNN call on ``(T, n_seq, F)`` inputs with ``(h, c)`` states (``c`` is a dummy for a GRU).
+
+        :param rnn: the RNN module.
+        :param inputs: ``(T, n_seq, F)``.
+        :param states: ``(h, c)``, each ``(n_layers, n_seq, hidden)``.
+        :param fast_gru: use :func:`~usvhunt_sb3.algos.dpomh.fast_gru.fast_gru_forward` where it applies.
+        :return: outputs ``(T, n_seq, hidden)`` and the final ``(h, c)``.
+        """
         if isinstance(rnn, nn.GRU):
-            output, h = rnn(inputs, states[0])
+            if fast_gru and fast_gru_applies(rnn, inputs):
+                output, h = fast_gru_forward(rnn, inputs, states[0])
+            else:
+                output, h = rnn(inputs, states[0])
             return output, (h, th.zeros_like(h))
         output, (h, c) = rnn(inputs, states)
         return output, (h, c)
@@ -352,7 +374,8 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
             return self._process_sequence_loop(features, lstm_states, episode_starts, lstm)
         inputs = features.reshape((n_seq, -1, lstm.input_size)).swapaxes(0, 1)  # (T, n_seq, F)
         keep = (1.0 - starts[0]).view(1, n_seq, 1)
-        output, states = self._rnn_step(lstm, inputs, (keep * lstm_states[0], keep * lstm_states[1]))
+        h0, c0 = keep * lstm_states[0], keep * lstm_states[1]
+        output, states = self._rnn_step(lstm, inputs, (h0, c0), fast_gru=self.fast_gru)
         return th.flatten(output.transpose(0, 1), start_dim=0, end_dim=1), states
 
     def _process_sequence_loop(
