@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["wrap_angle", "wrap_angle_fast", "RingGaps", "ring_gaps", "is_encircled"]
+__all__ = ["wrap_angle", "wrap_angle_fast", "RingGaps", "ring_gaps", "ring_gaps_from_offsets", "is_encircled"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -86,37 +86,61 @@ def ring_gaps(
     """
     target_xy = np.asarray(target_xy, dtype=np.float64).reshape(-1, 2)
     usv_xy = np.asarray(usv_xy, dtype=np.float64).reshape(-1, 2)
-    m, n = target_xy.shape[0], usv_xy.shape[0]
     rel = usv_xy[None, :, :] - target_xy[:, None, :]
-    dist = np.hypot(rel[..., 0], rel[..., 1])
+    return ring_gaps_from_offsets(rel, np.hypot(rel[..., 0], rel[..., 1]), d_cap, alpha_cap, eligible)
+
+
+def ring_gaps_from_offsets(
+    rel: np.ndarray,
+    dist: np.ndarray,
+    d_cap: float,
+    alpha_cap: float,
+    eligible: np.ndarray | None = None,
+) -> RingGaps:
+    """:func:`ring_gaps` from precomputed offsets (the environment has them already).
+
+    :param rel: (M, N, 2) position of USV j relative to target m.
+    :param dist: (M, N) the norms of ``rel``.
+    :param d_cap: hunting radius (m).
+    :param alpha_cap: valid encirclement angle (rad).
+    :param eligible: optional (N,) or (M, N) bool mask of USVs that may count.
+    """
+    m, n = dist.shape
     azimuth = np.arctan2(rel[..., 1], rel[..., 0])
     member = dist < d_cap
     if eligible is not None:
-        member &= np.broadcast_to(np.asarray(eligible, dtype=bool), (m, n))
+        member &= np.asarray(eligible, dtype=bool)
     count = member.sum(axis=1)
-
-    key = np.where(member, azimuth, np.inf)
-    order = np.argsort(key, axis=1, kind="stable")
-    az_sorted = np.take_along_axis(key, order, axis=1)
+    rows = np.arange(m)[:, None]
     cols = np.arange(n)[None, :]
+
+    # Members first, by azimuth; the gap after sorted position k runs to k + 1, the last one
+    # wrapping to the first + 2 pi.
+    if n == 0:  # no USV at all: nothing is encircled
+        empty = np.zeros((m, 0))
+        return RingGaps(member, count, empty, empty, empty, azimuth, np.zeros(m, dtype=bool), np.zeros(m))
+    order = np.argsort(np.where(member, azimuth, np.inf), axis=1, kind="stable")
+    az_sorted = azimuth[rows, order]
     valid = cols < count[:, None]
     last = np.maximum(count - 1, 0)
-    nxt = np.where(cols + 1 < count[:, None], np.roll(az_sorted, -1, axis=1), az_sorted[:, :1] + TWO_PI)
-    with np.errstate(invalid="ignore"):
-        gaps = np.where(valid, nxt - az_sorted, np.nan)
+    nxt = np.empty_like(az_sorted)
+    nxt[:, :-1] = az_sorted[:, 1:]
+    nxt[np.arange(m), last] = az_sorted[:, 0] + TWO_PI
+    safe_gaps = np.where(valid, nxt - az_sorted, 0.0)
+    gaps = np.where(valid, safe_gaps, np.nan)
 
     # Position of each USV in its target's sorted order, to read its two neighbouring gaps.
     pos = np.empty_like(order)
-    np.put_along_axis(pos, order, np.broadcast_to(cols, (m, n)).copy(), axis=1)
+    pos[rows, order] = cols
     prev = np.where(pos == 0, last[:, None], pos - 1)
-    safe_gaps = np.nan_to_num(gaps, nan=0.0)
-    gap_ccw = np.where(member, np.take_along_axis(safe_gaps, np.minimum(pos, n - 1), axis=1), np.nan)
-    gap_cw = np.where(member, np.take_along_axis(safe_gaps, prev, axis=1), np.nan)
+    gap_ccw = np.where(member, safe_gaps[rows, pos], np.nan)
+    gap_cw = np.where(member, safe_gaps[rows, prev], np.nan)
 
-    max_gap = np.where(valid, gaps, -np.inf).max(axis=1, initial=-np.inf)
+    max_gap = np.where(valid, safe_gaps, -np.inf).max(axis=1, initial=-np.inf)
     encircled = (count >= 2) & (max_gap < alpha_cap)
-    mean = np.where(count > 0, np.nansum(gaps, axis=1) / np.maximum(count, 1), 0.0)
-    var = np.nansum(np.where(valid, (safe_gaps - mean[:, None]) ** 2, 0.0), axis=1) / np.maximum(count, 1)
+    denom = np.maximum(count, 1)
+    mean = safe_gaps.sum(axis=1) / denom
+    var = (np.where(valid, safe_gaps - mean[:, None], 0.0) ** 2).sum(axis=1) / denom
     gap_std = np.where(count >= 2, np.sqrt(var), 0.0)
     return RingGaps(member, count, gaps, gap_ccw, gap_cw, azimuth, encircled, gap_std)
 

@@ -58,7 +58,7 @@ from pettingzoo import ParallelEnv
 from ..config import HuntConfig
 from .dynamics import Bodies, Limits, action_to_command, integrate, track
 from .evaders import EvaderStrategy, EvaderView, get_evader_strategy
-from .geometry import TWO_PI, RingGaps, ring_gaps, wrap_angle, wrap_angle_fast
+from .geometry import TWO_PI, RingGaps, ring_gaps_from_offsets, wrap_angle, wrap_angle_fast
 
 __all__ = [
     "USVHuntEnv",
@@ -120,6 +120,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.agents: list[str] = []
         self._usv_limits = Limits(config.usv_v_max, config.usv_a_v_max, config.usv_omega_max, config.usv_a_omega_max)
         self._k_friends = max(n - 1, 1)  # a (0, F) Box breaks downstream stacking
+        self._eye = np.eye(n, dtype=np.float32)
+        self._not_self = ~np.eye(n, dtype=bool)
         self._observation_space = spaces.Dict(
             {
                 "friends": spaces.Box(-1.0, 1.0, (self._k_friends, len(FRIEND_FEATURES)), np.float32),
@@ -420,7 +422,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._ue_rel = rel
         self._ue_dist = np.hypot(rel[..., 0], rel[..., 1])
         eligible = self.usv_active[None, :] & ~self.captured[:, None]
-        self._rings = ring_gaps(self.evader.xy, self.usv.xy, self._d_cap, cfg.alpha_cap, eligible)
+        offsets = -rel.transpose(1, 0, 2)  # [m, j] = p_j - p_m
+        self._rings = ring_gaps_from_offsets(offsets, self._ue_dist.T, self._d_cap, cfg.alpha_cap, eligible)
         n_req = cfg.n_required
         self._kappa = np.tanh((n_req - self._rings.count) / n_req)
         self._encircle = self._encircle_feature(self._rings)
@@ -455,9 +458,12 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         n = cfg.n_usvs
         act = self.usv_active
         # r1: each member of a newly closed ring gets its share of an even-ring bonus.
-        share = np.nan_to_num((rings.gap_ccw + rings.gap_cw) / 2.0) / TWO_PI  # (M, N)
-        bonus = cfg.r_cap * np.exp(-cfg.k1 * rings.gap_std)  # (M,)
-        r1 = ((share * bonus[:, None]) * (rings.member & newly[:, None])).sum(axis=0)
+        if newly.any():
+            share = np.nan_to_num((rings.gap_ccw + rings.gap_cw) / 2.0) / TWO_PI  # (M, N)
+            bonus = cfg.r_cap * np.exp(-cfg.k1 * rings.gap_std)  # (M,)
+            r1 = ((share * bonus[:, None]) * (rings.member & newly[:, None])).sum(axis=0)
+        else:
+            r1 = np.zeros(n)
         # r2: guidance towards the nearest uncaptured evader.
         open_ev = ~self.captured
         if open_ev.any():
@@ -466,7 +472,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         else:
             r2 = np.full(n, cfg.r_guide)
         # r3: collision risk from the nearest other active USV.
-        d_uu = np.where(act[None, :] & ~np.eye(n, dtype=bool), self._uu_dist, np.inf)
+        d_uu = np.where(act[None, :] & self._not_self, self._uu_dist, np.inf)
         d_min = d_uu.min(axis=1)
         r3 = np.where(np.isfinite(d_min), -cfg.r_crash * np.exp(-cfg.k3 * np.minimum(d_min, 1e6)), 0.0)
         r4 = np.full(n, -cfg.r_time)
@@ -484,6 +490,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
 
     # ------------------------------------------------------------------ observation
     def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+        # Features are written into preallocated float32 arrays: the step's hot path is numpy
+        # call overhead, not arithmetic.
         cfg = self.config
         n, m = cfg.n_usvs, cfg.n_evaders
         act = self.usv_active
@@ -491,85 +499,67 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         vel_e = self.evader.velocity
         psi_u = self.usv.psi
         vmax = cfg.usv_v_max
+        f32 = np.float32
 
         # Friends: other active USVs within d_comm, nearest first.
-        f_ok = act[:, None] & act[None, :] & ~np.eye(n, dtype=bool) & (self._uu_dist < cfg.d_comm)
-        bearing_ij = np.arctan2(self._uu_rel[..., 1], self._uu_rel[..., 0])
-        f_feat = np.stack(
-            [
-                self._uu_dist / cfg.d_comm,
-                self._uu_rel[..., 0] / cfg.d_comm,
-                self._uu_rel[..., 1] / cfg.d_comm,
-                (self.usv.v[None, :] - self.usv.v[:, None]) / vmax,
-                (vel_u[None, :, 0] - vel_u[:, None, 0]) / (2 * vmax),
-                (vel_u[None, :, 1] - vel_u[:, None, 1]) / (2 * vmax),
-                wrap_angle_fast(bearing_ij - psi_u[:, None]) / np.pi,
-                wrap_angle_fast(bearing_ij + np.pi - psi_u[None, :]) / np.pi,
-            ],
-            axis=-1,
-        )
-        friends, friends_mask = _gather_sorted(f_feat, self._uu_dist, f_ok, self._k_friends)
+        f_ok = act[:, None] & act[None, :] & self._not_self & (self._uu_dist < cfg.d_comm)
+        rel, dist = self._uu_rel, self._uu_dist
+        bearing = np.arctan2(rel[..., 1], rel[..., 0])
+        f_feat = np.empty((n, n, len(FRIEND_FEATURES)), f32)
+        f_feat[..., 0] = dist / cfg.d_comm
+        f_feat[..., 1:3] = rel / cfg.d_comm
+        f_feat[..., 3] = (self.usv.v[None, :] - self.usv.v[:, None]) / vmax
+        f_feat[..., 4:6] = (vel_u[None, :, :] - vel_u[:, None, :]) / (2 * vmax)
+        f_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, None]) / np.pi
+        f_feat[..., 7] = wrap_angle_fast(bearing + np.pi - psi_u[None, :]) / np.pi
+        friends, friends_mask = _gather_sorted(f_feat, dist, f_ok, self._k_friends)
 
         # Evaders: uncaptured evaders within d_obs, nearest first.
         e_ok = act[:, None] & ~self.captured[None, :] & (self._ue_dist < cfg.d_obs)
-        bearing_im = np.arctan2(self._ue_rel[..., 1], self._ue_rel[..., 0])
-        e_feat = np.stack(
-            [
-                self._ue_dist / cfg.d_obs,
-                self._ue_rel[..., 0] / cfg.d_obs,
-                self._ue_rel[..., 1] / cfg.d_obs,
-                (self.evader.v[None, :] - self.usv.v[:, None]) / vmax,
-                (vel_e[None, :, 0] - vel_u[:, None, 0]) / (2 * vmax),
-                (vel_e[None, :, 1] - vel_u[:, None, 1]) / (2 * vmax),
-                wrap_angle_fast(bearing_im - psi_u[:, None]) / np.pi,
-                wrap_angle_fast(bearing_im + np.pi - self.evader.psi[None, :]) / np.pi,
-                np.broadcast_to(self._kappa[None, :], (n, m)),
-            ],
-            axis=-1,
-        )
-        evaders, evaders_mask = _gather_sorted(e_feat, self._ue_dist, e_ok, m)
+        rel, dist = self._ue_rel, self._ue_dist
+        bearing = np.arctan2(rel[..., 1], rel[..., 0])
+        e_feat = np.empty((n, m, len(EVADER_FEATURES)), f32)
+        e_feat[..., 0] = dist / cfg.d_obs
+        e_feat[..., 1:3] = rel / cfg.d_obs
+        e_feat[..., 3] = (self.evader.v[None, :] - self.usv.v[:, None]) / vmax
+        e_feat[..., 4:6] = (vel_e[None, :, :] - vel_u[:, None, :]) / (2 * vmax)
+        e_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, None]) / np.pi
+        e_feat[..., 7] = wrap_angle_fast(bearing + np.pi - self.evader.psi[None, :]) / np.pi
+        e_feat[..., 8] = self._kappa[None, :]
+        evaders, evaders_mask = _gather_sorted(e_feat, dist, e_ok, m)
 
-        own = np.concatenate([vel_u / vmax, self.prev_action], axis=1)
+        own = np.empty((n, 4), f32)
+        own[:, :2] = vel_u / vmax
+        own[:, 2:] = self.prev_action
 
         # Global state relative to each USV (critic only; no range limit).
-        g_usv = np.concatenate(
-            [
-                self._uu_rel / cfg.d_comm,
-                np.broadcast_to(vel_u[None] / vmax, (n, n, 2)),
-                np.broadcast_to(act[None, :, None], (n, n, 1)),
-                np.eye(n)[..., None],
-                np.broadcast_to(self._encircle[None], (n, n, 2)),
-                np.broadcast_to(self.prev_action[None], (n, n, 2)),
-            ],
-            axis=-1,
-        )
-        g_ev = np.concatenate(
-            [
-                self._ue_rel / cfg.d_comm,
-                np.broadcast_to(vel_e[None] / vmax, (n, m, 2)),
-                np.broadcast_to(self.captured[None, :, None], (n, m, 1)),
-                np.broadcast_to(np.where(self.captured, 0.0, self._kappa)[None, :, None], (n, m, 1)),
-            ],
-            axis=-1,
-        )
-        alive = act.astype(np.float32)
+        g_usv = np.empty((n, n, len(GLOBAL_USV_FEATURES)), f32)
+        g_usv[..., 0:2] = self._uu_rel / cfg.d_comm
+        g_usv[..., 2:4] = vel_u / vmax
+        g_usv[..., 4] = act
+        g_usv[..., 5] = self._eye
+        g_usv[..., 6:8] = self._encircle
+        g_usv[..., 8:10] = self.prev_action
+        g_ev = np.empty((n, m, len(GLOBAL_EVADER_FEATURES)), f32)
+        g_ev[..., 0:2] = self._ue_rel / cfg.d_comm
+        g_ev[..., 2:4] = vel_e / vmax
+        g_ev[..., 4] = self.captured
+        g_ev[..., 5] = np.where(self.captured, 0.0, self._kappa)
         batch = {
-            "friends": np.clip(friends, -1.0, 1.0),
+            "friends": np.clip(friends, -1.0, 1.0, out=friends),
             "friends_mask": friends_mask,
-            "evaders": np.clip(evaders, -1.0, 1.0),
+            "evaders": np.clip(evaders, -1.0, 1.0, out=evaders),
             "evaders_mask": evaders_mask,
-            "encircle": np.clip(self._encircle, -1.0, 1.0),
-            "self": np.clip(own, -1.0, 1.0),
+            "encircle": np.clip(self._encircle, -1.0, 1.0).astype(f32),
+            "self": np.clip(own, -1.0, 1.0, out=own),
             "global_usvs": g_usv,
-            "global_usvs_mask": np.ones((n, n)),
+            "global_usvs_mask": np.ones((n, n), f32),
             "global_evaders": g_ev,
-            "global_evaders_mask": np.ones((n, m)),
+            "global_evaders_mask": np.ones((n, m), f32),
         }
-        # A failed USV sees nothing at all.
-        if act.all():
-            batch = {k: v.astype(np.float32) for k, v in batch.items()}
-        else:
-            batch = {k: (v * alive.reshape((n,) + (1,) * (v.ndim - 1))).astype(np.float32) for k, v in batch.items()}
+        if not act.all():  # a failed USV sees nothing at all
+            for v in batch.values():
+                v[~act] = 0.0
         return {agent: {k: v[i] for k, v in batch.items()} for i, agent in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:
@@ -615,15 +605,14 @@ def _limit_tuple(limits: Limits) -> tuple[float, float, float, float]:
 
 def _gather_sorted(features: np.ndarray, dist: np.ndarray, ok: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Rows that are ``ok``, nearest first, padded with zeros to ``k`` rows per agent."""
-    key = np.where(ok, dist, np.inf)
-    order = np.argsort(key, axis=1, kind="stable")[:, :k]
-    rows = np.take_along_axis(features, order[..., None], axis=1)
-    mask = np.take_along_axis(ok, order, axis=1)
-    out = np.zeros((features.shape[0], k, features.shape[-1]))
-    width = rows.shape[1]
-    out[:, :width] = rows * mask[..., None]
-    full_mask = np.zeros((features.shape[0], k))
-    full_mask[:, :width] = mask
+    b, width = dist.shape
+    order = np.argsort(np.where(ok, dist, np.inf), axis=1, kind="stable")[:, :k]
+    rows = np.arange(b)[:, None]
+    mask = ok[rows, order]
+    out = np.zeros((b, k, features.shape[-1]), features.dtype)
+    out[:, : order.shape[1]] = features[rows, order] * mask[..., None]
+    full_mask = np.zeros((b, k), features.dtype)
+    full_mask[:, : order.shape[1]] = mask
     return out, full_mask
 
 
