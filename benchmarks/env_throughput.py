@@ -28,41 +28,16 @@ import cProfile
 import io
 import json
 import pathlib
-import platform
 import pstats
-import shlex
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
+from usvhunt_sb3.provenance import run_metadata
+
 SCENARIOS = ("6v3", "12v6", "24v12", "48v24")
 WARMUP_STEPS = 5
-
-
-def run_metadata() -> dict[str, Any]:
-    """Command line, package versions and machine of this run."""
-    import stable_baselines3
-    import supersuit
-    import torch
-
-    import usvhunt_sb3
-
-    return {
-        "command": " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]),
-        "package_version": usvhunt_sb3.__version__,
-        "versions": {
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "torch": torch.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-            "supersuit": getattr(supersuit, "__version__", "unknown"),
-        },
-        "machine": platform.machine(),
-        "torch_threads": torch.get_num_threads(),
-        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
-    }
 
 
 def _record(method: str, scenario: str, seed: int, agent_steps: int, episodes: int, **extra: Any) -> dict[str, Any]:

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-from usvhunt_sb3 import __version__
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import eval_seeds, evaluate
+from usvhunt_sb3.provenance import run_metadata
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
 
@@ -69,7 +68,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"command": " ".join([sys.executable, *sys.argv]), "package_version": __version__, "records": records}
+    payload = {**run_metadata(), "records": records}
     out.write_text(json.dumps(payload, indent=2))
     print(f"wrote {out}")
     return records

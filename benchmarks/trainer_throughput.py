@@ -31,41 +31,16 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import platform
-import shlex
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from usvhunt_sb3.provenance import run_metadata
+
 METHODS = ("recurrent_ppo", "dpomh_ppo_gru", "dpomh_ppo_lstm", "ppo")
 HIDDEN = 128  # RNN width of every recurrent method (DPOMHPolicy's default)
-
-
-def run_metadata() -> dict[str, Any]:
-    """Command line, package versions and machine of this run."""
-    import sb3_contrib
-    import stable_baselines3
-    import torch
-
-    import usvhunt_sb3
-
-    return {
-        "command": " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]),
-        "package_version": usvhunt_sb3.__version__,
-        "versions": {
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "torch": torch.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-            "sb3_contrib": sb3_contrib.__version__,
-        },
-        "machine": platform.machine(),
-        "torch_threads": torch.get_num_threads(),
-        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
-    }
 
 
 def build_model(method: str, env: Any, n_steps: int, batch_size: int, n_epochs: int, seed: int) -> Any:
