@@ -122,6 +122,18 @@ def test_rerun_skips_finished_runs(smoke_out: Path, tmp_path: Path) -> None:
     assert all(r["episodes"] == 3 for r in results(out)["records"])
 
 
+def test_more_timesteps_continue_training_and_other_hyperparams_are_refused(smoke_out: Path, tmp_path: Path) -> None:
+    out = copy_of(smoke_out, tmp_path)
+    assert main(smoke_args(out, "--timesteps", "240", methods="dpomh,heuristic")) == 0
+    doc = results(out)
+    assert (doc["stats"]["trained"], doc["stats"]["eval_skipped"]) == (1, 1)  # heuristic's evaluation is reused
+    assert [r["timesteps"] for r in doc["records"] if r["method"] == "dpomh"] == [240]
+    # The run folder holds a run with other hyperparameters: reported, not silently reused or overwritten.
+    assert main(smoke_args(out, "--hyperparams", "n_epochs=2", methods="dpomh")) == 1
+    (failure,) = results(out)["failed"]
+    assert failure["stage"] == "train" and "another --out" in failure["error"]
+
+
 def test_failing_run_is_reported_and_the_others_go_on(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def broken_train(*args, **kwargs):
         raise RuntimeError("simulated divergence")

@@ -73,9 +73,7 @@ import json
 import logging
 import math
 import os
-import platform
 import shlex
-import subprocess
 import sys
 import time
 import traceback
@@ -91,8 +89,8 @@ import numpy as np
 from . import __version__
 from .config import HuntConfig, parse_scenario
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
-from .extractors import HistogramExtractor, MinimapExtractor
-from .train import ALGOS, register_algo, resolve_hyperparams, run_dir_for, train
+from .provenance import run_metadata
+from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain
 
 __all__ = [
@@ -112,25 +110,6 @@ __all__ = [
 ]
 
 log = logging.getLogger("usvhunt_sb3.compare")
-
-# The encoder baselines: the same trainer with the FEB swapped, at the paper's grid sizes. Registered
-# here unless the training module already knows them.
-if "hist" not in ALGOS:
-    register_algo(
-        "hist",
-        policy_kwargs={
-            "features_extractor_class": HistogramExtractor,
-            "features_extractor_kwargs": {"n_range": 20, "n_azimuth": 24, "range_cell": 20.0},
-        },
-    )
-if "minimap" not in ALGOS:
-    register_algo(
-        "minimap",
-        policy_kwargs={
-            "features_extractor_class": MinimapExtractor,
-            "features_extractor_kwargs": {"size": 21, "pixel_size": 40.0},
-        },
-    )
 
 
 # ---------------------------------------------------------------------------------- registries
@@ -203,9 +182,10 @@ class Preset:
     hyperparams: Mapping[str, Any] = field(default_factory=dict)
 
 
-#: Preset name -> sizes. ``quick`` is budgeted from measured 1-thread throughput on 12v6 (agent-steps/s:
-#: dpomh ~620, il ~1100, minimap ~245, hist ~120-200; evaluation ~2-4 s per 400-step episode): 16
-#: rollouts of 6144 timesteps per method plus 20 evaluation episodes, ~25-30 min for the four methods.
+#: Preset name -> sizes. ``quick`` is budgeted from a measured quick run on 2 shared cores (load ~2.5, 1
+#: torch thread; 98304 timesteps: dpomh 62 s, il 52 s, hist 639 s, minimap 277 s, ~20-30 s per 20-episode
+#: evaluation; 19 min in all): 20 rollouts of 4 x 128 x 12 = 6144 timesteps per method, ~24 min for the
+#: four methods there, more on a busier machine. The histogram encoder takes half of it.
 PRESETS: dict[str, Preset] = {
     "smoke": Preset(
         description="seconds per method: tiny networks, 3v1, 30 s episodes (tests)",
@@ -228,14 +208,14 @@ PRESETS: dict[str, Preset] = {
         },
     ),
     "quick": Preset(
-        description="12v6, 98304 timesteps per method, 1 seed, 20 episodes: ~30 min for 4 methods on 2 cores",
+        description="12v6, 122880 timesteps per method, 1 seed, 20 episodes: ~25-30 min for 4 methods on 2 cores",
         scenarios=("12v6",),
         scaling_scenarios=("6v3", "12v6", "18v9"),
         base_scenario="12v6",
         generalization_scenarios=("24v12", "36v18", "48v24"),
         max_failures=6,
         failure_interval=15.0,
-        timesteps=16 * 6144,
+        timesteps=20 * 6144,
         seeds=(0,),
         episodes=20,
         t_max=None,
@@ -403,16 +383,8 @@ def build_settings(
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
     base = PRESETS[preset]
-    run_fields = (
-        {f.name for f in dataclasses.fields(Settings)}
-        - set(_PRESET_FIELDS)
-        - {
-            "preset",
-            "methods",
-            "experiments",
-            "out",
-        }
-    )
+    fixed = {"preset", "methods", "experiments", "out"}
+    run_fields = {f.name for f in dataclasses.fields(Settings)} - set(_PRESET_FIELDS) - fixed
     unknown = sorted(set(overrides) - set(_PRESET_FIELDS) - run_fields)
     if unknown:
         raise ValueError(f"unknown setting(s) {unknown}; valid: {sorted(set(_PRESET_FIELDS) | run_fields)}")
@@ -450,10 +422,21 @@ def _check_worlds(settings: Settings) -> None:
     world = settings.world_kwargs()
     if {"n_usvs", "n_evaders"} & set(world):
         raise ValueError("env_kwargs may not set n_usvs / n_evaders: the scenarios fix the fleet sizes")
-    try:
-        HuntConfig.from_scenario(settings.base_scenario, **world)
-    except ValueError as err:
-        raise ValueError(f"env_kwargs / t_max: {err}") from None
+    scenarios = {settings.base_scenario, *settings.scenarios, *settings.scaling_scenarios}
+    scenarios |= set(settings.generalization_scenarios)
+    for scenario in sorted(scenarios):
+        try:
+            HuntConfig.from_scenario(scenario, **world)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"env_kwargs / t_max ({scenario}): {err}") from None
+    grid_methods = sorted({"hist", "minimap"} & set(settings.methods))
+    if grid_methods and {"d_comm", "d_obs"} & set(world):
+        # The grid encoders place set rows with the default HuntConfig ranges unless told otherwise.
+        log.warning(
+            "env_kwargs change d_comm/d_obs: %s rasterise with the default ranges unless "
+            "policy_kwargs.features_extractor_kwargs.sets is given",
+            ", ".join(grid_methods),
+        )
     if "robustness" in settings.experiments:
         n_usvs = parse_scenario(settings.base_scenario)[0]
         if settings.max_failures > n_usvs:
@@ -565,22 +548,26 @@ def _record_path(settings: Settings, job: Job, spec: EvalSpec) -> Path:
     return settings.out / "records" / job.method / name
 
 
-def _eval_key(settings: Settings, job: Job, spec: EvalSpec, target: int | None) -> dict[str, Any]:
-    """Everything an evaluation record depends on; a stored record is reused only if its key matches."""
-    return to_plain(
-        {
-            "method": job.method,
-            "train_scenario": job.train_scenario,
-            "seed": job.seed,
-            "scenario": spec.scenario,
-            "failures": spec.failures,
-            "failure_interval": settings.failure_interval if spec.failures else None,
-            "episodes": settings.episodes,
-            "eval_seed_base": settings.eval_seed_base,
-            "world": settings.world_kwargs(),
-            "timesteps_target": target,
-            "hyperparams": dict(settings.hyperparams) if target is not None else None,
-        }
+def _eval_key(settings: Settings, job: Job, spec: EvalSpec, hp: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Everything an evaluation record depends on; a stored record is reused only if its key matches.
+
+    ``hp`` are the model's resolved training hyperparameters (None for a scripted policy).
+    """
+    return _json_safe(
+        to_plain(
+            {
+                "method": job.method,
+                "train_scenario": job.train_scenario,
+                "seed": job.seed,
+                "scenario": spec.scenario,
+                "failures": spec.failures,
+                "failure_interval": settings.failure_interval if spec.failures else None,
+                "episodes": settings.episodes,
+                "eval_seed_base": settings.eval_seed_base,
+                "world": settings.world_kwargs(),
+                "hyperparams": None if hp is None else dict(hp),
+            }
+        )
     )
 
 
@@ -659,23 +646,23 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
     method = METHODS[job.method]
     run_dir = _run_dir(settings, job)
     label = f"{job.method} {job.train_scenario or ''} seed {job.seed}".replace("  ", " ")
-    target: int | None = None
+    hp: dict[str, Any] | None = None
     train_info: dict[str, Any] = {"timesteps": 0, "train_time_s": 0.0}
     if method.trained:
         assert method.algo is not None and job.train_scenario is not None
         try:
-            target = int(_target_hyperparams(settings, method.algo, job.train_scenario)["n_timesteps"])
-            train_info, outcome.trained = _ensure_trained(settings, job, method.algo, target, run_dir, progress)
+            hp = _target_hyperparams(settings, method.algo, job.train_scenario)
+            train_info, outcome.trained = _ensure_trained(settings, job, method.algo, hp, run_dir, progress)
             outcome.train_skipped = not outcome.trained
             (run_dir / "error.txt").unlink(missing_ok=True)
-        except Exception:  # noqa: BLE001 - one failing run must not stop the comparison
+        except Exception:  # one failing run must not stop the comparison
             outcome.errors.append(_save_error(run_dir, "error.txt", "train"))
             log.error("%s: training failed (%s); traceback in %s", label, outcome.errors[-1][1], outcome.errors[-1][2])
             return outcome
     models: dict[str, Any] = {}
     for spec in job.evals:
         path = _record_path(settings, job, spec)
-        key = _eval_key(settings, job, spec, target)
+        key = _eval_key(settings, job, spec, hp)
         old = _read_json(path)
         if old is not None and old.get("key") == key:
             outcome.eval_skipped += 1
@@ -711,7 +698,7 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
                 record["completion_time_s"],
                 record["reward_per_step"],
             )
-        except Exception:  # noqa: BLE001
+        except Exception:
             outcome.errors.append(_save_error(run_dir, error_name, f"eval {spec.scenario} f{spec.failures}"))
             log.error("%s: evaluation on %s failed (%s)", label, spec.scenario, outcome.errors[-1][1])
     return outcome
@@ -728,34 +715,42 @@ def _world(settings: Settings, spec: EvalSpec | str) -> HuntConfig:
 
 
 def _ensure_trained(
-    settings: Settings, job: Job, algo: str, target: int, run_dir: Path, progress: bool
+    settings: Settings, job: Job, algo: str, hp: Mapping[str, Any], run_dir: Path, progress: bool
 ) -> tuple[dict[str, Any], bool]:
-    """Train (or resume training) unless a finished run with the same target exists."""
+    """Train (or resume training) unless a finished run with the same hyperparameters exists."""
     marker = run_dir / "compare_train.json"
     info = _read_json(marker)
-    if info is not None and info.get("target") == target and (run_dir / "model.zip").is_file():
+    hp_plain = _json_safe(to_plain(dict(hp)))
+    if info is not None and info.get("hyperparams") == hp_plain and (run_dir / "model.zip").is_file():
         return info, False
     marker.unlink(missing_ok=True)
     start = time.perf_counter()
     # resume=True continues an interrupted (or shorter) run from its last checkpoint, and starts a
-    # fresh one when the folder holds none.
-    model, _ = train(
-        algo=algo,
-        env_id=job.train_scenario,
-        n_timesteps=settings.timesteps,
-        seed=job.seed,
-        log_folder=settings.out / "runs",
-        resume=True,
-        progress=progress,
-        env_kwargs=settings.world_kwargs(),
-        hyperparams=settings.hyperparams,
-        device=settings.device,
-        num_threads=settings.num_threads,
-        command=settings.command,
-    )
+    # fresh one when the folder holds none; other hyperparameters than the run's are refused.
+    try:
+        model, _ = train(
+            algo=algo,
+            env_id=job.train_scenario,
+            n_timesteps=settings.timesteps,
+            seed=job.seed,
+            log_folder=settings.out / "runs",
+            resume=True,
+            keep_checkpoints=1,  # the last one is all a resume needs (hist/minimap ones are ~15 MB)
+            progress=progress,
+            env_kwargs=settings.world_kwargs(),
+            hyperparams=settings.hyperparams,
+            device=settings.device,
+            num_threads=settings.num_threads,
+            command=settings.command,
+        )
+    except ValueError as err:
+        if "--resume" in str(err):
+            raise ValueError(f"{err} (compare: use another --out for other hyperparameters)") from err
+        raise
     elapsed = time.perf_counter() - start
     info = {
-        "target": target,
+        "target": int(hp["n_timesteps"]),
+        "hyperparams": hp_plain,
         "timesteps": int(model.num_timesteps),
         "train_time_s": elapsed,
         "timesteps_per_s": int(model.num_timesteps) / elapsed if elapsed > 0 else None,
@@ -860,7 +855,7 @@ def _execute(jobs: list[Job], settings: Settings, desc: str) -> list[JobOutcome]
                     job = futures[future]
                     try:
                         outcomes.append(future.result())
-                    except Exception as err:  # noqa: BLE001 - e.g. a worker killed by the OS
+                    except Exception as err:  # e.g. a worker killed by the OS
                         outcome = JobOutcome(job)
                         outcome.errors.append(("worker", f"{type(err).__name__}: {err}", ""))
                         log.error("%s %s seed %d: worker failed: %s", job.method, job.train_scenario, job.seed, err)
@@ -960,21 +955,20 @@ def _load_records(settings: Settings) -> tuple[list[dict[str, Any]], dict[tuple,
     """Records of every planned evaluation that exists and matches the settings, and their episodes."""
     records: list[dict[str, Any]] = []
     episodes: dict[tuple, list[dict[str, Any]]] = {}
-    targets: dict[tuple[str, str], int | None] = {}
+    resolved: dict[tuple[str, str], dict[str, Any]] = {}
     for experiment in settings.experiments:
         for job in plan_jobs(settings, experiment):
-            target = None
+            hp = None
             if job.train_scenario is not None:
                 tid = (job.method, job.train_scenario)
-                if tid not in targets:
+                if tid not in resolved:
                     algo = METHODS[job.method].algo
-                    hp = _target_hyperparams(settings, algo, job.train_scenario)  # type: ignore[arg-type]
-                    targets[tid] = int(hp["n_timesteps"])
-                target = targets[tid]
+                    resolved[tid] = _target_hyperparams(settings, algo, job.train_scenario)  # type: ignore[arg-type]
+                hp = resolved[tid]
             for spec in job.evals:
                 data = _read_json(_record_path(settings, job, spec))
                 # A record left by an earlier invocation with other settings is not a result of this one.
-                if data is None or data.get("key") != _eval_key(settings, job, spec, target):
+                if data is None or data.get("key") != _eval_key(settings, job, spec, hp):
                     continue
                 record = dict(data["record"], experiment=experiment)
                 records.append(record)
@@ -1071,36 +1065,9 @@ def _fill_efficiency(rows: list[dict[str, Any]]) -> None:
 
 # ---------------------------------------------------------------------------------- reporting
 def _versions() -> dict[str, Any]:
-    import sb3_contrib
-    import stable_baselines3
-    import torch
-
-    out: dict[str, Any] = {
-        "usvhunt_sb3": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "sb3_contrib": sb3_contrib.__version__,
-        "machine": platform.machine(),
-    }
-    try:
-        # Which code produced the numbers: the commit, and whether the tree had local changes.
-        root = Path(__file__).resolve().parent.parent
-        commit = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
-        ).stdout.strip()
-        out["git_commit"] = commit + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        out["git_commit"] = None
-    return out
+    meta = run_metadata()
+    extra = {"machine": meta["machine"], "git_commit": meta["git_commit"]}
+    return {"usvhunt_sb3": __version__, **meta["versions"], **extra}
 
 
 _CSV_SKIP = ("seeds",)
@@ -1175,7 +1142,7 @@ def _report(
     files["markdown"].write_text(markdown)
     try:
         files.update(plots.plot_all(summary, curves, out / "plots", methods=settings.methods))
-    except Exception:  # noqa: BLE001 - a plotting bug must not lose the numbers
+    except Exception:  # a plotting bug must not lose the numbers
         log.exception("plotting failed; the JSON/CSV/Markdown results are complete")
     return ComparisonResult(settings, records, summary, failed, stats, files, markdown)
 
@@ -1287,10 +1254,11 @@ def render_markdown(
         if experiment in ("training", "scaling"):
             if experiment == "scaling":
                 parts += ["Each method trained and evaluated on each fleet size (Fig. 15).", ""]
-            header = ["method", "scenario", "timesteps", "episodes", *(c[0] for c in _COLUMNS)]
+            header = ["method", "scenario", "timesteps", "episodes", *(c[0] for c in _COLUMNS), "train (s)"]
             body = [
                 [r["method"], r["scenario"], f"{r['timesteps']:,}" if r["timesteps"] else "–", str(r["episodes"])]
                 + [_fmt(r, key, d) for _, key, d in _COLUMNS]
+                + [f"{r['train_time_s']:.0f}" if r.get("train_time_s") else "–"]
                 for r in rows
             ]
             parts.append(_table(header, body))

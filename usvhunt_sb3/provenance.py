@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import platform
 import shlex
+import subprocess
 import sys
 import time
 from importlib import metadata
+from pathlib import Path
 from typing import Any
 
 import usvhunt_sb3
@@ -14,12 +16,34 @@ import usvhunt_sb3
 _PACKAGES = ("numpy", "torch", "stable-baselines3", "sb3-contrib", "supersuit", "pettingzoo", "gymnasium")
 
 
+def git_commit() -> str | None:
+    """The package checkout's commit, suffixed ``-dirty`` when tracked files have local changes.
+
+    :return: the commit id, or None outside a git checkout.
+    """
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("-dirty" if dirty else "")
+
+
 def run_metadata(argv: list[str] | None = None) -> dict[str, Any]:
     """Command line, package versions, machine and time of this run (for results JSON).
 
     :param argv: the command line to record (default: ``sys.argv``).
     :return: a JSON-serialisable dict with ``command``, ``package_version``, ``versions``,
-        ``machine``, ``torch_threads`` and ``time``.
+        ``machine``, ``git_commit``, ``torch_threads`` and ``time``.
     """
     import torch
 
@@ -35,6 +59,7 @@ def run_metadata(argv: list[str] | None = None) -> dict[str, Any]:
         "package_version": usvhunt_sb3.__version__,
         "versions": versions,
         "machine": platform.machine(),
+        "git_commit": git_commit(),
         "torch_threads": torch.get_num_threads(),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }

@@ -59,6 +59,7 @@ from .algos import DPOMHPPO
 from .callbacks import CurriculumCallback, HuntMetricsCallback
 from .config import HuntConfig
 from .evaluation import HuntEvalCallback
+from .extractors import HistogramExtractor, MinimapExtractor
 from .vec_env import make_vec_env
 from .zoo import (
     CONF_DIR,
@@ -101,10 +102,28 @@ class AlgoSpec:
 
 
 #: Algorithm name -> spec. ``dpomh``: the paper's method (centralised critic); ``il``: independent
-#: learners (the same actor, a critic that reads local observations only).
+#: learners (the same actor, a critic that reads local observations only); ``hist`` and ``minimap``:
+#: the same trainer with the actor's FEB swapped for the paper's grid encoders. The histogram
+#: (20 x 24 cells of 20 m) feeds a fully connected layer, as in the histogram observation of
+#: Huettenrauch et al. that the paper compares against; the minimap (21 x 21 pixels of 40 m) a
+#: small CNN.
 ALGOS: dict[str, AlgoSpec] = {
     "dpomh": AlgoSpec(DPOMHPPO, {"centralised_critic": True}),
     "il": AlgoSpec(DPOMHPPO, {"centralised_critic": False}),
+    "hist": AlgoSpec(
+        DPOMHPPO,
+        {
+            "features_extractor_class": HistogramExtractor,
+            "features_extractor_kwargs": {"n_range": 20, "n_azimuth": 24, "range_cell": 20.0, "conv_channels": ()},
+        },
+    ),
+    "minimap": AlgoSpec(
+        DPOMHPPO,
+        {
+            "features_extractor_class": MinimapExtractor,
+            "features_extractor_kwargs": {"size": 21, "pixel_size": 40.0},
+        },
+    ),
 }
 
 
