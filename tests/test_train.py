@@ -339,3 +339,29 @@ def test_cli(tmp_path, capsys):
     # errors are reported without a traceback
     assert main(["--env", "usv_hunt-3v1", "--log-folder", str(tmp_path), "--hyperparams", "gamma=2"]) == 2
     assert "gamma=2" in capsys.readouterr().err
+
+
+def test_sigterm_checkpoints_and_exits_130(tmp_path):
+    """A scheduler's SIGTERM is handled like Ctrl-C: checkpoint, exit status 130, resumable."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cmd = [
+        sys.executable, "-m", "usvhunt_sb3.train", "--algo", "dpomh", "--env", "usv_hunt-3v1",
+        "-n", "1000000", "-f", str(tmp_path), "--no-progress", "--verbose", "0",
+        "--env-kwargs", "t_max=30",
+        "--hyperparams", "n_envs=1", "n_steps=16", "batch_size=48", "n_epochs=1",
+        "policy_kwargs.lstm_hidden_size=16",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run_dir = tmp_path / "dpomh" / "usv_hunt-3v1_0"
+    deadline = time.monotonic() + 120
+    while not (run_dir / "tb").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)  # inside learn()
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    assert list((run_dir / "checkpoints").glob("rl_model_*_steps.zip")), out

@@ -43,6 +43,7 @@ import argparse
 import json
 import os
 import shlex
+import signal
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -572,14 +573,20 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point.
 
     :param argv: arguments (default ``sys.argv[1:]``).
-    :return: exit status (0, or 130 after Ctrl-C).
+    :return: exit status (0, or 130 after Ctrl-C or SIGTERM, with a checkpoint saved).
     """
     args = _parser().parse_args(argv)
     argv_list = list(sys.argv[1:] if argv is None else argv)
+    # A scheduler's SIGTERM (preemption, `kill`) checkpoints like Ctrl-C, so --resume loses little.
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         env_kwargs = parse_overrides(args.env_kwargs)
         hyperparams = parse_overrides(args.hyperparams)
