@@ -388,7 +388,10 @@ class HuntEvalCallback(BaseCallback):
 
     @staticmethod
     def score(result: Mapping[str, Any]) -> tuple[float, float, float]:
-        """Order of evaluation results: higher success rate, then faster, then more reward."""
+        """Order of evaluation results: higher success rate, then faster, then more reward.
+
+        :param result: an :func:`evaluate` result.
+        """
         return (result["success_rate"], -result["completion_time_s"], result["reward_per_step"])
 
     def _on_training_start(self) -> None:

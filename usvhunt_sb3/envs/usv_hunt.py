@@ -174,7 +174,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         return self._t * self.config.dt
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
         """Start an episode.
 
         :param seed: seeds the episode's random layout and failures.
@@ -259,7 +261,15 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         return usv, evader
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: dict[str, np.ndarray]):
+    def step(
+        self, actions: dict[str, np.ndarray]
+    ) -> tuple[
+        dict[str, dict[str, np.ndarray]],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
         """Advance the world by one decision period ``dt``.
 
         :param actions: ``{agent: (a_x, a_y)}`` for every agent in :attr:`agents`; actions of
