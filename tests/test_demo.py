@@ -1,0 +1,28 @@
+"""The demo command writes a GIF and a trajectory PNG of one seeded episode."""
+
+from __future__ import annotations
+
+import pytest
+from PIL import Image
+
+from usvhunt_sb3.demo import main, run_demo
+
+
+def test_demo_heuristic_writes_gif_and_png(tmp_path):
+    result = run_demo("heuristic", "3v1", seed=1, out=tmp_path, max_steps=12)
+    gif = tmp_path / "heuristic_3v1_seed1.gif"
+    assert gif.exists() and (tmp_path / "heuristic_3v1_seed1.png").exists()
+    assert Image.open(gif).n_frames == result["frames"] == 13  # reset + 12 steps
+
+
+def test_demo_cli_rejects_missing_checkpoint(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--model", str(tmp_path / "nope.zip"), "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+
+
+def test_demo_cli_with_failures(tmp_path, capsys):
+    assert main(["--scenario", "3v1", "--failures", "1", "--max-steps", "5", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "heuristic_3v1_seed0_f1.png").exists()
+    assert "wrote" in capsys.readouterr().out

@@ -1,0 +1,118 @@
+"""Watch a fleet hunt: run one seeded episode and write a GIF (or MP4) and a trajectory PNG.
+
+::
+
+    python -m usvhunt_sb3.demo                                   # the heuristic on 12v6
+    python -m usvhunt_sb3.demo --model logs/dpomh/usv_hunt-12v6_0/model.zip --scenario 24v12
+    python -m usvhunt_sb3.demo --failures 6 --out demo/          # one USV fails every 15 s
+
+A model trained at one fleet size runs at another (its sets are capacity-independent). No
+pretrained policy ships yet (see docs/results.md); until one does, the default policy is the
+scripted heuristic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import HuntConfig
+from .envs.rendering import record_episode
+from .envs.usv_hunt import USVHuntEnv
+from .evaluation import _Actor
+
+__all__ = ["run_demo", "main"]
+
+
+class _EpisodePolicy:
+    """A batched, resettable callable over any policy :func:`evaluation.evaluate` accepts."""
+
+    def __init__(self, policy: Any, config: HuntConfig, seed: int) -> None:
+        self.actor = _Actor(policy, config, deterministic=True, seed=seed)
+        self.first = True
+
+    def reset(self) -> None:
+        self.actor.reset()
+        self.first = True
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        start = np.full(len(obs["self"]), self.first)
+        self.first = False
+        return self.actor.act(obs, start)
+
+
+def run_demo(
+    policy: Any = "heuristic",
+    scenario: str = "12v6",
+    seed: int = 0,
+    out: str | Path = "demo",
+    video: str = "gif",
+    failures: int = 0,
+    max_steps: int | None = None,
+    fps: float = 10.0,
+) -> dict[str, Any]:
+    """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
+
+    :param policy: ``"heuristic"``, ``"random"``, a model checkpoint path, or an SB3 model.
+    :param scenario: ``NvM``.
+    :param seed: episode seed.
+    :param out: output folder (created).
+    :param video: ``"gif"`` or ``"mp4"`` (MP4 needs ``imageio-ffmpeg``).
+    :param failures: USVs failing one every 15 s, up to this many.
+    :param max_steps: stop early after this many steps (default: the episode's end).
+    :param fps: video frame rate.
+    :return: the episode metrics plus the written paths.
+    """
+    if video not in ("gif", "mp4"):
+        raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
+    config = HuntConfig.from_scenario(scenario, max_failures=failures)
+    env = USVHuntEnv(config)
+    name = Path(str(policy)).stem if isinstance(policy, str | Path) else type(policy).__name__
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / (f"{name}_{config.scenario}_seed{seed}" + (f"_f{failures}" if failures else ""))
+    return record_episode(
+        env,
+        _EpisodePolicy(policy, config, seed),
+        seed=seed,
+        path_video=f"{stem}.{video}",
+        path_png=f"{stem}.png",
+        fps=fps,
+        max_steps=max_steps,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point.
+
+    :param argv: arguments (default ``sys.argv[1:]``).
+    :return: exit status.
+    """
+    p = argparse.ArgumentParser(prog="python -m usvhunt_sb3.demo", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", default="heuristic", help="checkpoint path, or heuristic / random (default)")
+    p.add_argument("--scenario", default="12v6", help="NvM (default: 12v6)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    p.add_argument("--failures", type=int, default=0, help="USVs failing, one every 15 s (default: 0)")
+    p.add_argument("--out", default="demo", help="output folder (default: demo/)")
+    p.add_argument("--video", choices=("gif", "mp4"), default="gif")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
+    args = p.parse_args(argv)
+    model = args.model
+    if model not in ("heuristic", "random") and not Path(model).exists():
+        p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or heuristic / random)")
+    try:
+        result = run_demo(model, args.scenario, args.seed, args.out, args.video, args.failures, args.max_steps)
+    except ValueError as err:
+        p.error(str(err))
+    status = "all captured" if result["is_success"] else f"{result['captures']} captured"
+    print(f"{status} in {result['episode_steps']} s; wrote {result['path_video']} and {result['path_png']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
