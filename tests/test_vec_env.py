@@ -10,6 +10,7 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 from usvhunt_sb3.algos import DPOMHPPO
 from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
 from usvhunt_sb3.vec_env import HUNT_INFO_KEYWORDS, HuntVecEnv, find_hunt_vec_env, make_vec_env
 
 SMALL_POLICY = dict(lstm_hidden_size=16, pre_rnn_arch=[32], features_extractor_kwargs=dict(embed_dim=8))
@@ -207,3 +208,26 @@ def test_trainer_throughput_quick(tmp_path):
     data = _run_benchmark("trainer_throughput", ["--quick", "--out", str(tmp_path / "trainer.json")])
     assert [r["method"] for r in data["records"]] == ["recurrent_ppo", "dpomh_ppo_gru", "dpomh_ppo_lstm", "ppo"]
     assert "dpomh_ppo_gru/recurrent_ppo" in data["ratios"] and data["package_version"]
+
+
+def test_stacked_markov_vector_env_matches_supersuit():
+    """The short-cut concat gives SuperSuit's observations, through failures and resets."""
+    from supersuit.vector.markov_vector_wrapper import MarkovVectorEnv
+
+    from usvhunt_sb3.vec_env import StackedMarkovVectorEnv
+
+    kwargs = dict(n_usvs=5, n_evaders=2, t_max=12.0, max_failures=2, failure_interval=3.0)
+    fast, ref = StackedMarkovVectorEnv(USVHuntEnv(**kwargs)), MarkovVectorEnv(USVHuntEnv(**kwargs))
+    obs_f, _ = fast.reset(seed=4)
+    obs_r, _ = ref.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(30):  # crosses two episode ends (auto-reset inside MarkovVectorEnv)
+        for key in obs_r:
+            np.testing.assert_array_equal(obs_f[key], obs_r[key])
+        acts = rng.uniform(-1, 1, (5, 2)).astype(np.float32)
+        obs_f, *_ = fast.step(acts)
+        obs_r, *_ = ref.step(acts)
+    # Observations that are not the env's own latest ones take SuperSuit's path.
+    other = {a: {k: v.copy() for k, v in o.items()} for a, o in fast.par_env.last_observation_batch[0].items()}
+    stacked = fast.concat_obs(other)
+    assert all(np.array_equal(stacked[k], obs_f[k]) for k in obs_f)

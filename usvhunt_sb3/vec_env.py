@@ -49,6 +49,7 @@ import numpy as np
 import supersuit as ss
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from supersuit.vector.markov_vector_wrapper import MarkovVectorEnv
 
 from .config import HuntConfig
 from .envs.usv_hunt import USVHuntEnv
@@ -63,6 +64,31 @@ HUNT_INFO_KEYWORDS: tuple[str, ...] = (
     "collisions_total",
     "reward_per_step",
 )
+
+
+class StackedMarkovVectorEnv(MarkovVectorEnv):
+    """SuperSuit's ``MarkovVectorEnv`` (what ``pettingzoo_env_to_vec_env_v1`` returns), taking
+    the world's stacked observation batch instead of re-stacking it agent by agent.
+
+    ``MarkovVectorEnv.concat_obs`` rebuilds the batch with gymnasium's recursive ``concatenate``
+    into a fresh buffer every step (about 100 us at 12v6, a tenth of a world step). The hunting
+    env keeps the batch it split into per-agent views (``last_observation_batch``); when the
+    observations handed over are exactly those, a copy of the batch is the same result. Any
+    other observations (another env, a wrapper in between) take SuperSuit's path.
+
+    :param par_env: a PettingZoo ParallelEnv.
+    :param black_death: as in SuperSuit.
+    """
+
+    def concat_obs(self, obs_dict: dict[str, Any]) -> Any:
+        """Stack per-agent observations in ``possible_agents`` order.
+
+        :param obs_dict: ``{agent: observation}``.
+        """
+        last = getattr(self.par_env.unwrapped, "last_observation_batch", None)
+        if last is not None and last[0] is obs_dict:
+            return {key: value.copy() for key, value in last[1].items()}
+        return super().concat_obs(obs_dict)
 
 
 class HuntVecEnv(VecEnvWrapper):
@@ -251,7 +277,7 @@ def make_vec_env(
     template = USVHuntEnv(cfg)
     # SuperSuit copies the template n_envs times (cloudpickle, i.e. EzPickle's re-construction).
     venv = ss.concat_vec_envs_v1(
-        ss.pettingzoo_env_to_vec_env_v1(template), int(n_envs), num_cpus=0, base_class="stable_baselines3"
+        StackedMarkovVectorEnv(template), int(n_envs), num_cpus=0, base_class="stable_baselines3"
     )
     template.close()
     hunt_envs = [markov.par_env for markov in venv.venv.vec_envs]

@@ -142,6 +142,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.difficulty = config.difficulty
         self._t = 0
         self.trajectory: list[dict[str, np.ndarray]] = []
+        #: ``(observations, batch)`` of the latest reset/step: ``batch[key]`` stacks every agent's
+        #: ``observations[agent][key]`` in ``possible_agents`` order (the per-agent arrays are views).
+        self.last_observation_batch: tuple[dict[str, dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Dict:
@@ -570,7 +573,10 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if not act.all():  # a failed USV sees nothing at all
             for v in batch.values():
                 v[~act] = 0.0
-        return {agent: {k: v[i] for k, v in batch.items()} for i, agent in enumerate(self.possible_agents)}
+        per_agent = {agent: {k: v[i] for k, v in batch.items()} for i, agent in enumerate(self.possible_agents)}
+        # The stacked batch, for vectorised consumers (make_vec_env) that would re-stack per agent.
+        self.last_observation_batch = (per_agent, batch)
+        return per_agent
 
     def state(self) -> np.ndarray:
         """World state as a flat vector (PettingZoo API): per USV x, y, psi, v, omega, active;
