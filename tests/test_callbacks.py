@@ -7,7 +7,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import torch as th
 from stable_baselines3.common.logger import Logger
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -16,14 +15,6 @@ from usvhunt_sb3.callbacks import EPISODE_METRICS, CurriculumCallback, HuntMetri
 from usvhunt_sb3.vec_env import make_vec_env
 
 SMALL_POLICY = dict(lstm_hidden_size=16, pre_rnn_arch=[32], features_extractor_kwargs=dict(embed_dim=8))
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
 
 
 def _model(t_max: float = 16, n_steps: int = 16, tensorboard_log: str | None = None) -> DPOMHPPO:

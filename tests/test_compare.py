@@ -31,15 +31,6 @@ REQUIRED = {
 }
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    # Small networks on a shared CPU: one thread is many times faster than torch's default.
-    before = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(before)
-
-
 def smoke_args(out: Path, *extra: str, methods: str = ALL_METHODS) -> list[str]:
     return ["--preset", "smoke", "--methods", methods, "--out", str(out), "--no-progress", *extra]
 

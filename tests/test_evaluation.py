@@ -34,14 +34,6 @@ RECORD_KEYS = {
 STAT_KEYS = {"mean", "std", "ci95_low", "ci95_high", "ci95_half_width", "n"}
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def tiny_model_path(tmp_path_factory):
     """A DPOMH-PPO model trained for one short rollout on 6v3, saved to disk."""

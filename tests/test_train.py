@@ -44,15 +44,6 @@ TINY = {
 SHORT = {"t_max": 30.0}
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    # Small networks on a shared CPU: one thread is many times faster than torch's default.
-    before = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(before)
-
-
 def write(tmp_path: Path, text: str, name: str = "conf.yml") -> Path:
     path = tmp_path / name
     path.write_text(textwrap.dedent(text))

@@ -16,15 +16,6 @@ from usvhunt_sb3.vec_env import HUNT_INFO_KEYWORDS, HuntVecEnv, find_hunt_vec_en
 SMALL_POLICY = dict(lstm_hidden_size=16, pre_rnn_arch=[32], features_extractor_kwargs=dict(embed_dim=8))
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    # The CI box has 2 shared cores; several torch threads only contend.
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def _slot(obs: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
     return {k: v[i] for k, v in obs.items()}
 

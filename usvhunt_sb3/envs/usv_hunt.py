@@ -354,10 +354,10 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.trajectory.append(self._snapshot())
 
         observations = self._observations()
-        rewards = {a: float(rewards_vec[i]) for i, a in enumerate(self.possible_agents)}
-        terminations = {a: done for a in self.possible_agents}
-        truncations = {a: truncated for a in self.possible_agents}
-        step_terms = {k: terms[k] for k in REWARD_TERMS}
+        agents = self.possible_agents
+        rewards = dict(zip(agents, rewards_vec.tolist(), strict=True))
+        terminations = dict.fromkeys(agents, done)
+        truncations = dict.fromkeys(agents, truncated)
         common = {
             "n_captured": int(self.captured.sum()),
             "new_captures": int(newly.sum()),
@@ -366,14 +366,18 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             "difficulty": self.difficulty,
             "TimeLimit.truncated": truncated,
         }
+        if done or truncated:
+            common.update(self.episode_metrics())
+        # Plain Python values, built column-wise (this runs for every agent at every step).
+        term_columns = [terms[k].tolist() for k in REWARD_TERMS]
+        was_active = active_this_step.tolist()
+        failed_now = (active_this_step & ~self.usv_active).tolist()
         infos: dict[str, dict[str, Any]] = {}
-        for i, agent in enumerate(self.possible_agents):
+        for i, agent in enumerate(agents):
             info = dict(common)
-            info["active"] = bool(active_this_step[i])
-            info["failed_now"] = bool(active_this_step[i] and not self.usv_active[i])
-            info["reward_terms"] = {k: float(v[i]) for k, v in step_terms.items()}
-            if done or truncated:
-                info.update(self.episode_metrics())
+            info["active"] = was_active[i]
+            info["failed_now"] = failed_now[i]
+            info["reward_terms"] = dict(zip(REWARD_TERMS, [col[i] for col in term_columns], strict=True))
             infos[agent] = info
         if done or truncated:
             self.agents = []
