@@ -182,10 +182,10 @@ class Preset:
     hyperparams: Mapping[str, Any] = field(default_factory=dict)
 
 
-#: Preset name -> sizes. ``quick`` is budgeted from a measured quick run on 2 shared cores (load ~2.5, 1
-#: torch thread; 98304 timesteps: dpomh 62 s, il 52 s, hist 639 s, minimap 277 s, ~20-30 s per 20-episode
-#: evaluation; 19 min in all): 20 rollouts of 4 x 128 x 12 = 6144 timesteps per method, ~24 min for the
-#: four methods there, more on a busier machine. The histogram encoder takes half of it.
+#: Preset name -> sizes. ``quick`` is budgeted from a measured run of ``make compare`` on 2 shared cores
+#: (1 torch thread, another training job beside it): at 20 rollouts of 4 x 128 x 12 = 6144 timesteps,
+#: training took dpomh 81 s, il 73 s, hist 75 s, minimap about 420 s (its CNN dominates), evaluation
+#: about 20 s per method. 48 rollouts per method bring the four methods to about 30 minutes there.
 PRESETS: dict[str, Preset] = {
     "smoke": Preset(
         description="seconds per method: tiny networks, 3v1, 30 s episodes (tests)",
@@ -208,14 +208,14 @@ PRESETS: dict[str, Preset] = {
         },
     ),
     "quick": Preset(
-        description="12v6, 122880 timesteps per method, 1 seed, 20 episodes: ~25-30 min for 4 methods on 2 cores",
+        description="12v6, 294912 timesteps per method, 1 seed, 20 episodes: ~30 min for 4 methods on 2 cores",
         scenarios=("12v6",),
         scaling_scenarios=("6v3", "12v6", "18v9"),
         base_scenario="12v6",
         generalization_scenarios=("24v12", "36v18", "48v24"),
         max_failures=6,
         failure_interval=15.0,
-        timesteps=20 * 6144,
+        timesteps=48 * 6144,
         seeds=(0,),
         episodes=20,
         t_max=None,
