@@ -222,3 +222,26 @@ def test_stacked_markov_vector_env_matches_supersuit():
     other = {a: {k: v.copy() for k, v in o.items()} for a, o in fast.par_env.last_observation_batch[0].items()}
     stacked = fast.concat_obs(other)
     assert all(np.array_equal(stacked[k], obs_f[k]) for k in obs_f)
+
+
+def test_make_vec_env_matches_stock_supersuit_stack():
+    """make_vec_env's stacking shortcuts give exactly the stock SuperSuit VecEnv's steps."""
+    import supersuit as ss
+
+    kwargs = dict(n_usvs=4, n_evaders=2, t_max=10.0, max_failures=1, failure_interval=4.0)
+    ours = make_vec_env(HuntConfig(**kwargs), n_envs=3, seed=7, monitor=False)
+    stock = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(USVHuntEnv(**kwargs)), 3, num_cpus=0, base_class="stable_baselines3"
+    )
+    stock.venv.reset(seed=7)  # ConcatVecEnv seeds copy k with 7 + k, as make_vec_env does
+    obs_o = ours.reset()
+    obs_s = stock.venv.reset(seed=7)[0]
+    rng = np.random.default_rng(1)
+    for _ in range(25):  # two episode ends with auto-reset
+        for key in obs_s:
+            np.testing.assert_array_equal(obs_o[key], obs_s[key])
+        acts = rng.uniform(-1, 1, (12, 2)).astype(np.float32)
+        obs_o, rew_o, done_o, _ = ours.step(acts)
+        obs_s, rew_s, done_s, _ = stock.step(acts)
+        np.testing.assert_array_equal(rew_o, rew_s)
+        np.testing.assert_array_equal(done_o, done_s.astype(bool))

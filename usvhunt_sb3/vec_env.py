@@ -46,10 +46,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import supersuit as ss
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from supersuit.vector.concat_vec_env import ConcatVecEnv
 from supersuit.vector.markov_vector_wrapper import MarkovVectorEnv
+from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+from supersuit.vector.vector_constructors import vec_env_args
 
 from .config import HuntConfig
 from .envs.usv_hunt import USVHuntEnv
@@ -89,6 +91,30 @@ class StackedMarkovVectorEnv(MarkovVectorEnv):
         if last is not None and last[0] is obs_dict:
             return {key: value.copy() for key, value in last[1].items()}
         return super().concat_obs(obs_dict)
+
+
+class StackedConcatVecEnv(ConcatVecEnv):
+    """SuperSuit's ``ConcatVecEnv`` (what ``concat_vec_envs_v1(num_cpus=0)`` builds), joining Dict
+    observations key by key.
+
+    ``ConcatVecEnv.concat_obs`` splits every world's batch into one dict per slot with
+    gymnasium's ``iterate`` and stacks them all again (about 170 us per 12v6 world step); the
+    worlds' batches are already arrays of shape ``(slots, ...)`` per key, so one
+    ``np.concatenate`` per key gives the same result.
+
+    :param vec_env_fns: constructors of the per-world vector envs.
+    :param obs_space: unused (as in SuperSuit).
+    :param act_space: unused (as in SuperSuit).
+    """
+
+    def concat_obs(self, observations: list[Any]) -> Any:
+        """Join the worlds' observation batches.
+
+        :param observations: one batch per world.
+        """
+        if isinstance(self.observation_space, gym.spaces.Dict):
+            return {key: np.concatenate([obs[key] for obs in observations]) for key in self.observation_space.spaces}
+        return super().concat_obs(observations)
 
 
 class HuntVecEnv(VecEnvWrapper):
@@ -275,10 +301,11 @@ def make_vec_env(
     cfg = _resolve_config(config, overrides)
 
     template = USVHuntEnv(cfg)
-    # SuperSuit copies the template n_envs times (cloudpickle, i.e. EzPickle's re-construction).
-    venv = ss.concat_vec_envs_v1(
-        StackedMarkovVectorEnv(template), int(n_envs), num_cpus=0, base_class="stable_baselines3"
-    )
+    # = ss.concat_vec_envs_v1(markov, n_envs, num_cpus=0, base_class="stable_baselines3"): SuperSuit
+    # copies the template n_envs times (cloudpickle, i.e. EzPickle's re-construction); our two
+    # subclasses only take the observation stacking from arrays that are already stacked.
+    markov = StackedMarkovVectorEnv(template)
+    venv = SB3VecEnvWrapper(StackedConcatVecEnv(*vec_env_args(markov, int(n_envs))))
     template.close()
     hunt_envs = [markov.par_env for markov in venv.venv.vec_envs]
     vec: VecEnv = HuntVecEnv(venv, hunt_envs)
