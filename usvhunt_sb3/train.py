@@ -617,7 +617,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TrainingInterrupted as stop:
         print(
             f"\ninterrupted at {stop.num_timesteps} timesteps; checkpoint saved to {stop.checkpoint}\n"
-            f"continue with: python -m usvhunt_sb3.train {shlex.join(argv_list)} --resume",
+            f"continue with: python -m usvhunt_sb3.train {shlex.join(argv_list)}"
+            + ("" if "--resume" in argv_list else " --resume"),
             file=sys.stderr,
         )
         return 130
