@@ -95,6 +95,11 @@ def test_smoke_markdown_table_lists_every_method(smoke_out: Path) -> None:
     assert "| method | scenario |" in md
     for method in ALL_METHODS.split(","):
         assert f"| {method} | 3v1 |" in md
+    from importlib.metadata import version
+
+    # The header names the versions that produced the numbers.
+    assert f"stable-baselines3 {version('stable-baselines3')}" in md
+    assert f"sb3-contrib {version('sb3-contrib')}" in md
 
 
 def test_rerun_skips_finished_runs(smoke_out: Path, tmp_path: Path) -> None:

@@ -1232,8 +1232,8 @@ def render_markdown(
         "",
         f"Command: `{settings.command or '(python API)'}`  ",
         f"usvhunt_sb3 {__version__} (git {versions.get('git_commit') or 'unknown'}), torch "
-        f"{versions.get('torch')}, stable-baselines3 {versions.get('stable_baselines3')}, "
-        f"sb3-contrib {versions.get('sb3_contrib')}  ",
+        f"{versions.get('torch')}, stable-baselines3 {versions.get('stable-baselines3')}, "
+        f"sb3-contrib {versions.get('sb3-contrib')}  ",
         f"Evaluation: {settings.episodes} episodes per model (seeds {settings.eval_seed_base}.."
         f"{settings.eval_seed_base + settings.episodes - 1}, the same for every method), deterministic "
         f"actions, full difficulty, t_max {settings.t_max or HuntConfig().t_max:g} s; training seeds {seeds}. "
