@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
-import json
 import pathlib
 import pstats
 import time
@@ -34,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.provenance import run_metadata
+from usvhunt_sb3.provenance import write_results
 
 SCENARIOS = ("6v3", "12v6", "24v12", "48v24")
 WARMUP_STEPS = 5
@@ -347,10 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         profile_text = profile_raw(args.profile, args.steps, args.seed)
         print(profile_text)
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {**run_metadata(), "records": records, "env_over_trainer": summary, "profile": profile_text}
-    args.out.write_text(json.dumps(payload, indent=2))
-    print(f"wrote {args.out}")
+    write_results(args.out, records=records, env_over_trainer=summary, profile=profile_text)
     return 0
 
 

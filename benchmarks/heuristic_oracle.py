@@ -11,13 +11,11 @@ for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and wri
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import eval_seeds, evaluate
-from usvhunt_sb3.provenance import run_metadata
+from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
 
@@ -66,11 +64,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 f"+- {rec['success_rate_ci95']:.2f}, completion {rec['completion_time_s']:.0f} s, "
                 f"reward/step {rec['reward_per_step']:.4f}, collisions {rec['collisions_per_episode']:.2f}"
             )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {**run_metadata(), "records": records}
-    out.write_text(json.dumps(payload, indent=2))
-    print(f"wrote {out}")
+    write_results(args.out, records=records)
     return records
 
 

@@ -29,7 +29,6 @@ Results: a table on stdout and JSON records (``--out``, default ``results/traine
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import time
 from collections.abc import Callable
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.provenance import run_metadata
+from usvhunt_sb3.provenance import write_results
 
 METHODS = ("recurrent_ppo", "dpomh_ppo_gru", "dpomh_ppo_lstm", "ppo")
 HIDDEN = 128  # RNN width of every recurrent method (DPOMHPolicy's default)
@@ -292,10 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         profile_text = profiler.output_text(unicode=False, color=False)
         print(profile_text)
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {**run_metadata(), "records": records, "ratios": ratio, "profile": profile_text}
-    args.out.write_text(json.dumps(payload, indent=2))
-    print(f"wrote {args.out}")
+    write_results(args.out, records=records, ratios=ratio, profile=profile_text)
     return 0
 
 

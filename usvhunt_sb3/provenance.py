@@ -63,3 +63,19 @@ def run_metadata(argv: list[str] | None = None) -> dict[str, Any]:
         "torch_threads": torch.get_num_threads(),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
+
+
+def write_results(path: str | Path, **payload: Any) -> Path:
+    """Write a results JSON: :func:`run_metadata` merged with ``payload``; creates the folder.
+
+    :param path: output file.
+    :param payload: the result fields (``records``, ratios, ...).
+    :return: the path written.
+    """
+    import json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({**run_metadata(), **payload}, indent=2))
+    print(f"wrote {path}")
+    return path
