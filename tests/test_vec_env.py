@@ -201,8 +201,20 @@ def test_trainer_throughput_quick(tmp_path):
     assert "dpomh_ppo_gru/recurrent_ppo" in data["ratios"] and data["package_version"]
 
 
+def _same_info(ours: dict, theirs: dict) -> bool:
+    if ours.keys() != theirs.keys():
+        return False
+    for key, value in ours.items():
+        if key == "terminal_observation":
+            if not all(np.array_equal(value[k], theirs[key][k]) for k in value):
+                return False
+        elif value != theirs[key]:
+            return False
+    return True
+
+
 def test_stacked_markov_vector_env_matches_supersuit():
-    """The short-cut concat gives SuperSuit's observations, through failures and resets."""
+    """The batched step gives SuperSuit's observations, rewards, flags and infos, through failures and resets."""
     from supersuit.vector.markov_vector_wrapper import MarkovVectorEnv
 
     from usvhunt_sb3.vec_env import StackedMarkovVectorEnv
@@ -212,16 +224,44 @@ def test_stacked_markov_vector_env_matches_supersuit():
     obs_f, _ = fast.reset(seed=4)
     obs_r, _ = ref.reset(seed=4)
     rng = np.random.default_rng(0)
+    ends = 0
     for _ in range(30):  # crosses two episode ends (auto-reset inside MarkovVectorEnv)
         for key in obs_r:
             np.testing.assert_array_equal(obs_f[key], obs_r[key])
         acts = rng.uniform(-1, 1, (5, 2)).astype(np.float32)
-        obs_f, *_ = fast.step(acts)
-        obs_r, *_ = ref.step(acts)
+        obs_f, rew_f, term_f, trunc_f, info_f = fast.step(acts)
+        obs_r, rew_r, term_r, trunc_r, info_r = ref.step(acts)
+        for ours, theirs in ((rew_f, rew_r), (term_f, term_r), (trunc_f, trunc_r)):
+            assert ours.dtype == theirs.dtype
+            np.testing.assert_array_equal(ours, theirs)
+        if trunc_r.any() or term_r.any():
+            ends += 1
+            # SuperSuit merges the reset infos ({"active": True}) over the final ones; ours keep the final.
+            for ours, theirs in zip(info_f, info_r, strict=True):
+                assert _same_info({**ours, "active": True}, theirs)
+        else:
+            assert all(_same_info(o, t) for o, t in zip(info_f, info_r, strict=True))
+    assert ends == 2
     # Observations that are not the env's own latest ones take SuperSuit's path.
-    other = {a: {k: v.copy() for k, v in o.items()} for a, o in fast.par_env.last_observation_batch[0].items()}
+    other = {
+        a: {k: v[i].copy() for k, v in fast.par_env.last_observation_batch[1].items()}
+        for i, a in enumerate(fast.par_env.possible_agents)
+    }
     stacked = fast.concat_obs(other)
     assert all(np.array_equal(stacked[k], obs_f[k]) for k in obs_f)
+
+
+def test_batched_step_keeps_final_active_flags():
+    """At an episode end a failed USV's last info says it was inactive (SuperSuit's merge said True)."""
+    from usvhunt_sb3.vec_env import StackedMarkovVectorEnv
+
+    venv = StackedMarkovVectorEnv(USVHuntEnv(n_usvs=4, n_evaders=2, t_max=6.0, max_failures=2, failure_interval=2.0))
+    venv.reset(seed=0)
+    for _ in range(6):
+        *_, truncs, infos = venv.step(np.zeros((4, 2), np.float32))
+    assert truncs.all()
+    # Failures at t = 2 s and 4 s; the final step's infos report who was active during it.
+    assert sum(not info["active"] for info in infos) == 2
 
 
 def test_make_vec_env_matches_stock_supersuit_stack():

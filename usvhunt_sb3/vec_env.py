@@ -82,6 +82,44 @@ class StackedMarkovVectorEnv(MarkovVectorEnv):
     :param black_death: as in SuperSuit.
     """
 
+    def step(self, actions: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """SuperSuit's step, through the world's batched :meth:`~USVHuntEnv.step_batch` when it has one.
+
+        The per-agent dicts of the PettingZoo API (actions in, observations, rewards and flags out)
+        cost about a fifth of a 12v6 world step; the batched call skips them and returns what
+        ``MarkovVectorEnv.step`` would, with one difference: at an episode end the final step's
+        infos win over the reset's (SuperSuit merges the reset infos over them, so a failed USV's
+        ``active`` read True in its last info).
+
+        :param actions: (N, 2) actions of the slots.
+        :return: ``(observations, rewards, terminations, truncations, infos)`` as in SuperSuit.
+        """
+        env = self.par_env.unwrapped
+        if (
+            not isinstance(env, USVHuntEnv)
+            or env is not self.par_env
+            or self.par_env.agents != self.par_env.possible_agents
+        ):
+            return super().step(actions)
+        batch, rewards, done, truncated, infos = env.step_batch(
+            np.asarray(actions).reshape(len(env.possible_agents), -1)
+        )
+        n = len(infos)
+        if done or truncated:
+            for i, info in enumerate(infos):
+                info["terminal_observation"] = {k: v[i] for k, v in batch.items()}
+            observations, reset_infos = self.reset()
+            infos = [{**reset, **info} for info, reset in zip(infos, reset_infos, strict=True)]
+        else:
+            observations = {key: value.copy() for key, value in batch.items()}
+        return (
+            observations,
+            rewards.astype(np.float32),
+            np.full(n, done, dtype=np.uint8),
+            np.full(n, truncated, dtype=np.uint8),
+            infos,
+        )
+
     def concat_obs(self, obs_dict: dict[str, Any]) -> Any:
         """Stack per-agent observations in ``possible_agents`` order.
 

@@ -56,7 +56,10 @@ class Bodies:
     @property
     def velocity(self) -> np.ndarray:
         """(K, 2) world-frame velocity vectors."""
-        return self.v[:, None] * np.stack([np.cos(self.psi), np.sin(self.psi)], axis=1)
+        out = np.empty((self.v.shape[0], 2))
+        np.multiply(self.v, np.cos(self.psi), out=out[:, 0])
+        np.multiply(self.v, np.sin(self.psi), out=out[:, 1])
+        return out
 
     def copy(self) -> Bodies:
         """Deep copy."""
@@ -118,6 +121,12 @@ def integrate(bodies: Bodies, a_v: np.ndarray, a_omega: np.ndarray, limits: Limi
     bodies.omega = np.minimum(np.maximum(bodies.omega + a_omega * h, -limits.omega_max), limits.omega_max)
     psi = bodies.psi + bodies.omega * h
     # |omega h| is far below pi, so one conditional shift keeps psi in (-pi, pi] exactly.
-    bodies.psi = np.where(psi > np.pi, psi - 2 * np.pi, np.where(psi <= -np.pi, psi + 2 * np.pi, psi))
+    out = (psi > np.pi) | (psi <= -np.pi)
+    if out.any():  # rare: skip the two selects on most sub-steps
+        psi = np.where(psi > np.pi, psi - 2 * np.pi, np.where(psi <= -np.pi, psi + 2 * np.pi, psi))
+    bodies.psi = psi
     step = h * bodies.v
-    bodies.xy = bodies.xy + np.column_stack([step * np.cos(bodies.psi), step * np.sin(bodies.psi)])
+    xy = bodies.xy.copy()  # a new array, as before: callers may hold the old one
+    xy[:, 0] += step * np.cos(bodies.psi)
+    xy[:, 1] += step * np.sin(bodies.psi)
+    bodies.xy = xy

@@ -51,12 +51,15 @@ def apf_strategy(view: EvaderView) -> tuple[np.ndarray, np.ndarray]:
     :param view: the world state.
     :return: ``(v_exp, psi_exp)``, each (M,).
     """
-    rel = view.evader_xy[:, None, :] - view.usv_xy[None, :, :]
-    d2 = np.maximum(np.einsum("mnk,mnk->mn", rel, rel), 1e-6)
+    # Components kept apart: at these sizes (M x N ~ 6 x 12) numpy's per-call overhead, not the
+    # arithmetic, is the cost, and einsum's Python wrapper is the dearest call here.
+    rx = view.evader_xy[:, 0:1] - view.usv_xy[None, :, 0]
+    ry = view.evader_xy[:, 1:2] - view.usv_xy[None, :, 1]
+    d2 = np.maximum(rx * rx + ry * ry, 1e-6)
     threat = (d2 < view.d_threat**2) & view.active_usvs[None, :]
-    force = np.einsum("mn,mnk->mk", threat / d2, rel)
+    w = threat / d2
     any_threat = threat.any(axis=1)
-    psi_exp = np.where(any_threat, np.arctan2(force[:, 1], force[:, 0]), view.evader_psi)
+    psi_exp = np.where(any_threat, np.arctan2((w * ry).sum(axis=1), (w * rx).sum(axis=1)), view.evader_psi)
     v_exp = np.where(any_threat, view.v_max, 0.5 * view.v_max)
     return v_exp, psi_exp
 

@@ -143,7 +143,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._t = 0
         self.trajectory: list[dict[str, np.ndarray]] = []
         #: ``(observations, batch)`` of the latest reset/step: ``batch[key]`` stacks every agent's
-        #: ``observations[agent][key]`` in ``possible_agents`` order (the per-agent arrays are views).
+        #: ``observations[agent][key]`` in ``possible_agents`` order (the per-agent arrays are views);
+        #: after :meth:`step_batch`, ``(None, batch)``.
         self.last_observation_batch: tuple[dict[str, dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None
 
     # ------------------------------------------------------------------ spaces
@@ -229,7 +230,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.agents = list(self.possible_agents)
         self._update_geometry()
         self.trajectory = [self._snapshot()]
-        observations = self._observations()
+        observations = self._split(self._observations())
         infos = {a: {"active": True} for a in self.agents}
         return observations, infos
 
@@ -282,9 +283,46 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         """
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
+        batch, rewards_vec, done, truncated, info_list = self._advance(self._check_actions(actions))
+        agents = self.possible_agents
+        observations = self._split(batch)
+        rewards = dict(zip(agents, rewards_vec.tolist(), strict=True))
+        terminations = dict.fromkeys(agents, done)
+        truncations = dict.fromkeys(agents, truncated)
+        infos = dict(zip(agents, info_list, strict=True))
+        return observations, rewards, terminations, truncations, infos
+
+    def step_batch(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, bool, bool, list[dict]]:
+        """:meth:`step` on stacked arrays, for vectorised consumers (``make_vec_env``).
+
+        Same world update as :meth:`step`, without the per-agent dicts. At the end of an episode
+        (``terminated or truncated``) the env is finished as after :meth:`step`.
+
+        :param actions: (N, 2) actions in ``possible_agents`` order (failed USVs' rows are ignored).
+        :return: ``(observation batch {key: (N, ...)}, rewards (N,), terminated, truncated,
+            infos (one dict per agent))``; :attr:`last_observation_batch` is ``(None, batch)``.
+        :raises ValueError: on a misshapen or non-finite action.
+        """
+        if not self.agents:
+            raise RuntimeError("step_batch() called on a finished episode; call reset() first")
+        act = np.array(actions, dtype=np.float64)
+        n = self.config.n_usvs
+        if act.shape != (n, 2):
+            raise ValueError(f"step_batch needs actions of shape ({n}, 2), got {act.shape}")
+        if not np.isfinite(act).all():
+            i = int(np.flatnonzero(~np.isfinite(act).all(axis=1))[0])
+            raise ValueError(
+                f"action for {self.possible_agents[i]!r} is not finite: {act[i].tolist()} "
+                "(NaN/inf actions are rejected)"
+            )
+        batch, rewards_vec, done, truncated, info_list = self._advance(act)
+        self.last_observation_batch = (None, batch)
+        return batch, rewards_vec, done, truncated, info_list
+
+    def _advance(self, act: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, bool, bool, list[dict]]:
+        """The world update of one step from validated (N, 2) actions."""
         cfg = self.config
         n = cfg.n_usvs
-        act = self._check_actions(actions)
         act = np.minimum(np.maximum(act, -1.0), 1.0)
         act[~self.usv_active] = 0.0
 
@@ -353,11 +391,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._stats["active_steps"] += 1
         self.trajectory.append(self._snapshot())
 
-        observations = self._observations()
-        agents = self.possible_agents
-        rewards = dict(zip(agents, rewards_vec.tolist(), strict=True))
-        terminations = dict.fromkeys(agents, done)
-        truncations = dict.fromkeys(agents, truncated)
+        batch = self._observations()
         common = {
             "n_captured": int(self.captured.sum()),
             "new_captures": int(newly.sum()),
@@ -372,18 +406,18 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         term_columns = [terms[k].tolist() for k in REWARD_TERMS]
         was_active = active_this_step.tolist()
         failed_now = (active_this_step & ~self.usv_active).tolist()
-        infos: dict[str, dict[str, Any]] = {}
-        for i, agent in enumerate(agents):
+        infos: list[dict[str, Any]] = []
+        for i in range(n):
             info = dict(common)
             info["active"] = was_active[i]
             info["failed_now"] = failed_now[i]
             info["reward_terms"] = dict(zip(REWARD_TERMS, [col[i] for col in term_columns], strict=True))
-            infos[agent] = info
+            infos.append(info)
         if done or truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return observations, rewards, terminations, truncations, infos
+        return batch, rewards_vec, done, truncated, infos
 
     def _check_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """Stack the agents' actions, rejecting missing, misshapen and non-finite ones."""
@@ -455,10 +489,14 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         rows = np.arange(n)
         ccw = rings.gap_ccw.T[rows, nearest]
         cw = rings.gap_cw.T[rows, nearest]
-        alpha_err = np.where(has, (np.nan_to_num(ccw) - np.nan_to_num(cw)) / 2.0, 0.0)
+        # Gaps are NaN only for non-members, and where ``has`` the nearest is a member.
+        alpha_err = np.where(has, (ccw - cw) / 2.0, 0.0)
         theta = rings.azimuth.T[rows, nearest]  # azimuth of i around its evader
-        tangent_ccw = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
-        return tangent_ccw * (alpha_err / np.pi)[:, None] * has[:, None]
+        scale = alpha_err / np.pi  # zero where not ``has``
+        out = np.empty((n, 2))
+        np.multiply(-np.sin(theta), scale, out=out[:, 0])  # along the ccw tangent
+        np.multiply(np.cos(theta), scale, out=out[:, 1])
+        return out
 
     def _count_collisions(self) -> int:
         """New USV-USV contacts (pairs entering d_collision) this step."""
@@ -467,7 +505,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         np.fill_diagonal(close, False)
         new = close & ~self._touching
         self._touching = close
-        return int(np.triu(new, 1).sum())
+        return int(new.sum()) // 2  # symmetric, zero diagonal: each pair counted twice
 
     # ------------------------------------------------------------------ reward
     def _rewards(self, newly: np.ndarray, rings: RingGaps) -> tuple[np.ndarray, dict[str, Any]]:
@@ -496,17 +534,20 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         w = cfg.reward_weights
         per_usv = w[0] * r1 + w[1] * r2 + w[2] * r3 + w[3] * r4
         terms = {"capture": r1, "guide": r2, "collision": r3, "time": r4}
-        fleet = float(per_usv[act].mean()) if act.any() else 0.0
+        n_act = int(act.sum())
+        all_active = n_act == n
+        fleet = float(per_usv[act].sum()) / n_act if n_act else 0.0
         if cfg.shared_reward:
-            rewards = np.where(act, fleet, 0.0)
+            rewards = np.full(n, fleet) if all_active else np.where(act, fleet, 0.0)
         else:
-            rewards = np.where(act, per_usv, 0.0)
-        terms = {k: np.where(act, v, 0.0) for k, v in terms.items()}
+            rewards = per_usv if all_active else np.where(act, per_usv, 0.0)
+        if not all_active:
+            terms = {k: np.where(act, v, 0.0) for k, v in terms.items()}
         terms["fleet"] = fleet
         return rewards, terms
 
     # ------------------------------------------------------------------ observation
-    def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+    def _observations(self) -> dict[str, np.ndarray]:
         # Features are written into preallocated float32 arrays: the step's hot path is numpy
         # call overhead, not arithmetic.
         cfg = self.config
@@ -562,13 +603,16 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         g_ev[..., 2:4] = vel_e / vmax
         g_ev[..., 4] = self.captured
         g_ev[..., 5] = np.where(self.captured, 0.0, self._kappa)
+        encircle = self._encircle.astype(f32)
+        for arr in (friends, evaders, encircle, own):  # clip in place (np.clip's wrapper is slow)
+            np.minimum(np.maximum(arr, -1.0, out=arr), 1.0, out=arr)
         batch = {
-            "friends": np.clip(friends, -1.0, 1.0, out=friends),
+            "friends": friends,
             "friends_mask": friends_mask,
-            "evaders": np.clip(evaders, -1.0, 1.0, out=evaders),
+            "evaders": evaders,
             "evaders_mask": evaders_mask,
-            "encircle": np.clip(self._encircle, -1.0, 1.0).astype(f32),
-            "self": np.clip(own, -1.0, 1.0, out=own),
+            "encircle": encircle,
+            "self": own,
             "global_usvs": g_usv,
             "global_usvs_mask": np.ones((n, n), f32),
             "global_evaders": g_ev,
@@ -577,6 +621,10 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if not act.all():  # a failed USV sees nothing at all
             for v in batch.values():
                 v[~act] = 0.0
+        return batch
+
+    def _split(self, batch: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+        """Per-agent views of the observation batch (PettingZoo's dict of dicts)."""
         per_agent = {agent: {k: v[i] for k, v in batch.items()} for i, agent in enumerate(self.possible_agents)}
         # The stacked batch, for vectorised consumers (make_vec_env) that would re-stack per agent.
         self.last_observation_batch = (per_agent, batch)
@@ -629,8 +677,12 @@ def _gather_sorted(features: np.ndarray, dist: np.ndarray, ok: np.ndarray, k: in
     order = np.argsort(np.where(ok, dist, np.inf), axis=1, kind="stable")[:, :k]
     rows = np.arange(b)[:, None]
     mask = ok[rows, order]
+    gathered = features[rows, order]
+    gathered[~mask] = 0.0
+    if order.shape[1] == k:
+        return gathered, mask.astype(features.dtype)
     out = np.zeros((b, k, features.shape[-1]), features.dtype)
-    out[:, : order.shape[1]] = features[rows, order] * mask[..., None]
+    out[:, : order.shape[1]] = gathered
     full_mask = np.zeros((b, k), features.dtype)
     full_mask[:, : order.shape[1]] = mask
     return out, full_mask
