@@ -19,6 +19,8 @@ Run directory ``<log-folder>/<algo>/<env_id>_<seed>/``:
 ``checkpoints/rl_model_<n>_steps.*``  ``.zip`` (the model) + ``.json`` (step counter, curriculum
                                       and best-evaluation state); the last few are kept
 ``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``)
+``pretrained.zip``, ``pretrain.json``  the warm-started model and its report (``pretrain`` section:
+                                      behaviour cloning of the heuristic, before PPO)
 ``model.zip``                         the final model
 ``tb/``                               TensorBoard events (unless ``--tensorboard-log`` is given)
 ====================================  ==========================================================
@@ -453,6 +455,8 @@ def train(
         venv = make_vec_env(hunt_config, n_envs=n_envs, seed=seed)
         model = spec.cls(env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp))
         state: dict[str, Any] = {}
+        if hp.get("pretrain") is not None:
+            _pretrain(model, hunt_config, venv, hp["pretrain"], run_dir, seed, progress, verbose)
     else:
         zip_path, state = last
         steps = int(state["num_timesteps"])
@@ -530,6 +534,36 @@ def train(
     model.save(run_dir / "model.zip")
     _close_logger(model)
     return model, run_dir
+
+
+def _pretrain(
+    model: BaseAlgorithm,
+    hunt_config: HuntConfig,
+    venv: Any,
+    settings: Mapping[str, Any],
+    run_dir: Path,
+    seed: int,
+    progress: bool,
+    verbose: int,
+) -> None:
+    """Warm start (``pretrain`` section): reuse ``pretrained.zip`` of an interrupted run, else clone."""
+    from .imitation import pretrain
+
+    saved, report = run_dir / "pretrained.zip", run_dir / "pretrain.json"
+    if saved.is_file() and report.is_file():
+        # A fresh start after a crash before the first checkpoint: the warm start is already done.
+        model.set_parameters(str(saved), exact_match=True, device=model.device)
+        if verbose >= 1:
+            print(f"pretrain: reusing {saved}")
+        return
+    result = pretrain(model, hunt_config, venv, seed=seed, progress=progress, verbose=verbose, **settings)
+    model.save(saved)
+    report.write_text(json.dumps(to_plain(result), indent=2))
+    if verbose >= 1:
+        print(
+            f"pretrain: {result['env_steps']} teacher/DAgger transitions in {result['wall_time_s']:.0f} s "
+            f"(not counted in num_timesteps); saved {saved}"
+        )
 
 
 def _close_logger(model: BaseAlgorithm) -> None:

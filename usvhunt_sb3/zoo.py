@@ -10,7 +10,7 @@ A file (one per algorithm, ``zoo_configs/<algo>.yml``) maps env ids to sections:
       n_timesteps: !!float 5e6
 
 Any ``usv_hunt-NvM`` without its own section uses ``default`` alone. Mapping-valued keys
-(``policy_kwargs``, ``env_kwargs``, ``curriculum``) are merged one level deep: a section's key
+(``policy_kwargs``, ``env_kwargs``, ``curriculum``, ``pretrain``) are merged one level deep: a section's key
 replaces the default's key of the same name.
 
 Unlike rl-zoo3 nothing is ``eval``'d: the file is read with :func:`yaml.safe_load`,
@@ -43,6 +43,8 @@ Keys (all optional in a section; the merged result is validated):
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
                         :class:`~usvhunt_sb3.callbacks.CurriculumCallback`
+``pretrain``            null (off) or settings of the warm start by behaviour cloning of
+                        the heuristic (keys of :data:`usvhunt_sb3.imitation.PRETRAIN_DEFAULTS`)
 ======================  ==============================================================
 """
 
@@ -114,10 +116,15 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "target_kl",
     "env_kwargs",
     "curriculum",
+    "pretrain",
 )
-_MAPPING_KEYS = ("policy_kwargs", "env_kwargs", "curriculum")
+_MAPPING_KEYS = ("policy_kwargs", "env_kwargs", "curriculum", "pretrain")
+#: Mapping keys that may be null (the feature is off).
+_OPTIONAL_MAPPINGS = ("curriculum", "pretrain")
 #: Keys passed to the algorithm's constructor (the rest drive the run itself).
-_ALGO_KEYS = tuple(k for k in HYPERPARAM_KEYS if k not in ("n_timesteps", "n_envs", "env_kwargs", "curriculum"))
+_ALGO_KEYS = tuple(
+    k for k in HYPERPARAM_KEYS if k not in ("n_timesteps", "n_envs", "env_kwargs", "curriculum", "pretrain")
+)
 
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)+$")
 _NAME_KEY = re.compile(r"(_class|_fn)$")
@@ -318,7 +325,7 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         _check_policy(out["policy"])
     for key in _MAPPING_KEYS:
         value = out.get(key)
-        if value is None and key != "curriculum":
+        if value is None and key not in _OPTIONAL_MAPPINGS:
             out[key] = {}
         elif value is not None and not isinstance(value, Mapping):
             hint = " (rl-zoo3's eval'd 'dict(...)' strings are not supported: write a YAML mapping)"
@@ -329,6 +336,10 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         _check_policy_kwargs(out.get("policy", "DPOMHPolicy"), out["policy_kwargs"])
     if out.get("curriculum") is not None:
         _check_curriculum(out["curriculum"])
+    if out.get("pretrain") is not None:
+        from .imitation import validate_pretrain
+
+        out["pretrain"] = validate_pretrain(out["pretrain"])
     if env_id is not None:
         env_id = canonical_env_id(env_id)
         n_usvs, _ = parse_scenario(env_id)
@@ -526,7 +537,7 @@ def _check_curriculum(curriculum: Mapping[str, Any]) -> None:
 def algo_kwargs(hp: Mapping[str, Any]) -> dict[str, Any]:
     """Constructor keyword arguments of the algorithm from validated hyperparameters.
 
-    Drops the run-level keys (``n_timesteps``, ``n_envs``, ``env_kwargs``, ``curriculum``), turns
+    Drops the run-level keys (``n_timesteps``, ``n_envs``, ``env_kwargs``, ``curriculum``, ``pretrain``), turns
     ``lin_`` strings into schedules and imports the dotted names of ``policy_kwargs``.
 
     :param hp: output of :func:`load_hyperparams` (possibly with further overrides).

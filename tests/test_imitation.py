@@ -1,0 +1,134 @@
+"""Warm start by behaviour cloning of the heuristic (usvhunt_sb3.imitation)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+
+from usvhunt_sb3 import DPOMHPPO, HeuristicPolicy, HuntConfig, make_vec_env
+from usvhunt_sb3.imitation import (
+    PRETRAIN_DEFAULTS,
+    Demonstrations,
+    _episodes,
+    collect,
+    fit,
+    pretrain,
+    validate_pretrain,
+)
+from usvhunt_sb3.zoo import validate_hyperparams
+
+SMALL = dict(n_usvs=3, n_evaders=1, t_max=20.0)
+
+
+def _model(config: HuntConfig, n_envs: int = 2, seed: int = 0) -> tuple[DPOMHPPO, object]:
+    venv = make_vec_env(config, n_envs=n_envs, seed=seed)
+    model = DPOMHPPO(
+        env=venv,
+        n_steps=8,
+        batch_size=24,
+        seed=seed,
+        policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+    )
+    return model, venv
+
+
+def test_validate_pretrain_defaults_and_errors():
+    assert validate_pretrain({}) == PRETRAIN_DEFAULTS
+    assert validate_pretrain({"steps": 10.0})["steps"] == 10
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['stepz'\]"):
+        validate_pretrain({"stepz": 3})
+    with pytest.raises(ValueError, match=r"pretrain\.steps must be an integer >= 1"):
+        validate_pretrain({"steps": 0})
+    with pytest.raises(ValueError, match=r"pretrain\.dagger_rounds must be an integer >= 0"):
+        validate_pretrain({"dagger_rounds": 1.5})
+    with pytest.raises(ValueError, match=r"pretrain\.learning_rate must be a finite number >= 0"):
+        validate_pretrain({"learning_rate": float("nan")})
+    with pytest.raises(ValueError, match=r"pretrain\.log_std must be a number in \[-5, 1\]"):
+        validate_pretrain({"log_std": 3})
+    with pytest.raises(ValueError, match=r"pretrain\.teacher must be 'heuristic'"):
+        validate_pretrain({"teacher": "random"})
+
+
+def test_zoo_pretrain_section_is_validated():
+    hp = validate_hyperparams({"pretrain": {"steps": 50}})
+    assert hp["pretrain"]["steps"] == 50 and hp["pretrain"]["epochs"] == PRETRAIN_DEFAULTS["epochs"]
+    assert validate_hyperparams({"pretrain": None})["pretrain"] is None
+    with pytest.raises(ValueError, match="pretrain.epochs"):
+        validate_hyperparams({"pretrain": {"epochs": -1}})
+
+
+def test_collect_records_the_teacher_and_episode_bounds():
+    config = HuntConfig(**{**SMALL, "t_max": 5.0})
+    venv = make_vec_env(config, n_envs=2, seed=3)
+    demo = collect(venv, HeuristicPolicy(config), steps=12)
+    assert demo.actions.shape == (12, 6, 2) and demo.obs["friends"].shape == (12, 6, 2, 8)
+    assert demo.starts[0].all() and demo.n_transitions == 72
+    # 5-step episodes: every slot restarts after each truncation.
+    assert np.array_equal(np.flatnonzero(demo.starts[:, 0]), [0, 5, 10])
+    assert np.array_equal(np.flatnonzero(demo.dones[:, 0]), [4, 9])
+    # The labels are the teacher's actions on those observations: replaying them gives the same.
+    replay = HeuristicPolicy(config)
+    for t in range(12):
+        obs = {k: v[t] for k, v in demo.obs.items() if not k.startswith("global_")}
+        np.testing.assert_allclose(replay(obs, episode_start=demo.starts[t]), demo.actions[t], atol=1e-6)
+    segments, returns = _episodes(demo, gamma=0.5)
+    assert sorted(seg[2] for seg in segments if seg[0] == 0) == [2, 5, 5]
+    assert [seg[3] for seg in segments if seg[0] == 0] == [True, True, False]
+    # Discounted returns restart at episode ends.
+    t = 4
+    np.testing.assert_allclose(returns[t, 0], demo.rewards[t, 0], rtol=1e-6)
+    np.testing.assert_allclose(returns[3, 0], demo.rewards[3, 0] + 0.5 * returns[4, 0], rtol=1e-6)
+
+
+def test_fit_imitates_the_teacher():
+    th.manual_seed(0)
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    demo = collect(venv, HeuristicPolicy(config), steps=40)
+    first = fit(model.policy, demo, epochs=1, batch_episodes=4, learning_rate=3e-3)
+    later = fit(model.policy, demo, epochs=15, batch_episodes=4, learning_rate=3e-3)
+    assert later["bc_loss"] < 0.5 * first["bc_loss"]
+    assert np.isfinite(later["value_loss"])
+    # The fitted mean, run step by step through predict (the rollout path), matches the sequence fit.
+    obs0 = {k: v[0] for k, v in demo.obs.items()}
+    action, _ = model.predict(obs0, episode_start=np.ones(6, dtype=bool), deterministic=True)
+    assert np.mean((np.clip(demo.actions[0], -1, 1) - action) ** 2) < 4 * later["bc_loss"] + 0.05
+
+
+def test_pretrain_runs_dagger_and_sets_log_std():
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    result = pretrain(model, config, venv, steps=20, dagger_rounds=1, dagger_steps=10, epochs=1, log_std=-1.5)
+    assert result["env_steps"] == (20 + 10) * 6
+    assert len(result["fits"]) == 2
+    assert th.allclose(model.policy.log_std, th.full_like(model.policy.log_std, -1.5))
+
+
+def test_concat_demonstrations():
+    config = HuntConfig(**SMALL)
+    venv = make_vec_env(config, n_envs=1, seed=0)
+    a = collect(venv, HeuristicPolicy(config), steps=6)
+    joined = Demonstrations.concat([a, a])
+    assert joined.actions.shape == (6, 6, 2) and joined.obs["self"].shape == (6, 6, 4)
+
+
+def test_train_with_pretrain_section(tmp_path):
+    from usvhunt_sb3.train import train
+
+    hp = {
+        "n_envs": 1,
+        "n_steps": 8,
+        "batch_size": 24,
+        "n_epochs": 1,
+        "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
+        "pretrain": {"steps": 16, "dagger_rounds": 0, "epochs": 1},
+        "curriculum": None,
+        "env_kwargs": {"t_max": 10.0},
+    }
+    model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
+    report = json.loads((run_dir / "pretrain.json").read_text())
+    assert report["env_steps"] == 16 * 3 and (run_dir / "pretrained.zip").is_file()
+    assert model.num_timesteps == 24  # PPO's counter does not include the warm start's transitions

@@ -1,0 +1,392 @@
+"""Warm start of a recurrent actor-critic from a scripted teacher (behaviour cloning + DAgger).
+
+PPO from scratch on 12v6 learns to approach evaders but, within a few million steps on a CPU, not
+to close a ring around them (docs/results.md). The decentralised
+:class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` reads only what a USV observes, so its
+behaviour is representable by the actor; cloning it gives PPO a start that already captures, and
+PPO then improves on it with the real reward. This module does the cloning:
+
+1. :func:`collect` plays the VecEnv with the teacher (or, for DAgger, with the learner while the
+   teacher labels every step) and records the actor's observations, the teacher's actions, the
+   rewards and the episode boundaries as ``(T, S, ...)`` arrays (``S`` VecEnv slots);
+2. :func:`fit` cuts each slot's timeline into whole episodes and trains, over full padded episode
+   sequences (so the RNN starts every episode from a zero state, as in a rollout), the actor's mean
+   action to the teacher's (MSE) and the critic to the discounted Monte-Carlo return;
+3. :func:`pretrain` runs BC then DAgger rounds and sets the policy's log-std for fine-tuning.
+
+The environment steps the teacher and the learner play here are counted in the result
+(``env_steps``): they are part of the sample cost of a warm-started run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import VecEnv
+
+from .config import HuntConfig
+from .contract import is_critic_key
+from .policies.scripted import HeuristicPolicy
+
+__all__ = ["Demonstrations", "collect", "fit", "pretrain", "PRETRAIN_DEFAULTS", "validate_pretrain"]
+
+#: Defaults of the ``pretrain`` section of a zoo config (and :func:`pretrain`'s keyword arguments).
+PRETRAIN_DEFAULTS: dict[str, Any] = {
+    "teacher": "heuristic",
+    "steps": 2000,  # world steps of teacher play (each step is n_envs * N transitions)
+    "dagger_rounds": 2,
+    "dagger_steps": 1000,  # world steps of learner play per DAgger round
+    "epochs": 8,
+    "batch_episodes": 32,
+    "learning_rate": 1e-3,
+    "vf_coef": 1.0,
+    "log_std": -1.2,
+}
+
+
+def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
+    """Check a ``pretrain`` section and fill in the defaults.
+
+    :param section: user settings (keys of :data:`PRETRAIN_DEFAULTS`).
+    :return: the complete, normalised settings.
+    :raises ValueError: naming the field and its allowed range.
+    """
+    unknown = sorted(set(section) - set(PRETRAIN_DEFAULTS))
+    if unknown:
+        raise ValueError(f"pretrain: unknown key(s) {unknown}; valid keys: {list(PRETRAIN_DEFAULTS)}")
+    out = {**PRETRAIN_DEFAULTS, **dict(section)}
+    if out["teacher"] != "heuristic":
+        raise ValueError(f"pretrain.teacher must be 'heuristic', got {out['teacher']!r}")
+    for key, low in (("steps", 1), ("dagger_rounds", 0), ("dagger_steps", 1), ("epochs", 1), ("batch_episodes", 1)):
+        value = out[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value) or value < low:
+            raise ValueError(f"pretrain.{key} must be an integer >= {low}, got {value!r}")
+        out[key] = int(value)
+    for key, low in (("learning_rate", 0.0), ("vf_coef", 0.0)):
+        value = out[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < low:
+            raise ValueError(f"pretrain.{key} must be a finite number >= {low}, got {value!r}")
+        out[key] = float(value)
+    value = out["log_std"]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not -5.0 <= value <= 1.0:
+        raise ValueError(f"pretrain.log_std must be a number in [-5, 1], got {value!r}")
+    out["log_std"] = float(value)
+    return out
+
+
+@dataclass
+class Demonstrations:
+    """Recorded play, time-major: ``T`` VecEnv steps of ``S`` slots.
+
+    :param obs: ``{key: (T, S, ...)}`` observations (all keys, the critic's included).
+    :param actions: ``(T, S, 2)`` the teacher's actions.
+    :param starts: ``(T, S)`` True where a slot's episode starts with this observation.
+    :param rewards: ``(T, S)`` rewards received after the step.
+    :param dones: ``(T, S)`` True where the episode ended with the step.
+    """
+
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    starts: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+
+    @property
+    def n_transitions(self) -> int:
+        """Number of recorded transitions ``T * S``."""
+        return int(self.actions.shape[0] * self.actions.shape[1])
+
+    @staticmethod
+    def concat(parts: list[Demonstrations]) -> Demonstrations:
+        """Join recordings of the same length ``T`` side by side (along the slot axis).
+
+        :param parts: recordings with equal ``T``.
+        """
+        return Demonstrations(
+            obs={k: np.concatenate([p.obs[k] for p in parts], axis=1) for k in parts[0].obs},
+            actions=np.concatenate([p.actions for p in parts], axis=1),
+            starts=np.concatenate([p.starts for p in parts], axis=1),
+            rewards=np.concatenate([p.rewards for p in parts], axis=1),
+            dones=np.concatenate([p.dones for p in parts], axis=1),
+        )
+
+
+def collect(
+    venv: VecEnv,
+    teacher: Callable[..., np.ndarray],
+    steps: int,
+    learner: Any | None = None,
+    deterministic: bool = False,
+    progress: bool = False,
+) -> Demonstrations:
+    """Play ``steps`` VecEnv steps and record the teacher's action at every observation.
+
+    :param venv: a VecEnv from :func:`~usvhunt_sb3.vec_env.make_vec_env` (reset here).
+    :param teacher: batched ``teacher(actor_obs, episode_start=...) -> (S, 2)`` (e.g. a
+        :class:`HeuristicPolicy`; it gets the actor's keys only).
+    :param steps: VecEnv steps to play.
+    :param learner: None: the teacher acts; else an SB3 recurrent model that acts (DAgger) while the
+        teacher only labels.
+    :param deterministic: the learner plays its mean action.
+    :param progress: show a tqdm bar.
+    :return: the recording.
+    """
+    obs = venv.reset()
+    n = venv.num_envs
+    rec_obs = {k: np.empty((steps, *v.shape), dtype=v.dtype) for k, v in obs.items()}
+    actions = np.empty((steps, n, 2), dtype=np.float32)
+    starts = np.empty((steps, n), dtype=bool)
+    rewards = np.empty((steps, n), dtype=np.float32)
+    dones = np.empty((steps, n), dtype=bool)
+    start = np.ones(n, dtype=bool)
+    state = None
+    if hasattr(teacher, "reset"):
+        teacher.reset()
+    iterator: Any = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="collect" if learner is None else "dagger", unit="step")
+    for t in iterator:
+        for k, v in obs.items():
+            rec_obs[k][t] = v
+        starts[t] = start
+        label = np.asarray(teacher({k: v for k, v in obs.items() if not is_critic_key(k)}, episode_start=start))
+        actions[t] = label
+        if learner is None:
+            act = label
+        else:
+            act, state = learner.predict(obs, state=state, episode_start=start, deterministic=deterministic)
+        obs, reward, done, _ = venv.step(np.asarray(act))
+        rewards[t] = reward
+        dones[t] = done
+        start = np.asarray(done, dtype=bool)
+    return Demonstrations(rec_obs, actions, starts, rewards, dones)
+
+
+def _episodes(demo: Demonstrations, gamma: float) -> tuple[list[tuple[int, int, int, bool]], np.ndarray]:
+    """Whole-episode segments ``(slot, t0, length, complete)`` and the discounted returns ``(T, S)``."""
+    t_len, n = demo.starts.shape
+    returns = np.zeros((t_len, n), dtype=np.float32)
+    running = np.zeros(n, dtype=np.float32)
+    for t in range(t_len - 1, -1, -1):
+        running = demo.rewards[t] + gamma * running * (~demo.dones[t])
+        returns[t] = running
+    segments = []
+    for s in range(n):
+        bounds = list(np.flatnonzero(demo.starts[:, s])) + [t_len]
+        for t0, t1 in zip(bounds[:-1], bounds[1:], strict=True):
+            segments.append((s, int(t0), int(t1 - t0), bool(demo.dones[t1 - 1, s])))
+    return segments, returns
+
+
+def _sequence_outputs(policy: Any, obs: dict[str, th.Tensor], t_len: int, n_seq: int) -> tuple[th.Tensor, th.Tensor]:
+    """Mean actions and values of a padded ``(T, n_seq)`` time-major batch, RNNs from zero states."""
+    out = []
+    for extractor, rnn, head in (
+        (policy.pi_features_extractor, policy.lstm_actor, "pi"),
+        (policy.vf_features_extractor, policy.lstm_critic, "vf"),
+    ):
+        feats = extractor(obs)
+        if rnn is not None:
+            inputs = feats.reshape(t_len, n_seq, -1)
+            zeros = th.zeros(rnn.num_layers, n_seq, rnn.hidden_size, device=feats.device)
+            latent, _ = policy._rnn_step(rnn, inputs, (zeros, zeros), fast_gru=getattr(policy, "fast_gru", False))
+            latent = latent.reshape(t_len * n_seq, -1)
+        else:
+            latent = policy.critic(feats)
+        if head == "pi":
+            out.append(policy.action_net(policy.mlp_extractor.forward_actor(latent)))
+        else:
+            out.append(policy.value_net(policy.mlp_extractor.forward_critic(latent)).squeeze(-1))
+    return out[0], out[1]
+
+
+def fit(
+    policy: Any,
+    demo: Demonstrations,
+    epochs: int = 8,
+    batch_episodes: int = 32,
+    learning_rate: float = 1e-3,
+    vf_coef: float = 1.0,
+    gamma: float = 0.99,
+    max_grad_norm: float = 1.0,
+    seed: int = 0,
+    progress: bool = False,
+) -> dict[str, float]:
+    """Behaviour cloning of the actor's mean and Monte-Carlo regression of the critic.
+
+    Each minibatch is ``batch_episodes`` whole slot-episodes, padded to the longest; padding is
+    masked out of the losses. The critic is fitted only on episodes that end inside the recording
+    (their return is known).
+
+    :param policy: a :class:`~usvhunt_sb3.algos.dpomh.policies.DPOMHPolicy` (or any recurrent SB3
+        policy with the same attributes).
+    :param demo: the recording.
+    :param epochs: passes over the episodes.
+    :param batch_episodes: episodes per minibatch.
+    :param learning_rate: Adam learning rate (a fresh optimiser, not the policy's).
+    :param vf_coef: weight of the value loss.
+    :param gamma: discount of the returns (use the PPO gamma).
+    :param max_grad_norm: gradient clipping norm.
+    :param seed: seed of the minibatch order.
+    :param progress: show a tqdm bar over epochs.
+    :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means).
+    """
+    segments, returns = _episodes(demo, gamma)
+    t_len, n = demo.starts.shape
+    device = policy.device
+    flat_obs = {k: th.as_tensor(v.reshape(t_len * n, *v.shape[2:]), device=device) for k, v in demo.obs.items()}
+    flat_act = th.as_tensor(demo.actions.reshape(t_len * n, 2), device=device)
+    flat_ret = th.as_tensor(returns.reshape(t_len * n), device=device)
+    optimiser = th.optim.Adam(policy.parameters(), lr=learning_rate)
+    rng = np.random.default_rng(seed)
+    policy.set_training_mode(True)
+    history = {"bc_loss": math.nan, "value_loss": math.nan}
+    iterator: Any = range(epochs)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="behaviour cloning", unit="epoch")
+    for _ in iterator:
+        order = rng.permutation(len(segments))
+        bc_sum = vf_sum = bc_n = vf_n = 0.0
+        for b0 in range(0, len(order), batch_episodes):
+            batch = [segments[i] for i in order[b0 : b0 + batch_episodes]]
+            longest = max(seg[2] for seg in batch)
+            steps = np.arange(longest)[:, None]
+            t_idx = np.array([seg[1] for seg in batch])[None, :] + steps  # (L, B)
+            valid = steps < np.array([seg[2] for seg in batch])[None, :]
+            idx = np.where(valid, t_idx, 0) * n + np.array([seg[0] for seg in batch])[None, :]
+            idx_t = th.as_tensor(idx.reshape(-1), device=device)
+            obs = {k: v[idx_t] for k, v in flat_obs.items()}
+            mean, value = _sequence_outputs(policy, obs, longest, len(batch))
+            mask = th.as_tensor(valid.reshape(-1), device=device, dtype=th.float32)
+            vmask = mask * th.as_tensor(np.array([seg[3] for seg in batch] * longest), dtype=th.float32, device=device)
+            bc = (((mean - flat_act[idx_t]) ** 2).sum(-1) * mask).sum() / mask.sum()
+            vf = (((value - flat_ret[idx_t]) ** 2) * vmask).sum() / vmask.sum().clamp(min=1.0)
+            loss = bc + vf_coef * vf
+            optimiser.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), max_grad_norm)
+            optimiser.step()
+            bc_sum += float(bc.detach()) * float(mask.sum())
+            bc_n += float(mask.sum())
+            vf_sum += float(vf.detach()) * float(vmask.sum())
+            vf_n += float(vmask.sum())
+        history = {"bc_loss": bc_sum / max(bc_n, 1.0), "value_loss": vf_sum / max(vf_n, 1.0)}
+        if progress:
+            iterator.set_postfix(history)
+    policy.set_training_mode(False)
+    return history
+
+
+def pretrain(
+    model: Any,
+    config: HuntConfig,
+    venv: VecEnv,
+    teacher: str = "heuristic",
+    steps: int = 2000,
+    dagger_rounds: int = 2,
+    dagger_steps: int = 1000,
+    epochs: int = 8,
+    batch_episodes: int = 32,
+    learning_rate: float = 1e-3,
+    vf_coef: float = 1.0,
+    log_std: float = -1.2,
+    seed: int = 0,
+    progress: bool = False,
+    verbose: int = 0,
+) -> dict[str, Any]:
+    """Warm-start ``model``'s policy: BC on teacher play, then DAgger rounds on the learner's play.
+
+    Each DAgger round plays the current (stochastic) learner, labels its observations with the
+    teacher, and refits on everything recorded so far.
+
+    :param model: a recurrent SB3 model (DPOMHPPO); its policy is trained in place.
+    :param config: the world (the teacher reads its scales).
+    :param venv: the VecEnv to play (reset by this function; the caller resets it again after).
+    :param teacher: ``"heuristic"``.
+    :param steps: VecEnv steps of teacher play.
+    :param dagger_rounds: DAgger rounds after the first fit.
+    :param dagger_steps: VecEnv steps of learner play per round.
+    :param epochs: :func:`fit` epochs per fit.
+    :param batch_episodes: episodes per minibatch.
+    :param learning_rate: Adam learning rate of the fits.
+    :param vf_coef: weight of the value loss.
+    :param log_std: log standard deviation given to the Gaussian actions afterwards (the clone is
+        close to a deterministic teacher; a small std keeps PPO's first rollouts on its track).
+    :param seed: seed of the fits.
+    :param progress: tqdm bars.
+    :param verbose: 1 prints a line per fit.
+    :return: ``env_steps`` (transitions played, all slots), ``wall_time_s``, and per fit the losses.
+    """
+    settings = validate_pretrain(
+        dict(
+            teacher=teacher,
+            steps=steps,
+            dagger_rounds=dagger_rounds,
+            dagger_steps=dagger_steps,
+            epochs=epochs,
+            batch_episodes=batch_episodes,
+            learning_rate=learning_rate,
+            vf_coef=vf_coef,
+            log_std=log_std,
+        )
+    )
+    start = time.perf_counter()
+    policy = model.policy
+    expert = HeuristicPolicy(config)
+    fit_kw = dict(
+        epochs=settings["epochs"],
+        batch_episodes=settings["batch_episodes"],
+        learning_rate=settings["learning_rate"],
+        vf_coef=settings["vf_coef"],
+        gamma=float(getattr(model, "gamma", 0.99)),
+        progress=progress,
+    )
+    with th.no_grad():
+        policy.log_std.fill_(settings["log_std"])
+    demo = collect(venv, expert, settings["steps"], progress=progress)
+    env_steps = demo.n_transitions
+    fits = [fit(policy, demo, seed=seed, **fit_kw)]
+    if verbose >= 1:
+        print(f"pretrain: BC on {env_steps} teacher transitions: {fits[-1]}")
+    with th.no_grad():
+        policy.log_std.fill_(settings["log_std"])
+    for k in range(settings["dagger_rounds"]):
+        extra = collect(venv, expert, settings["dagger_steps"], learner=model, progress=progress)
+        env_steps += extra.n_transitions
+        # Pad the shorter recording's time axis by splitting it into chunks of the teacher length.
+        demo = _append(demo, extra)
+        fits.append(fit(policy, demo, seed=seed + k + 1, **fit_kw))
+        with th.no_grad():
+            policy.log_std.fill_(settings["log_std"])
+        if verbose >= 1:
+            print(f"pretrain: DAgger round {k + 1}: {demo.n_transitions} transitions: {fits[-1]}")
+    return {"env_steps": int(env_steps), "wall_time_s": time.perf_counter() - start, "fits": fits, **settings}
+
+
+def _append(a: Demonstrations, b: Demonstrations) -> Demonstrations:
+    """Join two recordings of possibly different lengths: the longer is cut to the shorter's length
+    in chunks laid side by side (each chunk's first step is marked as an episode start)."""
+    t = min(a.starts.shape[0], b.starts.shape[0])
+
+    def chunks(d: Demonstrations) -> list[Demonstrations]:
+        parts = []
+        for t0 in range(0, d.starts.shape[0] - t + 1, t):
+            sl = slice(t0, t0 + t)
+            starts = d.starts[sl].copy()
+            starts[0] = True
+            parts.append(
+                Demonstrations({k: v[sl] for k, v in d.obs.items()}, d.actions[sl], starts, d.rewards[sl], d.dones[sl])
+            )
+        return parts
+
+    return Demonstrations.concat(chunks(a) + chunks(b))
