@@ -132,3 +132,75 @@ def test_train_with_pretrain_section(tmp_path):
     report = json.loads((run_dir / "pretrain.json").read_text())
     assert report["env_steps"] == 16 * 3 and (run_dir / "pretrained.zip").is_file()
     assert model.num_timesteps == 24  # PPO's counter does not include the warm start's transitions
+
+
+def test_bc_coef_zero_is_plain_recurrent_ppo():
+    """Without a teacher term the update is RecurrentPPO's: same seed, same weights after learn()."""
+    from sb3_contrib import RecurrentPPO
+
+    config = HuntConfig(**SMALL)
+    kwargs = dict(
+        n_steps=8,
+        batch_size=24,
+        n_epochs=2,
+        seed=3,
+        policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+    )
+    ours = DPOMHPPO(env=make_vec_env(config, n_envs=2, seed=3), **kwargs)
+    ours.learn(48)
+
+    class Stock(DPOMHPPO):  # DPOMHPPO's policy and buffer, RecurrentPPO's train()
+        def train(self) -> None:
+            RecurrentPPO.train(self)
+
+    ref = Stock(env=make_vec_env(config, n_envs=2, seed=3), **kwargs)
+    ref.learn(48)
+    for a, b in zip(ours.policy.parameters(), ref.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+
+
+def test_bc_term_pulls_the_policy_to_the_teacher():
+    """With only the teacher term (PPO terms weighted ~0) PPO updates imitate the heuristic."""
+    config = HuntConfig(**SMALL)
+    model = DPOMHPPO(
+        env=make_vec_env(config, n_envs=2, seed=0),
+        n_steps=32,
+        batch_size=48,
+        n_epochs=10,
+        learning_rate=3e-3,
+        vf_coef=0.0,
+        bc_coef=100.0,
+        max_grad_norm=10.0,
+        seed=0,
+        policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+    )
+    model.set_teacher(HeuristicPolicy(config))
+    venv = make_vec_env(config, n_envs=2, seed=11)
+    demo = collect(venv, HeuristicPolicy(config), steps=20)
+
+    def gap() -> float:
+        obs = {k: th.as_tensor(v[0]) for k, v in demo.obs.items()}
+        with th.no_grad():
+            action, _ = model.predict(
+                {k: v.numpy() for k, v in obs.items()}, episode_start=np.ones(6), deterministic=True
+            )
+        return float(np.mean((action - demo.actions[0]) ** 2))
+
+    before = gap()
+    model.learn(4 * 32 * 6)
+    assert model.rollout_buffer.labelled
+    assert model.logger.name_to_value.get("train/bc_loss", 0.0) >= 0.0
+    assert gap() < 0.5 * before
+
+
+def test_bc_coef_is_validated_and_not_saved_with_teacher(tmp_path):
+    with pytest.raises(ValueError, match="bc_coef=-1"):
+        DPOMHPPO(env=make_vec_env(HuntConfig(**SMALL), n_envs=1), bc_coef=-1)
+    model, _ = _model(HuntConfig(**SMALL))
+    model.bc_coef = 0.5
+    model.set_teacher(HeuristicPolicy(HuntConfig(**SMALL)))
+    model.save(tmp_path / "m.zip")
+    loaded = DPOMHPPO.load(tmp_path / "m.zip")
+    assert loaded.bc_coef == 0.5 and loaded.teacher is None
+    with pytest.raises(ValueError, match="bc_coef"):
+        validate_hyperparams({"bc_coef": -0.1})

@@ -469,6 +469,11 @@ def train(
         if verbose >= 1:
             print(f"resuming {run_dir} from {zip_path.name} ({model.num_timesteps} timesteps)")
 
+    if hp.get("bc_coef", 0.0) > 0 and hasattr(model, "set_teacher"):
+        # The teacher is not saved with the model: a resumed run gets a fresh one.
+        from .policies.scripted import HeuristicPolicy
+
+        model.set_teacher(HeuristicPolicy(hunt_config))
     curriculum = None
     if hp.get("curriculum") is not None:
         curriculum = CurriculumCallback(**{"verbose": verbose, **hp["curriculum"]})

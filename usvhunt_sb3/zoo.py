@@ -39,6 +39,8 @@ Keys (all optional in a section; the merged result is validated):
 ``vf_coef``             >= 0
 ``max_grad_norm``       > 0
 ``target_kl``           null or > 0
+``bc_coef``             >= 0: weight of the behaviour-cloning term towards the heuristic in
+                        PPO's loss (:class:`~usvhunt_sb3.algos.DPOMHPPO`; 0 = plain PPO)
 ``env_kwargs``          :class:`~usvhunt_sb3.config.HuntConfig` overrides (not ``n_usvs`` /
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
@@ -114,6 +116,7 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "vf_coef",
     "max_grad_norm",
     "target_kl",
+    "bc_coef",
     "env_kwargs",
     "curriculum",
     "pretrain",
@@ -307,7 +310,7 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         out["gamma"] = _as_float("gamma", out["gamma"], 0.0, 1.0, low_open=True)
     if "gae_lambda" in out:
         out["gae_lambda"] = _as_float("gae_lambda", out["gae_lambda"], 0.0, 1.0)
-    for key in ("ent_coef", "vf_coef"):
+    for key in ("ent_coef", "vf_coef", "bc_coef"):
         if key in out:
             out[key] = _as_float(key, out[key], 0.0)
     if "max_grad_norm" in out:

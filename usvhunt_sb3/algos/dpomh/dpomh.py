@@ -9,17 +9,22 @@ from __future__ import annotations
 
 import io
 import pathlib
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import explained_variance
 
 from usvhunt_sb3.algos.dpomh.policies import DPOMHPolicy
+from usvhunt_sb3.algos.dpomh.teacher import TEACHER_KEY, TeacherRolloutBuffer
 from usvhunt_sb3.contract import split_keys
 
 __all__ = ["DPOMHPPO", "check_capacity_compatible"]
@@ -104,6 +109,9 @@ class DPOMHPPO(RecurrentPPO):
     :param verbose: verbosity level.
     :param seed: random seed.
     :param device: torch device.
+    :param bc_coef: weight of a behaviour-cloning term ``||mean action - teacher action||^2`` added
+        to PPO's loss on the rollout's own transitions (0: plain RecurrentPPO). Needs a teacher, given
+        with :meth:`set_teacher`; the training CLI uses the heuristic when the zoo config sets it.
     :param _init_setup_model: build the networks now.
     """
 
@@ -137,8 +145,13 @@ class DPOMHPPO(RecurrentPPO):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        bc_coef: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
+        if not (isinstance(bc_coef, int | float) and np.isfinite(bc_coef) and bc_coef >= 0):
+            raise ValueError(f"bc_coef={bc_coef!r} is out of range: must be a finite number >= 0")
+        self.bc_coef = float(bc_coef)
+        self.teacher: Callable[..., np.ndarray] | None = None
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -173,6 +186,130 @@ class DPOMHPPO(RecurrentPPO):
                 f"usvhunt_sb3.contract, got {type(self.observation_space).__name__}"
             )
         super()._setup_model()
+        if isinstance(self.rollout_buffer, RecurrentDictRolloutBuffer):
+            # Same buffer, plus room for teacher labels (unused while bc_coef is 0).
+            self.rollout_buffer = TeacherRolloutBuffer(
+                self.n_steps,
+                self.observation_space,
+                self.action_space,
+                self.rollout_buffer.hidden_state_shape,
+                self.device,
+                gamma=self.gamma,
+                gae_lambda=self.gae_lambda,
+                n_envs=self.n_envs,
+            )
+
+    # ------------------------------------------------------------------ teacher regularisation
+    def set_teacher(self, teacher: Callable[..., np.ndarray] | None) -> None:
+        """Set (or clear) the teacher of the ``bc_coef`` term.
+
+        :param teacher: batched ``teacher(actor_obs, episode_start=...) -> (n_envs, 2)``, e.g. a
+            :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy`; it is not saved with the model.
+        """
+        if teacher is not None and not callable(teacher):
+            raise TypeError(f"teacher must be callable, got {type(teacher).__name__}")
+        self.teacher = teacher
+        if teacher is not None and hasattr(teacher, "reset"):
+            teacher.reset()
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "teacher"]
+
+    def collect_rollouts(self, env: Any, callback: Any, rollout_buffer: Any, n_rollout_steps: int) -> bool:
+        """RecurrentPPO's rollout collection; then the teacher labels the rollout when ``bc_coef > 0``.
+
+        :param env: the VecEnv.
+        :param callback: the callback.
+        :param rollout_buffer: the buffer to fill.
+        :param n_rollout_steps: steps per env.
+        :return: False if a callback asked to stop.
+        """
+        result = super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        if self.bc_coef > 0 and self.teacher is not None and isinstance(rollout_buffer, TeacherRolloutBuffer):
+            rollout_buffer.label(self.teacher)
+        return result
+
+    def train(self) -> None:
+        """RecurrentPPO's update, plus ``bc_coef * ||mean - teacher||^2`` when the rollout is labelled.
+
+        Without labels (``bc_coef`` 0 or no teacher) this is exactly :meth:`RecurrentPPO.train`.
+        """
+        buffer = self.rollout_buffer
+        if not (self.bc_coef > 0 and isinstance(buffer, TeacherRolloutBuffer) and buffer.labelled):
+            super().train()
+            return
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
+        entropy_losses, pg_losses, value_losses, bc_losses, clip_fractions = [], [], [], [], []
+        approx_kl_divs: list[float] = []
+        continue_training = True
+        loss = th.zeros(())
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for rollout_data in buffer.get(self.batch_size):
+                observations = dict(rollout_data.observations)
+                teacher_actions = observations.pop(TEACHER_KEY)
+                mask = rollout_data.mask > 1e-8
+                values, log_prob, entropy = self.policy.evaluate_actions(
+                    observations, rollout_data.actions, rollout_data.lstm_states, rollout_data.episode_starts
+                )
+                mean = self.policy.last_distribution.distribution.mean
+                values = values.flatten()
+                advantages = rollout_data.advantages
+                if self.normalize_advantage:
+                    advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
+                ratio = th.exp(log_prob - rollout_data.old_log_prob)
+                policy_loss_1 = advantages * ratio
+                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                policy_loss = -th.mean(th.min(policy_loss_1, policy_loss_2)[mask])
+                pg_losses.append(policy_loss.item())
+                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()[mask]).item())
+                if clip_range_vf is None:
+                    values_pred = values
+                else:
+                    values_pred = rollout_data.old_values + th.clamp(
+                        values - rollout_data.old_values, -clip_range_vf, clip_range_vf
+                    )
+                value_loss = th.mean(((rollout_data.returns - values_pred) ** 2)[mask])
+                value_losses.append(value_loss.item())
+                entropy_loss = -th.mean(-log_prob[mask]) if entropy is None else -th.mean(entropy[mask])
+                entropy_losses.append(entropy_loss.item())
+                bc_loss = th.mean(((mean - teacher_actions) ** 2).sum(dim=-1)[mask])
+                bc_losses.append(bc_loss.item())
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + self.bc_coef * bc_loss
+                with th.no_grad():
+                    log_ratio = log_prob - rollout_data.old_log_prob
+                    approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
+                    approx_kl_divs.append(float(approx_kl_div))
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/bc_loss", np.mean(bc_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
 
     def learn(
         self: SelfDPOMHPPO,

@@ -274,6 +274,11 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
         # Re-create the optimizer so it holds the rebuilt modules' parameters.
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
+    def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Any:
+        # Kept so that DPOMHPPO's behaviour-cloning term can read the mean of the last evaluation.
+        self.last_distribution = super()._get_action_dist_from_latent(latent_pi)
+        return self.last_distribution
+
     # ------------------------------------------------------------------ construction hooks
     def _make_rnn(self, input_size: int) -> nn.GRU | nn.LSTM:
         rnn_cls = nn.GRU if self.rnn_type == "gru" else nn.LSTM
