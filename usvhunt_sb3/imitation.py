@@ -46,7 +46,8 @@ PRETRAIN_DEFAULTS: dict[str, Any] = {
     "batch_episodes": 32,
     "learning_rate": 1e-3,
     "vf_coef": 1.0,
-    "log_std": -1.2,
+    "log_std": -2.0,  # of the Gaussian actions handed to PPO
+    "dagger_log_std": -1.2,  # of the learner while it plays the DAgger rounds (wider: more varied states)
 }
 
 
@@ -73,10 +74,11 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < low:
             raise ValueError(f"pretrain.{key} must be a finite number >= {low}, got {value!r}")
         out[key] = float(value)
-    value = out["log_std"]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not -5.0 <= value <= 1.0:
-        raise ValueError(f"pretrain.log_std must be a number in [-5, 1], got {value!r}")
-    out["log_std"] = float(value)
+    for key in ("log_std", "dagger_log_std"):
+        value = out[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not -5.0 <= value <= 1.0:
+            raise ValueError(f"pretrain.{key} must be a number in [-5, 1], got {value!r}")
+        out[key] = float(value)
     return out
 
 
@@ -299,7 +301,8 @@ def pretrain(
     batch_episodes: int = 32,
     learning_rate: float = 1e-3,
     vf_coef: float = 1.0,
-    log_std: float = -1.2,
+    log_std: float = -2.0,
+    dagger_log_std: float = -1.2,
     seed: int = 0,
     progress: bool = False,
     verbose: int = 0,
@@ -322,6 +325,7 @@ def pretrain(
     :param vf_coef: weight of the value loss.
     :param log_std: log standard deviation given to the Gaussian actions afterwards (the clone is
         close to a deterministic teacher; a small std keeps PPO's first rollouts on its track).
+    :param dagger_log_std: log standard deviation of the learner while it plays the DAgger rounds.
     :param seed: seed of the fits.
     :param progress: tqdm bars.
     :param verbose: 1 prints a line per fit.
@@ -338,6 +342,7 @@ def pretrain(
             learning_rate=learning_rate,
             vf_coef=vf_coef,
             log_std=log_std,
+            dagger_log_std=dagger_log_std,
         )
     )
     start = time.perf_counter()
@@ -351,25 +356,23 @@ def pretrain(
         gamma=float(getattr(model, "gamma", 0.99)),
         progress=progress,
     )
-    with th.no_grad():
-        policy.log_std.fill_(settings["log_std"])
     demo = collect(venv, expert, settings["steps"], progress=progress)
     env_steps = demo.n_transitions
     fits = [fit(policy, demo, seed=seed, **fit_kw)]
     if verbose >= 1:
         print(f"pretrain: BC on {env_steps} teacher transitions: {fits[-1]}")
-    with th.no_grad():
-        policy.log_std.fill_(settings["log_std"])
     for k in range(settings["dagger_rounds"]):
+        with th.no_grad():
+            policy.log_std.fill_(settings["dagger_log_std"])
         extra = collect(venv, expert, settings["dagger_steps"], learner=model, progress=progress)
         env_steps += extra.n_transitions
         # Pad the shorter recording's time axis by splitting it into chunks of the teacher length.
         demo = _append(demo, extra)
         fits.append(fit(policy, demo, seed=seed + k + 1, **fit_kw))
-        with th.no_grad():
-            policy.log_std.fill_(settings["log_std"])
         if verbose >= 1:
             print(f"pretrain: DAgger round {k + 1}: {demo.n_transitions} transitions: {fits[-1]}")
+    with th.no_grad():
+        policy.log_std.fill_(settings["log_std"])
     return {"env_steps": int(env_steps), "wall_time_s": time.perf_counter() - start, "fits": fits, **settings}
 
 

@@ -1,0 +1,53 @@
+# DPOMH-PPO on 12v6: the recipe of the shipped policy (usvhunt_sb3/pretrained/dpomh_12v6.zip).
+#
+#   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
+#       --eval-freq 245760 --eval-episodes 20
+#
+# TUNED, in the sense of "chosen from the runs recorded in docs/results.md", not by a sweep.
+# What mattered, measured on 12v6 (docs/results.md has the numbers and commands):
+# - PPO from scratch (zoo_configs/dpomh.yml, curriculum) reached 0 % success in 2.7 M steps;
+# - a warm start by behaviour cloning of the heuristic plus DAgger rounds (`pretrain`) gave
+#   ~20 % success before any PPO step;
+# - plain PPO from that start (lr 1e-4 or 5e-5, clip 0.1, with or without r_cap x5) raised the
+#   shaped reward but lost success (to 0-5 % within 0.5-0.75 M steps);
+# - PPO with a behaviour-cloning term towards the heuristic on its own rollouts (`bc_coef`)
+#   kept and raised success. No curriculum: the warm start already plays the full task.
+# The network is the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
+
+default:
+  n_timesteps: !!float 1.5e6
+  policy: DPOMHPolicy
+  n_envs: 4
+  n_steps: 128
+  batch_size: 1024
+  n_epochs: 5
+  learning_rate: !!float 1e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.1
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  bc_coef: 1.0
+  policy_kwargs:
+    rnn_type: gru
+    centralised_critic: true
+    lstm_hidden_size: 128
+    pre_rnn_arch: [128, 128]
+    activation_fn: torch.nn.ReLU
+    features_extractor_class: usvhunt_sb3.extractors.FEBExtractor
+    features_extractor_kwargs:
+      embed_dim: 32
+  env_kwargs: {}
+  curriculum: null
+  pretrain:
+    teacher: heuristic
+    steps: 4000          # world steps of teacher play (x 48 slots = 192,000 transitions)
+    dagger_rounds: 3
+    dagger_steps: 2000
+    epochs: 20
+    batch_episodes: 32
+    learning_rate: !!float 1e-3
+    vf_coef: 1.0
+    log_std: -2.0
+    dagger_log_std: -1.2
