@@ -7,6 +7,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import yaml
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.torch_layers import CombinedExtractor
@@ -356,3 +357,15 @@ def test_sigterm_checkpoints_and_exits_130(tmp_path):
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out
     assert list((run_dir / "checkpoints").glob("rl_model_*_steps.zip")), out
+
+
+def test_resume_accepts_a_config_written_before_a_key_gained_a_default(tmp_path):
+    """A run saved by a version without a newer sub-key (filled with its default) still resumes."""
+    hp = {**TINY, "pretrain": {"steps": 8, "dagger_rounds": 0, "epochs": 1}, "curriculum": None}
+    common = dict(log_folder=tmp_path, env_kwargs=SHORT, hyperparams=hp, save_freq=96, verbose=0)
+    model, run_dir = train("dpomh", "usv_hunt-6v3", n_timesteps=96, **common)
+    config = yaml.safe_load((run_dir / "config.yml").read_text())
+    del config["hyperparams"]["pretrain"]["dagger_log_std"]  # as written before the key existed
+    (run_dir / "config.yml").write_text(yaml.safe_dump(config, sort_keys=False))
+    model, _ = train("dpomh", "usv_hunt-6v3", n_timesteps=192, resume=True, **common)
+    assert model.num_timesteps == 192

@@ -315,6 +315,8 @@ def _resolve_hyperparams(
             conf = default_conf_path(algo) if (CONF_DIR / f"{algo}.yml").is_file() else default_conf_path(spec.conf)
         return load_hyperparams(conf, env_id, algo=algo, overrides=layers)
     hp = validate_hyperparams(merge_hyperparams(saved, layers), env_id)
+    # Normalise the saved copy too, so that a key this version added (with its default) is no change.
+    saved = validate_hyperparams(saved, env_id)
     changed = sorted(k for k in set(hp) | set(saved) if k != "n_timesteps" and hp.get(k) != saved.get(k))
     if changed:
         raise ValueError(
