@@ -1,20 +1,27 @@
-"""Scripted yardsticks: how well do the heuristic and random policies hunt?
+"""Yardsticks: how well do the scripted (and any saved) policies hunt?
 
 The heuristic uses only what a USV observes; with the default parameters it must capture
 every evader in at least 80 % of 12v6 episodes before T_max, and random must almost never do
-so (issue: the environment). This script measures both on the fixed evaluation seeds used
+so (issue: the environment). This script measures policies on the fixed evaluation seeds used
 for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and writes JSON::
 
     python benchmarks/heuristic_oracle.py --scenarios 12v6 --episodes 100
+    python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --scenarios 12v6,24v12,48v24
+    python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --failures 6   # robustness
+
+``--policies`` takes ``heuristic``, ``random``, ``pretrained`` (the shipped DPOMH-PPO policy) and
+checkpoint paths; a model trained at one fleet size is loaded for each scenario's.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 from usvhunt_sb3.config import HuntConfig
-from usvhunt_sb3.evaluation import eval_seeds, evaluate
+from usvhunt_sb3.evaluation import eval_seeds, evaluate, load_model
+from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
@@ -27,7 +34,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     """
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenarios", default="12v6", help="comma-separated NvM list (default: 12v6)")
-    parser.add_argument("--policies", default="heuristic,random", help="comma-separated: heuristic,random")
+    parser.add_argument(
+        "--policies",
+        default="heuristic,random",
+        help="comma-separated: heuristic, random, pretrained, checkpoint paths",
+    )
     parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and policy")
     parser.add_argument("--failures", type=int, default=0, help="max_failures (one USV every 15 s)")
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
@@ -36,15 +47,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     for p in policies:
-        if p not in ("heuristic", "random"):
-            parser.error(f"unknown policy {p!r}; choose from heuristic, random")
+        if p not in ("heuristic", "random", "pretrained") and not Path(p).exists():
+            parser.error(f"unknown policy {p!r}; choose from heuristic, random, pretrained or a checkpoint path")
 
     records = []
     for scenario in args.scenarios.split(","):
         config = HuntConfig.from_scenario(scenario.strip(), max_failures=args.failures)
         for name in policies:
             start = time.perf_counter()
-            result = evaluate(name, config, episodes=args.episodes, progress=True)
+            policy = name
+            if name == "pretrained":
+                policy = load_model(pretrained_path(), config)
+            elif name not in ("heuristic", "random"):
+                policy = load_model(name, config)
+            result = evaluate(policy, config, episodes=args.episodes, progress=True)
             rec = {
                 "method": name,
                 "scenario": config.scenario,
@@ -60,7 +76,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 rec[key + "_ci95"] = result["metrics"][key]["ci95_half_width"]
             records.append(rec)
             print(
-                f"{config.scenario:>6} {name:>9}: success {rec['success_rate']:.2f} "
+                f"{config.scenario:>6} {name:>9} (failures {args.failures}): success {rec['success_rate']:.2f} "
                 f"+- {rec['success_rate_ci95']:.2f}, completion {rec['completion_time_s']:.0f} s, "
                 f"reward/step {rec['reward_per_step']:.4f}, collisions {rec['collisions_per_episode']:.2f}"
             )

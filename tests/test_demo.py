@@ -23,6 +23,7 @@ def test_demo_cli_rejects_missing_checkpoint(tmp_path, capsys):
 
 
 def test_demo_cli_with_failures(tmp_path, capsys):
-    assert main(["--scenario", "3v1", "--failures", "1", "--max-steps", "5", "--out", str(tmp_path)]) == 0
+    args = ["--model", "heuristic", "--scenario", "3v1", "--failures", "1", "--max-steps", "5", "--out", str(tmp_path)]
+    assert main(args) == 0
     assert (tmp_path / "heuristic_3v1_seed0_f1.png").exists()
     assert "wrote" in capsys.readouterr().out

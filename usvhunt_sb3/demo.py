@@ -2,13 +2,14 @@
 
 ::
 
-    python -m usvhunt_sb3.demo                                   # the heuristic on 12v6
+    python -m usvhunt_sb3.demo                                   # the shipped 12v6 policy on 12v6
+    python -m usvhunt_sb3.demo --model heuristic                 # the scripted heuristic
     python -m usvhunt_sb3.demo --model logs/dpomh/usv_hunt-12v6_0/model.zip --scenario 24v12
     python -m usvhunt_sb3.demo --failures 6 --out demo/          # one USV fails every 15 s
 
-A model trained at one fleet size runs at another (its sets are capacity-independent). No
-pretrained policy ships yet (see docs/results.md); until one does, the default policy is the
-scripted heuristic.
+A model trained at one fleet size runs at another (its sets are capacity-independent). The
+default, ``--model pretrained``, is the small DPOMH-PPO policy shipped in
+:mod:`usvhunt_sb3.pretrained` (how it was trained and what it scores: docs/results.md).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ class _EpisodePolicy:
 
 
 def run_demo(
-    policy: Any = "heuristic",
+    policy: Any = "pretrained",
     scenario: str = "12v6",
     seed: int = 0,
     out: str | Path = "demo",
@@ -55,10 +56,13 @@ def run_demo(
     failures: int = 0,
     max_steps: int | None = None,
     fps: float = 10.0,
+    frame_every: int = 1,
+    size: int = 600,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
-    :param policy: ``"heuristic"``, ``"random"``, a model checkpoint path, or an SB3 model.
+    :param policy: ``"pretrained"`` (the shipped 12v6 policy), ``"heuristic"``, ``"random"``, a
+        model checkpoint path, or an SB3 model.
     :param scenario: ``NvM``.
     :param seed: episode seed.
     :param out: output folder (created).
@@ -66,12 +70,18 @@ def run_demo(
     :param failures: USVs failing one every 15 s, up to this many.
     :param max_steps: stop early after this many steps (default: the episode's end).
     :param fps: video frame rate.
+    :param frame_every: one video frame per this many steps (smaller files).
+    :param size: frame size in pixels.
     :return: the episode metrics plus the written paths.
     """
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
     config = HuntConfig.from_scenario(scenario, max_failures=failures)
     env = USVHuntEnv(config)
+    if isinstance(policy, str) and policy == "pretrained":
+        from .pretrained import pretrained_path
+
+        policy = pretrained_path("dpomh_12v6")
     name = Path(str(policy)).stem if isinstance(policy, str | Path) else type(policy).__name__
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -84,6 +94,8 @@ def run_demo(
         path_png=f"{stem}.png",
         fps=fps,
         max_steps=max_steps,
+        frame_every=frame_every,
+        size=size,
     )
 
 
@@ -94,20 +106,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     :return: exit status.
     """
     p = argparse.ArgumentParser(prog="python -m usvhunt_sb3.demo", description=__doc__.split("\n\n")[0])
-    p.add_argument("--model", default="heuristic", help="checkpoint path, or heuristic / random (default)")
+    p.add_argument(
+        "--model",
+        default="pretrained",
+        help="checkpoint path, or pretrained (default: the shipped policy) / heuristic / random",
+    )
     p.add_argument("--scenario", default="12v6", help="NvM (default: 12v6)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     p.add_argument("--failures", type=int, default=0, help="USVs failing, one every 15 s (default: 0)")
     p.add_argument("--out", default="demo", help="output folder (default: demo/)")
     p.add_argument("--video", choices=("gif", "mp4"), default="gif")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
+    p.add_argument("--frame-every", type=int, default=1, help="one video frame per this many steps (default: 1)")
+    p.add_argument("--size", type=int, default=600, help="frame size in pixels (default: 600)")
     args = p.parse_args(argv)
     model = args.model
-    if model not in ("heuristic", "random") and not Path(model).exists():
-        p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or heuristic / random)")
+    if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
+        p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")
     try:
-        result = run_demo(model, args.scenario, args.seed, args.out, args.video, args.failures, args.max_steps)
-    except ValueError as err:
+        result = run_demo(
+            model,
+            args.scenario,
+            args.seed,
+            args.out,
+            args.video,
+            args.failures,
+            args.max_steps,
+            frame_every=args.frame_every,
+            size=args.size,
+        )
+    except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
     status = "all captured" if result["is_success"] else f"{result['captures']} captured"
     print(f"{status} in {result['episode_steps']} s; wrote {result['path_video']} and {result['path_png']}")

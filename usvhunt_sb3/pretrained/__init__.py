@@ -1,0 +1,49 @@
+"""Pretrained policies shipped with the package.
+
+``dpomh_12v6``: DPOMH-PPO trained on 12v6 (behaviour-cloning warm start from the heuristic, then
+PPO); how it was trained and what it scores are in ``docs/results.md`` and in the JSON file next
+to the weights. Load it for any fleet size::
+
+    from usvhunt_sb3.evaluation import load_model
+    from usvhunt_sb3.pretrained import pretrained_path
+
+    model = load_model(pretrained_path("dpomh_12v6"), "24v12")
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PRETRAINED_DIR", "available", "pretrained_path", "pretrained_info"]
+
+#: Folder of the shipped ``<name>.zip`` weights and ``<name>.json`` reports.
+PRETRAINED_DIR = Path(__file__).resolve().parent
+
+
+def available() -> list[str]:
+    """Names of the shipped policies."""
+    return sorted(p.stem for p in PRETRAINED_DIR.glob("*.zip"))
+
+
+def pretrained_path(name: str = "dpomh_12v6") -> Path:
+    """Path of a shipped policy's zip (load it with :func:`usvhunt_sb3.evaluation.load_model`).
+
+    :param name: a name from :func:`available`.
+    :raises FileNotFoundError: naming the shipped policies, if ``name`` is not one of them.
+    """
+    path = PRETRAINED_DIR / f"{name}.zip"
+    if not path.is_file():
+        raise FileNotFoundError(f"no pretrained policy {name!r} in {PRETRAINED_DIR}; shipped: {available()}")
+    return path
+
+
+def pretrained_info(name: str = "dpomh_12v6") -> dict[str, Any]:
+    """The training and evaluation record shipped with a policy (``<name>.json``).
+
+    :param name: a name from :func:`available`.
+    """
+    pretrained_path(name)
+    info = PRETRAINED_DIR / f"{name}.json"
+    return json.loads(info.read_text()) if info.is_file() else {}
