@@ -7,8 +7,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
-import yaml
 import torch as th
+import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.torch_layers import CombinedExtractor
 from torch import nn
