@@ -3,7 +3,10 @@
 # (`il`, and the encoder baselines), whose registry entries override `policy_kwargs`.
 #
 # UNTUNED STARTING VALUES, chosen for a 2-core CPU machine; they are not the paper's (its
-# hyperparameter table is lost from our copy) and no sweep has been run yet.
+# hyperparameter table is lost from our copy) and no sweep has been run yet. PPO from scratch
+# with them does not capture at 12v6 within 2.7 M steps (docs/results.md); the recipe of the
+# shipped policy (behaviour-cloning warm start + `bc_coef`) is zoo_configs/dpomh_tuned.yml.
+# This file stays the from-scratch setting that `make compare` gives every method alike.
 #
 # Units: `n_envs` counts world copies; the VecEnv has n_envs * N slots (one per USV), so a
 # rollout holds n_steps * n_envs * N transitions and `batch_size` must divide it (with
