@@ -1,7 +1,7 @@
 # DPOMH-PPO on 12v6: the recipe of the shipped policy (usvhunt_sb3/pretrained/dpomh_12v6.zip).
 #
 #   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
-#       --eval-freq 245760 --eval-episodes 20
+#       --eval-freq 245760 --eval-episodes 20      # about 50 + 25 minutes on one CPU core
 #
 # TUNED, in the sense of "chosen from the runs recorded in docs/results.md", not by a sweep.
 # What mattered, measured on 12v6 (docs/results.md has the numbers and commands):
@@ -15,7 +15,7 @@
 # The network is the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
 
 default:
-  n_timesteps: !!float 1.5e6
+  n_timesteps: !!float 2e6   # PPO timesteps after the warm start (the shipped policy: 2,002,944)
   policy: DPOMHPolicy
   n_envs: 4
   n_steps: 128
