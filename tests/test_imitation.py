@@ -204,3 +204,15 @@ def test_bc_coef_is_validated_and_not_saved_with_teacher(tmp_path):
     assert loaded.bc_coef == 0.5 and loaded.teacher is None
     with pytest.raises(ValueError, match="bc_coef"):
         validate_hyperparams({"bc_coef": -0.1})
+
+
+def test_tuned_zoo_config_is_valid():
+    """The shipped policy's recipe parses and keeps the warm start and the teacher term."""
+    import pathlib
+
+    from usvhunt_sb3.train import resolve_hyperparams
+
+    conf = pathlib.Path(__file__).resolve().parents[1] / "zoo_configs" / "dpomh_tuned.yml"
+    hp = resolve_hyperparams("dpomh", "usv_hunt-12v6", conf=conf)
+    assert hp["bc_coef"] > 0 and hp["curriculum"] is None
+    assert hp["pretrain"]["dagger_rounds"] >= 1 and hp["pretrain"]["log_std"] == -2.0
