@@ -40,14 +40,16 @@ def test_validate_pretrain_defaults_and_errors():
     assert validate_pretrain({"steps": 10.0})["steps"] == 10
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['stepz'\]"):
         validate_pretrain({"stepz": 3})
-    with pytest.raises(ValueError, match=r"pretrain\.steps must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"pretrain\.steps=0 is out of range: must be an integer >= 1"):
         validate_pretrain({"steps": 0})
-    with pytest.raises(ValueError, match=r"pretrain\.dagger_rounds must be an integer >= 0"):
+    with pytest.raises(ValueError, match=r"pretrain\.dagger_rounds=1\.5 is out of range: must be an integer >= 0"):
         validate_pretrain({"dagger_rounds": 1.5})
-    with pytest.raises(ValueError, match=r"pretrain\.learning_rate must be a finite number >= 0"):
+    with pytest.raises(ValueError, match=r"pretrain\.learning_rate=nan is out of range: allowed \[0, inf\]"):
         validate_pretrain({"learning_rate": float("nan")})
-    with pytest.raises(ValueError, match=r"pretrain\.log_std must be a number in \[-5, 1\]"):
+    with pytest.raises(ValueError, match=r"pretrain\.log_std=3 is out of range: allowed \[-5, 1\]"):
         validate_pretrain({"log_std": 3})
+    with pytest.raises(ValueError, match=r"pretrain\.epochs must be an integer >= 1, got True"):
+        validate_pretrain({"epochs": True})
     with pytest.raises(ValueError, match=r"pretrain\.teacher must be 'heuristic'"):
         validate_pretrain({"teacher": "random"})
 

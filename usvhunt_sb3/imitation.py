@@ -64,21 +64,14 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
     out = {**PRETRAIN_DEFAULTS, **dict(section)}
     if out["teacher"] != "heuristic":
         raise ValueError(f"pretrain.teacher must be 'heuristic', got {out['teacher']!r}")
+    from .zoo import _as_float, _as_int  # the zoo's number checks, so the messages read alike
+
     for key, low in (("steps", 1), ("dagger_rounds", 0), ("dagger_steps", 1), ("epochs", 1), ("batch_episodes", 1)):
-        value = out[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value) or value < low:
-            raise ValueError(f"pretrain.{key} must be an integer >= {low}, got {value!r}")
-        out[key] = int(value)
-    for key, low in (("learning_rate", 0.0), ("vf_coef", 0.0)):
-        value = out[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < low:
-            raise ValueError(f"pretrain.{key} must be a finite number >= {low}, got {value!r}")
-        out[key] = float(value)
+        out[key] = _as_int(f"pretrain.{key}", out[key], low)
+    for key in ("learning_rate", "vf_coef"):
+        out[key] = _as_float(f"pretrain.{key}", out[key], 0.0)
     for key in ("log_std", "dagger_log_std"):
-        value = out[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not -5.0 <= value <= 1.0:
-            raise ValueError(f"pretrain.{key} must be a number in [-5, 1], got {value!r}")
-        out[key] = float(value)
+        out[key] = _as_float(f"pretrain.{key}", out[key], -5.0, 1.0)
     return out
 
 
