@@ -30,9 +30,6 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
     Arguments are :class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer`'s.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-
     def reset(self) -> None:
         """Clear the buffer (and the teacher labels)."""
         super().reset()
