@@ -48,7 +48,10 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         self.labelled = True
 
     def get(self, batch_size: int | None = None) -> Generator[RecurrentDictRolloutBufferSamples, None, None]:
-        """Minibatches as the parent's, with the teacher actions among the observations."""
+        """Minibatches as the parent's, with the teacher actions among the observations.
+
+        :param batch_size: transitions per minibatch (None: the whole buffer).
+        """
         if not self.generator_ready:
             self.teacher_actions = self.swap_and_flatten(self.teacher_actions)
         yield from super().get(batch_size)
