@@ -30,19 +30,22 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--out", default="results/run_curves.png", help="PNG path")
     parser.add_argument("--title", default="", help="figure title")
     args = parser.parse_args(argv)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(TAGS), figsize=(4.6 * len(TAGS), 3.4), squeeze=False)
-    for spec in args.runs:
+    runs = []
+    for spec in args.runs:  # read (and check) everything before a figure exists
         label, sep, folder = spec.partition("=")
         if not sep or not Path(folder).is_dir():
             parser.error(f"{spec!r}: expected label=run_dir with an existing folder")
         curves = read_tensorboard(folder, [tag for tag, _ in TAGS])
         if not curves:
             parser.error(f"{folder!r}: no {', '.join(t for t, _ in TAGS)} scalars (was --eval-freq set?)")
+        runs.append((label, curves))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TAGS), figsize=(4.6 * len(TAGS), 3.4), squeeze=False)
+    for label, curves in runs:
         for ax, (tag, ylabel) in zip(axes[0], TAGS, strict=True):
             points = curves.get(tag, [])
             ax.plot([p[0] for p in points], [p[1] for p in points], marker="o", markersize=3, label=label)

@@ -25,6 +25,9 @@ def test_plot_runs_reads_eval_scalars(tmp_path):
     writer.close()
     out = _main()([f"mine={tmp_path / 'run'}", "--out", str(tmp_path / "c.png")])
     assert out.is_file() and Image.open(out).size[0] > 500
+    import matplotlib.pyplot as plt
+
+    assert plt.get_fignums() == []  # the figure is closed, not left in pyplot's state
 
 
 def test_plot_runs_rejects_bad_runs(tmp_path, capsys):
@@ -35,3 +38,6 @@ def test_plot_runs_rejects_bad_runs(tmp_path, capsys):
     with pytest.raises(SystemExit):
         _main()([f"x={tmp_path / 'empty'}", "--out", str(tmp_path / "c.png")])
     assert "no eval/success_rate" in capsys.readouterr().err
+    import matplotlib.pyplot as plt
+
+    assert plt.get_fignums() == []
