@@ -511,6 +511,26 @@ def test_nan_actions_raise_naming_the_agent():
         env.step(acts)
 
 
+def test_step_batch_matches_step_and_rejects_bad_actions():
+    a, b = make(4, 2), make(4, 2)
+    a.reset(seed=5)
+    b.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        acts = rng.uniform(-1, 1, (4, 2))
+        obs_a, rew_a, *_ = a.step(dict(zip(a.possible_agents, acts, strict=True)))
+        batch, rew_b, done, trunc, infos = b.step_batch(acts)
+        assert np.array_equal(rew_b, [rew_a[x] for x in a.possible_agents]) and len(infos) == 4
+        for key, value in batch.items():
+            assert np.array_equal(value, np.stack([obs_a[x][key] for x in a.possible_agents]))
+    with pytest.raises(ValueError, match=r"shape \(4, 2\), got \(3, 2\)"):
+        b.step_batch(np.zeros((3, 2)))
+    bad = np.zeros((4, 2))
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match="usv_2"):
+        b.step_batch(bad)
+
+
 def test_missing_or_misshapen_actions_raise():
     env = make(3, 1)
     env.reset(seed=0)

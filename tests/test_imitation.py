@@ -218,3 +218,9 @@ def test_tuned_zoo_config_is_valid():
     hp = resolve_hyperparams("dpomh", "usv_hunt-12v6", conf=conf)
     assert hp["bc_coef"] > 0 and hp["curriculum"] is None
     assert hp["pretrain"]["dagger_rounds"] >= 1 and hp["pretrain"]["log_std"] == -2.0
+
+
+def test_set_teacher_rejects_a_non_callable():
+    model, _ = _model(HuntConfig(**SMALL))
+    with pytest.raises(TypeError, match="teacher must be callable"):
+        model.set_teacher(42)
