@@ -309,12 +309,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         n = self.config.n_usvs
         if act.shape != (n, 2):
             raise ValueError(f"step_batch needs actions of shape ({n}, 2), got {act.shape}")
-        if not np.isfinite(act).all():
-            i = int(np.flatnonzero(~np.isfinite(act).all(axis=1))[0])
-            raise ValueError(
-                f"action for {self.possible_agents[i]!r} is not finite: {act[i].tolist()} "
-                "(NaN/inf actions are rejected)"
-            )
+        self._reject_non_finite(act)
         batch, rewards_vec, done, truncated, info_list = self._advance(act)
         self.last_observation_batch = (None, batch)
         return batch, rewards_vec, done, truncated, info_list
@@ -435,13 +430,17 @@ class USVHuntEnv(ParallelEnv, EzPickle):
                 if np.size(actions[agent]) != 2:
                     raise ValueError(f"action for {agent!r} must have shape (2,), got {np.shape(actions[agent])}")
             act = np.array([np.asarray(actions[a], dtype=np.float64).reshape(2) for a in self.possible_agents])
+        self._reject_non_finite(act)
+        return act
+
+    def _reject_non_finite(self, act: np.ndarray) -> None:
+        """Raise naming the first agent whose (N, 2) action row holds a NaN or inf."""
         if not np.isfinite(act).all():
             i = int(np.flatnonzero(~np.isfinite(act).all(axis=1))[0])
             raise ValueError(
                 f"action for {self.possible_agents[i]!r} is not finite: {act[i].tolist()} "
                 "(NaN/inf actions are rejected)"
             )
-        return act
 
     def episode_metrics(self) -> dict[str, Any]:
         """Metrics of the episode so far (ENVIRONMENT.md section 11).
