@@ -107,6 +107,8 @@ def test_pretrain_runs_dagger_and_sets_log_std():
     assert result["env_steps"] == (20 + 10) * 6
     assert len(result["fits"]) == 2
     assert th.allclose(model.policy.log_std, th.full_like(model.policy.log_std, -1.5))
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['stepz'\]"):
+        pretrain(model, config, venv, stepz=3)
 
 
 def test_concat_demonstrations():

@@ -286,19 +286,10 @@ def pretrain(
     model: Any,
     config: HuntConfig,
     venv: VecEnv,
-    teacher: str = "heuristic",
-    steps: int = 2000,
-    dagger_rounds: int = 2,
-    dagger_steps: int = 1000,
-    epochs: int = 8,
-    batch_episodes: int = 32,
-    learning_rate: float = 1e-3,
-    vf_coef: float = 1.0,
-    log_std: float = -2.0,
-    dagger_log_std: float = -1.2,
     seed: int = 0,
     progress: bool = False,
     verbose: int = 0,
+    **settings: Any,
 ) -> dict[str, Any]:
     """Warm-start ``model``'s policy: BC on teacher play, then DAgger rounds on the learner's play.
 
@@ -308,36 +299,22 @@ def pretrain(
     :param model: a recurrent SB3 model (DPOMHPPO); its policy is trained in place.
     :param config: the world (the teacher reads its scales).
     :param venv: the VecEnv to play (reset by this function; the caller resets it again after).
-    :param teacher: ``"heuristic"``.
-    :param steps: VecEnv steps of teacher play.
-    :param dagger_rounds: DAgger rounds after the first fit.
-    :param dagger_steps: VecEnv steps of learner play per round.
-    :param epochs: :func:`fit` epochs per fit.
-    :param batch_episodes: episodes per minibatch.
-    :param learning_rate: Adam learning rate of the fits.
-    :param vf_coef: weight of the value loss.
-    :param log_std: log standard deviation given to the Gaussian actions afterwards (the clone is
-        close to a deterministic teacher; a small std keeps PPO's first rollouts on its track).
-    :param dagger_log_std: log standard deviation of the learner while it plays the DAgger rounds.
     :param seed: seed of the fits.
     :param progress: tqdm bars.
     :param verbose: 1 prints a line per fit.
-    :return: ``env_steps`` (transitions played, all slots), ``wall_time_s``, and per fit the losses.
+    :param settings: keys of :data:`PRETRAIN_DEFAULTS` (the zoo's ``pretrain`` section), checked
+        by :func:`validate_pretrain`: ``teacher`` (``"heuristic"``), ``steps`` (VecEnv steps of
+        teacher play), ``dagger_rounds`` (rounds after the first fit), ``dagger_steps`` (VecEnv
+        steps of learner play per round), ``epochs`` (:func:`fit` epochs per fit),
+        ``batch_episodes``, ``learning_rate`` and ``vf_coef`` (of the fits), ``log_std`` (given to
+        the Gaussian actions afterwards: the clone is close to a deterministic teacher, and a small
+        std keeps PPO's first rollouts on its track), ``dagger_log_std`` (of the learner while it
+        plays the DAgger rounds).
+    :return: ``env_steps`` (transitions played, all slots), ``wall_time_s``, per fit the losses
+        (``fits``), and the settings used.
+    :raises ValueError: on a bad setting, naming it.
     """
-    settings = validate_pretrain(
-        dict(
-            teacher=teacher,
-            steps=steps,
-            dagger_rounds=dagger_rounds,
-            dagger_steps=dagger_steps,
-            epochs=epochs,
-            batch_episodes=batch_episodes,
-            learning_rate=learning_rate,
-            vf_coef=vf_coef,
-            log_std=log_std,
-            dagger_log_std=dagger_log_std,
-        )
-    )
+    settings = validate_pretrain(settings)
     start = time.perf_counter()
     policy = model.policy
     expert = HeuristicPolicy(config)
