@@ -631,3 +631,96 @@ def test_supersuit_vec_env():
         assert dones.all() == (t == 4)
         assert all(info["TimeLimit.truncated"] == (t == 4) for info in infos)
     venv.close()
+
+
+# ---------------------------------------------------------------- several worlds in one batch
+def _world_state(env: USVHuntEnv) -> list[np.ndarray]:
+    return [env.usv.xy, env.usv.psi, env.usv.v, env.evader.xy, env.evader.v, env.captured, env.usv_active]
+
+
+def _run_worlds(seeds, difficulties, together: bool, steps: int = 40, strategy=None, per_world=None, **kw):
+    """Step worlds with the given seeds and curriculum levels, jointly or one by one; record everything."""
+    from usvhunt_sb3.envs.usv_hunt import step_worlds
+
+    per_world = per_world or [{} for _ in seeds]
+    envs = [make(5, 2, evader_strategy=strategy, **{**kw, **extra}) for extra in per_world]
+    for env, seed, d in zip(envs, seeds, difficulties, strict=True):
+        env.reset(seed=seed, options={"difficulty": d})
+    rng = np.random.default_rng(3)
+    record = []
+    for _ in range(steps):
+        acts = [rng.uniform(-1.3, 1.3, (5, 2)) for _ in envs]
+        live = [i for i, env in enumerate(envs) if env.agents]
+        if not live:
+            break
+        if together:
+            stacked, results = step_worlds([envs[i] for i in live], [acts[i] for i in live])
+            assert all(np.array_equal(stacked[k][j], r[0][k]) for j, r in enumerate(results) for k in stacked)
+        else:
+            results = [envs[i].step_batch(acts[i]) for i in live]
+        for batch, rewards, done, trunc, infos in results:
+            record.append(([batch[k].copy() for k in sorted(batch)], rewards.copy(), done, trunc, infos))
+    return record
+
+
+def _assert_same_records(a, b):
+    assert len(a) == len(b) > 0
+    for (obs_a, rew_a, d_a, t_a, inf_a), (obs_b, rew_b, d_b, t_b, inf_b) in zip(a, b, strict=True):
+        assert all(np.array_equal(x, y) for x, y in zip(obs_a, obs_b, strict=True))
+        assert np.array_equal(rew_a, rew_b) and (d_a, t_a) == (d_b, t_b) and inf_a == inf_b
+
+
+def test_step_worlds_equals_stepping_one_by_one():
+    """Moving worlds as one physics batch gives bit-identical steps, also at different curriculum levels
+    (per-world evader limits), with failures and captures on, and through episode ends."""
+    kw = dict(t_max=15.0, max_failures=2, failure_interval=3.0, d_cap=150.0, alpha_cap=6.2)
+    for difficulties in ((1.0, 1.0, 1.0), (0.0, 0.5, 1.0)):
+        together = _run_worlds((1, 2, 3), difficulties, True, **kw)
+        alone = _run_worlds((1, 2, 3), difficulties, False, **kw)
+        _assert_same_records(together, alone)
+        # The run covers captures, failures and episode ends.
+        infos = [info for *_, step_infos in together for info in step_infos]
+        assert max(i["n_captured"] for i in infos) >= 1 and not all(i["active"] for i in infos)
+        assert any(r[2] or r[3] for r in together)
+    # Worlds of one size but different parameters share no numpy call, but may be stepped together.
+    mixed = [{"alpha_cap": 6.2}, {"alpha_cap": 3.0, "d_obs": 300.0}, {"alpha_cap": 6.2}]
+    kw.pop("alpha_cap")
+    together = _run_worlds((1, 2, 3), (1.0, 1.0, 1.0), True, per_world=mixed, **kw)
+    _assert_same_records(together, _run_worlds((1, 2, 3), (1.0, 1.0, 1.0), False, per_world=mixed, **kw))
+
+
+def test_step_worlds_with_an_unbatched_strategy():
+    """A strategy registered without ``batched`` sees one world at a time, with the same result."""
+    from usvhunt_sb3.envs.evaders import _BATCHED_STRATEGIES, apf_strategy, register_evader_strategy
+
+    calls = []
+
+    def one_world(view):
+        calls.append(view.evader_xy.shape)
+        return apf_strategy(view)
+
+    register_evader_strategy("test_one_world", one_world)
+    assert one_world not in _BATCHED_STRATEGIES
+    together = _run_worlds((4, 5), (1.0, 1.0), True, steps=10, strategy="test_one_world")
+    assert set(calls) == {(2, 2)}  # never a batch of worlds
+    _assert_same_records(together, _run_worlds((4, 5), (1.0, 1.0), True, steps=10))  # plain apf, batched
+
+
+def test_step_worlds_checks_every_world_before_moving():
+    from usvhunt_sb3.envs.usv_hunt import step_worlds
+
+    envs = [make(3, 1) for _ in range(3)]
+    for k, env in enumerate(envs):
+        env.reset(seed=k)
+    before = [[x.copy() for x in _world_state(env)] for env in envs]
+    acts = [np.zeros((3, 2)) for _ in envs]
+    acts[2][1, 0] = np.nan
+    with pytest.raises(ValueError, match="usv_1"):
+        step_worlds(envs, acts)
+    with pytest.raises(ValueError, match="one action array per world"):
+        step_worlds(envs, acts[:2])
+    with pytest.raises(ValueError, match="worlds of one size"):
+        step_worlds([*envs[:2], make(4, 1)], [np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((4, 2))])
+    for env, saved in zip(envs, before, strict=True):
+        assert all(np.array_equal(x, y) for x, y in zip(_world_state(env), saved, strict=True))
+        assert env._t == 0

@@ -54,7 +54,7 @@ from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 from supersuit.vector.vector_constructors import vec_env_args
 
 from .config import HuntConfig
-from .envs.usv_hunt import USVHuntEnv
+from .envs.usv_hunt import StepResult, USVHuntEnv, step_worlds
 
 __all__ = ["HUNT_INFO_KEYWORDS", "HuntVecEnv", "make_vec_env", "find_hunt_vec_env"]
 
@@ -94,16 +94,28 @@ class StackedMarkovVectorEnv(MarkovVectorEnv):
         :param actions: (N, 2) actions of the slots.
         :return: ``(observations, rewards, terminations, truncations, infos)`` as in SuperSuit.
         """
-        env = self.par_env.unwrapped
-        if (
-            not isinstance(env, USVHuntEnv)
-            or env is not self.par_env
-            or self.par_env.agents != self.par_env.possible_agents
-        ):
+        env = self.batch_world()
+        if env is None:
             return super().step(actions)
-        batch, rewards, done, truncated, infos = env.step_batch(
-            np.asarray(actions).reshape(len(env.possible_agents), -1)
-        )
+        return self.finish_step(env.step_batch(np.asarray(actions).reshape(len(env.possible_agents), -1)))
+
+    def batch_world(self) -> USVHuntEnv | None:
+        """The raw world when this env can take the batched path (no wrapper, all agents alive), else None."""
+        env = self.par_env.unwrapped
+        if not isinstance(env, USVHuntEnv) or env is not self.par_env or env.agents != env.possible_agents:
+            return None
+        return env
+
+    def finish_step(
+        self, result: StepResult, copy: bool = True
+    ) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """SuperSuit's step return from a :meth:`~USVHuntEnv.step_batch` result (resetting at an episode end).
+
+        :param result: ``(batch, rewards, terminated, truncated, infos)`` of the world's step.
+        :param copy: copy the observation batch (the world keeps it as ``last_observation_batch``);
+            False where the caller copies anyway.
+        """
+        batch, rewards, done, truncated, infos = result
         n = len(infos)
         if done or truncated:
             for i, info in enumerate(infos):
@@ -111,7 +123,7 @@ class StackedMarkovVectorEnv(MarkovVectorEnv):
             observations, reset_infos = self.reset()
             infos = [{**reset, **info} for info, reset in zip(infos, reset_infos, strict=True)]
         else:
-            observations = {key: value.copy() for key, value in batch.items()}
+            observations = {key: value.copy() for key, value in batch.items()} if copy else batch
         return (
             observations,
             rewards.astype(np.float32),
@@ -144,6 +156,40 @@ class StackedConcatVecEnv(ConcatVecEnv):
     :param obs_space: unused (as in SuperSuit).
     :param act_space: unused (as in SuperSuit).
     """
+
+    def step(self, actions: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """SuperSuit's step, with the worlds' physics in one batch (:func:`~usvhunt_sb3.envs.usv_hunt.step_worlds`).
+
+        ``ConcatVecEnv.step`` steps the world copies one after another and splits the actions slot by
+        slot; here every world's actions are one slice of the array and the worlds move together.
+        Any other sub-env (a wrapper in between, a finished world) takes SuperSuit's path.
+
+        :param actions: (slots, 2) actions.
+        :return: ``(observations, rewards, terminations, truncations, infos)`` as in SuperSuit.
+        """
+        worlds = [venv.batch_world() if isinstance(venv, StackedMarkovVectorEnv) else None for venv in self.vec_envs]
+        if any(w is None for w in worlds) or not isinstance(actions, np.ndarray):
+            return super().step(actions)
+        # The copies have the same slot count (ConcatVecEnv of one constructor): one slice per world.
+        stacked, results = step_worlds(worlds, list(actions.reshape(len(worlds), -1, *actions.shape[1:])))
+        # The stacked (W, N, ...) batches are the slots' observations already (fresh arrays every step,
+        # shared only with each world's read-only last_observation_batch).
+        observations = {k: stacked[k].reshape(-1, *stacked[k].shape[2:]) for k in self.observation_space.spaces}
+        ended = [w for w, r in enumerate(results) if r[2] or r[3]]
+        if ended:  # the terminal observations are views of the batch: reset observations go into a copy
+            observations = {k: v.copy() for k, v in observations.items()}
+        data = [venv.finish_step(r, copy=False) for venv, r in zip(self.vec_envs, results, strict=True)]
+        for w in ended:
+            n = len(worlds[w].possible_agents)
+            for key, value in observations.items():
+                value[w * n : (w + 1) * n] = data[w][0][key]
+        return (
+            observations,
+            np.concatenate([d[1] for d in data]),
+            np.concatenate([d[2] for d in data]),
+            np.concatenate([d[3] for d in data]),
+            [info for d in data for info in d[4]],
+        )
 
     def concat_obs(self, observations: list[Any]) -> Any:
         """Join the worlds' observation batches.

@@ -40,7 +40,8 @@ class Limits:
 
 @dataclass
 class Bodies:
-    """State of a group of vehicles, batch-first.
+    """State of a group of vehicles, batch-first (:func:`track` and :func:`integrate` also take
+    leading axes, e.g. ``(W, K)`` for W worlds).
 
     :param xy: (K, 2) positions (m).
     :param psi: (K,) headings (rad), in (-pi, pi].
@@ -127,6 +128,6 @@ def integrate(bodies: Bodies, a_v: np.ndarray, a_omega: np.ndarray, limits: Limi
     bodies.psi = psi
     step = h * bodies.v
     xy = bodies.xy.copy()  # a new array, as before: callers may hold the old one
-    xy[:, 0] += step * np.cos(bodies.psi)
-    xy[:, 1] += step * np.sin(bodies.psi)
+    xy[..., 0] += step * np.cos(bodies.psi)
+    xy[..., 1] += step * np.sin(bodies.psi)
     bodies.xy = xy

@@ -18,14 +18,15 @@ __all__ = ["EvaderView", "EvaderStrategy", "apf_strategy", "register_evader_stra
 
 @dataclass(frozen=True)
 class EvaderView:
-    """What a strategy may read.
+    """What a strategy may read (one world; a batched strategy gets a leading world axis ``W``).
 
     :param evader_xy: (M, 2) evader positions.
     :param evader_psi: (M,) evader headings.
     :param active_evaders: (M,) bool, not yet captured.
     :param usv_xy: (N, 2) USV positions.
     :param active_usvs: (N,) bool, not failed.
-    :param v_max: current evader speed limit (curriculum applied).
+    :param v_max: current evader speed limit (curriculum applied); for a batch of worlds with
+        different limits, a ``(W, 1)`` array.
     :param d_threat: threat-detection radius (m).
     """
 
@@ -53,29 +54,39 @@ def apf_strategy(view: EvaderView) -> tuple[np.ndarray, np.ndarray]:
     """
     # Components kept apart: at these sizes (M x N ~ 6 x 12) numpy's per-call overhead, not the
     # arithmetic, is the cost, and einsum's Python wrapper is the dearest call here.
-    rx = view.evader_xy[:, 0:1] - view.usv_xy[None, :, 0]
-    ry = view.evader_xy[:, 1:2] - view.usv_xy[None, :, 1]
+    # Written over leading axes (``...``), so that it also moves a batch of worlds at once.
+    rx = view.evader_xy[..., 0:1] - view.usv_xy[..., None, :, 0]
+    ry = view.evader_xy[..., 1:2] - view.usv_xy[..., None, :, 1]
     d2 = np.maximum(rx * rx + ry * ry, 1e-6)
-    threat = (d2 < view.d_threat**2) & view.active_usvs[None, :]
+    threat = (d2 < view.d_threat**2) & view.active_usvs[..., None, :]
     w = threat / d2
-    any_threat = threat.any(axis=1)
-    psi_exp = np.where(any_threat, np.arctan2((w * ry).sum(axis=1), (w * rx).sum(axis=1)), view.evader_psi)
+    any_threat = threat.any(axis=-1)
+    psi_exp = np.where(any_threat, np.arctan2((w * ry).sum(axis=-1), (w * rx).sum(axis=-1)), view.evader_psi)
     v_exp = np.where(any_threat, view.v_max, 0.5 * view.v_max)
     return v_exp, psi_exp
 
 
 _REGISTRY: dict[str, EvaderStrategy] = {"apf": apf_strategy}
+#: Strategies that take views with leading world axes (see :class:`EvaderView`).
+_BATCHED_STRATEGIES: set[EvaderStrategy] = {apf_strategy}
 
 
-def register_evader_strategy(name: str, strategy: EvaderStrategy) -> None:
+def register_evader_strategy(name: str, strategy: EvaderStrategy, batched: bool = False) -> None:
     """Register an evader strategy under ``name``.
 
     :param name: the name to use in ``HuntConfig.evader_strategy``.
     :param strategy: callable ``(EvaderView) -> (v_exp, psi_exp)``.
+    :param batched: the strategy also takes views with a leading world axis (``(W, M, 2)`` positions,
+        ``v_max`` a float or ``(W, 1)``) and returns ``(W, M)`` arrays; the VecEnv then moves all its
+        worlds in one call. Unbatched strategies are called once per world.
     """
     if not callable(strategy):
         raise TypeError(f"evader strategy {name!r} must be callable, got {type(strategy).__name__}")
     _REGISTRY[name] = strategy
+    if batched:
+        _BATCHED_STRATEGIES.add(strategy)
+    else:
+        _BATCHED_STRATEGIES.discard(strategy)
 
 
 def get_evader_strategy(name: str) -> EvaderStrategy:

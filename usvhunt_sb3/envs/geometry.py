@@ -101,7 +101,8 @@ def ring_gaps_from_offsets(
 
     :param rel: (M, N, 2) position of USV j relative to target m.
     :param dist: (M, N) the norms of ``rel``.
-    :param d_cap: hunting radius (m).
+    :param d_cap: hunting radius (m), or an (M, 1) array of one radius per target (rows are
+        independent: the environment stacks the targets of several worlds).
     :param alpha_cap: valid encirclement angle (rad).
     :param eligible: optional (N,) or (M, N) bool mask of USVs that may count.
     """

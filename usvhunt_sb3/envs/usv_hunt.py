@@ -48,6 +48,7 @@ Version history:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -57,7 +58,7 @@ from pettingzoo import ParallelEnv
 
 from ..config import HuntConfig
 from .dynamics import Bodies, Limits, action_to_command, integrate, track
-from .evaders import EvaderStrategy, EvaderView, get_evader_strategy
+from .evaders import _BATCHED_STRATEGIES, EvaderStrategy, EvaderView, get_evader_strategy
 from .geometry import TWO_PI, RingGaps, ring_gaps_from_offsets, wrap_angle, wrap_angle_fast
 
 __all__ = [
@@ -303,6 +304,10 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             infos (one dict per agent))``; :attr:`last_observation_batch` is ``(None, batch)``.
         :raises ValueError: on a misshapen or non-finite action.
         """
+        return step_worlds([self], [actions])[1][0]
+
+    def _checked_batch(self, actions: np.ndarray) -> np.ndarray:
+        """(N, 2) float64 copy of ``actions``, rejecting a finished episode and bad actions."""
         if not self.agents:
             raise RuntimeError("step_batch() called on a finished episode; call reset() first")
         act = np.array(actions, dtype=np.float64)
@@ -310,52 +315,32 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if act.shape != (n, 2):
             raise ValueError(f"step_batch needs actions of shape ({n}, 2), got {act.shape}")
         self._reject_non_finite(act)
-        batch, rewards_vec, done, truncated, info_list = self._advance(act)
-        self.last_observation_batch = (None, batch)
-        return batch, rewards_vec, done, truncated, info_list
+        return act
 
     def _advance(self, act: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, bool, bool, list[dict]]:
         """The world update of one step from validated (N, 2) actions."""
-        cfg = self.config
-        n = cfg.n_usvs
+        return _advance_worlds([self], [act])[1][0]
+
+    def _begin(self, act: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Clipped actions (failed USVs' zeroed) and the USVs' expected speeds and headings."""
         act = np.minimum(np.maximum(act, -1.0), 1.0)
         act[~self.usv_active] = 0.0
+        v_cmd, psi_cmd = action_to_command(act, self.config.usv_v_max)
+        return act, v_cmd, psi_cmd
 
-        # USVs and evaders integrate together as one batch of bodies (one controller and one
-        # integrator call per sub-step); rows n: are the evaders.
-        v_cmd = np.empty(n + cfg.n_evaders)
-        psi_cmd = np.empty(n + cfg.n_evaders)
-        v_cmd[:n], psi_cmd[:n] = action_to_command(act, cfg.usv_v_max)
-        bodies = Bodies(
-            np.concatenate([self.usv.xy, self.evader.xy]),
-            np.concatenate([self.usv.psi, self.evader.psi]),
-            np.concatenate([self.usv.v, self.evader.v]),
-            np.concatenate([self.usv.omega, self.evader.omega]),
-        )
-        h = cfg.dt / cfg.substeps
-        active_ev = ~self.captured
-        dead = np.flatnonzero(~self.usv_active)
-        frozen = n + np.flatnonzero(self.captured)
-        for _ in range(cfg.substeps):
-            ev_view = EvaderView(
-                bodies.xy[n:], bodies.psi[n:], active_ev, bodies.xy[:n], self.usv_active, self._ev_v_max, cfg.d_threat
-            )
-            v_cmd[n:], psi_cmd[n:] = self._strategy(ev_view)
-            a_v, a_om = track(bodies, v_cmd, psi_cmd, self._limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
-            if dead.size:  # failed USVs have no thrust nor rudder: they coast to rest and stop turning
-                a_v[dead] = -cfg.usv_a_v_max
-                a_om[dead] = np.clip(-bodies.omega[dead] / h, -cfg.usv_a_omega_max, cfg.usv_a_omega_max)
-            if frozen.size:  # captured evaders are neutralised
-                a_v[frozen] = 0.0
-                a_om[frozen] = 0.0
-            integrate(bodies, a_v, a_om, self._limits, h)
+    def _place(self, act: np.ndarray, bodies: Bodies) -> None:
+        """Take the moved bodies (USV rows first) and the applied actions as the new state."""
+        n = self.config.n_usvs
         self.usv = Bodies(bodies.xy[:n], bodies.psi[:n], bodies.v[:n], bodies.omega[:n])
         self.evader = Bodies(bodies.xy[n:], bodies.psi[n:], bodies.v[n:], bodies.omega[n:])
         self.prev_action = act
         self._t += 1
 
-        # Capture test on the new positions, then neutralise the captured.
-        self._update_geometry()
+    def _conclude(self) -> tuple[np.ndarray, bool, bool, list[dict]]:
+        """The step after the motion and its geometry, but the observation: captures, rewards, failures, infos."""
+        cfg = self.config
+        n = cfg.n_usvs
+        # Capture test on the new positions (the geometry is up to date), then neutralise the captured.
         newly = self._rings.encircled & ~self.captured
         self.captured |= newly
         self.capture_time[newly] = self._t * cfg.dt
@@ -386,7 +371,6 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._stats["active_steps"] += 1
         self.trajectory.append(self._snapshot())
 
-        batch = self._observations()
         common = {
             "n_captured": int(self.captured.sum()),
             "new_captures": int(newly.sum()),
@@ -412,7 +396,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return batch, rewards_vec, done, truncated, infos
+        return rewards_vec, done, truncated, infos
 
     def _check_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """Stack the agents' actions, rejecting missing, misshapen and non-finite ones."""
@@ -464,38 +448,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
     # ------------------------------------------------------------------ world geometry
     def _update_geometry(self) -> None:
         """Distances, rings and demand of the current positions (shared by obs and reward)."""
-        cfg = self.config
-        diff = self.usv.xy[None, :, :] - self.usv.xy[:, None, :]  # [i, j] = p_j - p_i
-        self._uu_rel = diff
-        self._uu_dist = np.hypot(diff[..., 0], diff[..., 1])
-        rel = self.evader.xy[None, :, :] - self.usv.xy[:, None, :]  # [i, m] = p_m - p_i
-        self._ue_rel = rel
-        self._ue_dist = np.hypot(rel[..., 0], rel[..., 1])
-        eligible = self.usv_active[None, :] & ~self.captured[:, None]
-        offsets = -rel.transpose(1, 0, 2)  # [m, j] = p_j - p_m
-        self._rings = ring_gaps_from_offsets(offsets, self._ue_dist.T, self._d_cap, cfg.alpha_cap, eligible)
-        n_req = cfg.n_required
-        self._kappa = np.tanh((n_req - self._rings.count) / n_req)
-        self._encircle = self._encircle_feature(self._rings)
-
-    def _encircle_feature(self, rings: RingGaps) -> np.ndarray:
-        """lambda_err for every USV: zero unless within d_cap of an uncaptured evader."""
-        n = self.config.n_usvs
-        member = rings.member.T  # (N, M)
-        dist = np.where(member, self._ue_dist, np.inf)
-        nearest = np.argmin(dist, axis=1)
-        has = np.isfinite(dist[np.arange(n), nearest])
-        rows = np.arange(n)
-        ccw = rings.gap_ccw.T[rows, nearest]
-        cw = rings.gap_cw.T[rows, nearest]
-        # Gaps are NaN only for non-members, and where ``has`` the nearest is a member.
-        alpha_err = np.where(has, (ccw - cw) / 2.0, 0.0)
-        theta = rings.azimuth.T[rows, nearest]  # azimuth of i around its evader
-        scale = alpha_err / np.pi  # zero where not ``has``
-        out = np.empty((n, 2))
-        np.multiply(-np.sin(theta), scale, out=out[:, 0])  # along the ccw tangent
-        np.multiply(np.cos(theta), scale, out=out[:, 1])
-        return out
+        _update_geometry_of([self])
 
     def _count_collisions(self) -> int:
         """New USV-USV contacts (pairs entering d_collision) this step."""
@@ -547,80 +500,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
 
     # ------------------------------------------------------------------ observation
     def _observations(self) -> dict[str, np.ndarray]:
-        # Features are written into preallocated float32 arrays: the step's hot path is numpy
-        # call overhead, not arithmetic.
-        cfg = self.config
-        n, m = cfg.n_usvs, cfg.n_evaders
-        act = self.usv_active
-        vel_u = self.usv.velocity
-        vel_e = self.evader.velocity
-        psi_u = self.usv.psi
-        vmax = cfg.usv_v_max
-        f32 = np.float32
-
-        # Friends: other active USVs within d_comm, nearest first.
-        f_ok = act[:, None] & act[None, :] & self._not_self & (self._uu_dist < cfg.d_comm)
-        rel, dist = self._uu_rel, self._uu_dist
-        bearing = np.arctan2(rel[..., 1], rel[..., 0])
-        f_feat = np.empty((n, n, len(FRIEND_FEATURES)), f32)
-        f_feat[..., 0] = dist / cfg.d_comm
-        f_feat[..., 1:3] = rel / cfg.d_comm
-        f_feat[..., 3] = (self.usv.v[None, :] - self.usv.v[:, None]) / vmax
-        f_feat[..., 4:6] = (vel_u[None, :, :] - vel_u[:, None, :]) / (2 * vmax)
-        f_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, None]) / np.pi
-        f_feat[..., 7] = wrap_angle_fast(bearing + np.pi - psi_u[None, :]) / np.pi
-        friends, friends_mask = _gather_sorted(f_feat, dist, f_ok, self._k_friends)
-
-        # Evaders: uncaptured evaders within d_obs, nearest first.
-        e_ok = act[:, None] & ~self.captured[None, :] & (self._ue_dist < cfg.d_obs)
-        rel, dist = self._ue_rel, self._ue_dist
-        bearing = np.arctan2(rel[..., 1], rel[..., 0])
-        e_feat = np.empty((n, m, len(EVADER_FEATURES)), f32)
-        e_feat[..., 0] = dist / cfg.d_obs
-        e_feat[..., 1:3] = rel / cfg.d_obs
-        e_feat[..., 3] = (self.evader.v[None, :] - self.usv.v[:, None]) / vmax
-        e_feat[..., 4:6] = (vel_e[None, :, :] - vel_u[:, None, :]) / (2 * vmax)
-        e_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, None]) / np.pi
-        e_feat[..., 7] = wrap_angle_fast(bearing + np.pi - self.evader.psi[None, :]) / np.pi
-        e_feat[..., 8] = self._kappa[None, :]
-        evaders, evaders_mask = _gather_sorted(e_feat, dist, e_ok, m)
-
-        own = np.empty((n, 4), f32)
-        own[:, :2] = vel_u / vmax
-        own[:, 2:] = self.prev_action
-
-        # Global state relative to each USV (critic only; no range limit).
-        g_usv = np.empty((n, n, len(GLOBAL_USV_FEATURES)), f32)
-        g_usv[..., 0:2] = self._uu_rel / cfg.d_comm
-        g_usv[..., 2:4] = vel_u / vmax
-        g_usv[..., 4] = act
-        g_usv[..., 5] = self._eye
-        g_usv[..., 6:8] = self._encircle
-        g_usv[..., 8:10] = self.prev_action
-        g_ev = np.empty((n, m, len(GLOBAL_EVADER_FEATURES)), f32)
-        g_ev[..., 0:2] = self._ue_rel / cfg.d_comm
-        g_ev[..., 2:4] = vel_e / vmax
-        g_ev[..., 4] = self.captured
-        g_ev[..., 5] = np.where(self.captured, 0.0, self._kappa)
-        encircle = self._encircle.astype(f32)
-        for arr in (friends, evaders, encircle, own):  # clip in place (np.clip's wrapper is slow)
-            np.minimum(np.maximum(arr, -1.0, out=arr), 1.0, out=arr)
-        batch = {
-            "friends": friends,
-            "friends_mask": friends_mask,
-            "evaders": evaders,
-            "evaders_mask": evaders_mask,
-            "encircle": encircle,
-            "self": own,
-            "global_usvs": g_usv,
-            "global_usvs_mask": np.ones((n, n), f32),
-            "global_evaders": g_ev,
-            "global_evaders_mask": np.ones((n, m), f32),
-        }
-        if not act.all():  # a failed USV sees nothing at all
-            for v in batch.values():
-                v[~act] = 0.0
-        return batch
+        """The observation batch ``{key: (N, ...)}`` of the current state."""
+        return {key: value[0] for key, value in _observe([self]).items()}
 
     def _split(self, batch: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
         """Per-agent views of the observation batch (PettingZoo's dict of dicts)."""
@@ -664,6 +545,299 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+StepResult = tuple[dict[str, np.ndarray], np.ndarray, bool, bool, list[dict]]
+
+
+def step_worlds(
+    envs: Sequence[USVHuntEnv], actions: Sequence[np.ndarray]
+) -> tuple[dict[str, np.ndarray], list[StepResult]]:
+    """:meth:`USVHuntEnv.step_batch` of several worlds at once, their physics in one batch.
+
+    The step is numpy call overhead on arrays of a few dozen bodies, so the worlds of a VecEnv share
+    the calls: the sub-step loop (evader strategy, tracking controller, integrator) moves them as
+    one ``(W, N + M)`` batch and the observations are built as ``(W, N, ...)`` arrays; captures,
+    rewards, failures and infos stay per world. The result is bit for bit that of stepping the
+    worlds one by one (numpy's elementwise functions and last-axis sums do not depend on the
+    leading axes). Worlds whose configurations differ, or whose evader strategy does not take
+    batched views (:func:`register_evader_strategy`), are moved in groups or one by one.
+
+    Every world's actions are checked before any world moves.
+
+    :param envs: worlds of one size (``n_usvs``, ``n_evaders``) with an episode in progress.
+    :param actions: one (N, 2) action array per world, in ``possible_agents`` order.
+    :return: ``(stacked, results)``: the observation batches stacked as ``{key: (W, N, ...)}`` and one
+        ``step_batch`` result per world (its batch holds views of ``stacked``).
+    :raises ValueError: on a misshapen or non-finite action, ``len(actions) != len(envs)`` or worlds of
+        different sizes.
+    """
+    if len(actions) != len(envs):
+        raise ValueError(f"step_worlds needs one action array per world: {len(envs)} worlds, {len(actions)} arrays")
+    sizes = {(env.config.n_usvs, env.config.n_evaders) for env in envs}
+    if len(sizes) > 1:
+        raise ValueError(f"step_worlds needs worlds of one size (n_usvs, n_evaders), got {sorted(sizes)}")
+    checked = [env._checked_batch(a) for env, a in zip(envs, actions, strict=True)]
+    stacked, results = _advance_worlds(envs, checked)
+    for env, result in zip(envs, results, strict=True):
+        env.last_observation_batch = (None, result[0])
+    return stacked, results
+
+
+def _advance_worlds(
+    envs: Sequence[USVHuntEnv], acts: Sequence[np.ndarray]
+) -> tuple[dict[str, np.ndarray], list[StepResult]]:
+    """The world update of one step of each env from validated (N, 2) actions (see :func:`step_worlds`)."""
+    begun = [env._begin(a) for env, a in zip(envs, acts, strict=True)]
+    groups: list[list[int]] = []  # worlds that share the numpy calls (one configuration, a batched strategy)
+    for w, env in enumerate(envs):
+        group = next((g for g in groups if _batchable(envs[g[0]], env)), None)
+        if group is None:
+            groups.append([w])
+        else:
+            group.append(w)
+    bodies: list[Bodies | None] = [None] * len(envs)
+    for members in groups:
+        for w, moved in zip(members, _move([envs[w] for w in members], [begun[w] for w in members]), strict=True):
+            bodies[w] = moved
+    for env, b, moved in zip(envs, begun, bodies, strict=True):
+        env._place(b[0], moved)  # type: ignore[arg-type]
+    for members in groups:
+        _update_geometry_of([envs[w] for w in members])
+    ends = [env._conclude() for env in envs]
+    if len(groups) == 1:
+        stacked = _observe(envs)
+    else:
+        parts = [(members, _observe([envs[w] for w in members])) for members in groups]
+        order = np.argsort(np.concatenate([members for members, _ in parts]), kind="stable")
+        stacked = {key: np.concatenate([obs[key] for _, obs in parts])[order] for key in parts[0][1]}
+    return stacked, [({key: value[w] for key, value in stacked.items()}, *end) for w, end in enumerate(ends)]
+
+
+def _batchable(a: USVHuntEnv, b: USVHuntEnv) -> bool:
+    """Whether two worlds can move in one physics batch (same sizes, gains, limits and strategy)."""
+    return a is b or (a.config == b.config and a._strategy is b._strategy and a._strategy in _BATCHED_STRATEGIES)
+
+
+def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[Bodies]:
+    """Integrate the sub-steps of one decision step for compatible worlds, stacked as (W, N + M)."""
+    cfg = envs[0].config
+    n = cfg.n_usvs
+    one = len(envs) == 1
+
+    def stack(parts: list[np.ndarray]) -> np.ndarray:
+        return parts[0][None] if one else np.stack(parts)
+
+    bodies = Bodies(
+        stack([np.concatenate([e.usv.xy, e.evader.xy]) for e in envs]),
+        stack([np.concatenate([e.usv.psi, e.evader.psi]) for e in envs]),
+        stack([np.concatenate([e.usv.v, e.evader.v]) for e in envs]),
+        stack([np.concatenate([e.usv.omega, e.evader.omega]) for e in envs]),
+    )
+    v_cmd = np.empty(bodies.v.shape)
+    psi_cmd = np.empty(bodies.v.shape)
+    v_cmd[:, :n] = stack([b[1] for b in begun])
+    psi_cmd[:, :n] = stack([b[2] for b in begun])
+    same_limits = all(e._ev_v_max == envs[0]._ev_v_max for e in envs)
+    if same_limits:  # the usual case: one curriculum level for every world, the (K,) limits broadcast
+        limits, ev_v_max = envs[0]._limits, envs[0]._ev_v_max
+    else:
+        limits = Limits(*(stack([getattr(e._limits, f) for e in envs]) for f in _LIMIT_FIELDS))
+        ev_v_max = np.array([[e._ev_v_max] for e in envs])
+    active_usv = stack([e.usv_active for e in envs])
+    active_ev = ~stack([e.captured for e in envs])
+    dead = ~active_usv
+    any_dead, any_frozen = bool(dead.any()), not bool(active_ev.all())
+    frozen = ~active_ev
+    strategy = envs[0]._strategy
+    batched = strategy in _BATCHED_STRATEGIES
+    h = cfg.dt / cfg.substeps
+    for _ in range(cfg.substeps):
+        if batched:
+            view = EvaderView(
+                bodies.xy[:, n:], bodies.psi[:, n:], active_ev, bodies.xy[:, :n], active_usv, ev_v_max, cfg.d_threat
+            )
+            v_cmd[:, n:], psi_cmd[:, n:] = strategy(view)
+        else:  # a strategy written for one world at a time (envs holds one world then)
+            view = EvaderView(
+                bodies.xy[0, n:], bodies.psi[0, n:], active_ev[0], bodies.xy[0, :n], active_usv[0], ev_v_max,
+                cfg.d_threat,
+            )  # fmt: skip
+            v_cmd[0, n:], psi_cmd[0, n:] = strategy(view)
+        a_v, a_om = track(bodies, v_cmd, psi_cmd, limits, cfg.k_v, cfg.k_psi, cfg.k_omega)
+        if any_dead:  # failed USVs have no thrust nor rudder: they coast to rest and stop turning
+            a_v[:, :n][dead] = -cfg.usv_a_v_max
+            a_om[:, :n][dead] = np.clip(-bodies.omega[:, :n][dead] / h, -cfg.usv_a_omega_max, cfg.usv_a_omega_max)
+        if any_frozen:  # captured evaders are neutralised
+            a_v[:, n:][frozen] = 0.0
+            a_om[:, n:][frozen] = 0.0
+        integrate(bodies, a_v, a_om, limits, h)
+    return [Bodies(bodies.xy[w], bodies.psi[w], bodies.v[w], bodies.omega[w]) for w in range(len(envs))]
+
+
+_LIMIT_FIELDS = ("v_max", "a_v_max", "omega_max", "a_omega_max")
+
+
+def _update_geometry_of(envs: Sequence[USVHuntEnv]) -> None:
+    """Distances, rings, demand and encirclement feature of worlds of one size, in one set of numpy calls.
+
+    Each world gets views of the stacked results (``_uu_rel`` ``(N, N, 2)``, ``_uu_dist``, ``_ue_rel``
+    ``(N, M, 2)``, ``_ue_dist``, ``_rings`` over its M targets, ``_kappa``, ``_encircle``). The rings
+    are row-wise in the targets, so the worlds' targets are simply more rows.
+    """
+    cfg = envs[0].config
+    n, m = cfg.n_usvs, cfg.n_evaders
+    w_count = len(envs)
+    one = w_count == 1
+
+    def stack(parts: list[np.ndarray]) -> np.ndarray:
+        return parts[0][None] if one else np.stack(parts)
+
+    usv_xy, ev_xy = stack([e.usv.xy for e in envs]), stack([e.evader.xy for e in envs])
+    active, captured = stack([e.usv_active for e in envs]), stack([e.captured for e in envs])
+    uu_rel = usv_xy[:, None, :, :] - usv_xy[:, :, None, :]  # [w, i, j] = p_j - p_i
+    uu_dist = np.hypot(uu_rel[..., 0], uu_rel[..., 1])
+    ue_rel = ev_xy[:, None, :, :] - usv_xy[:, :, None, :]  # [w, i, m] = p_m - p_i
+    ue_dist = np.hypot(ue_rel[..., 0], ue_rel[..., 1])
+    eligible = active[:, None, :] & ~captured[:, :, None]  # (W, M, N)
+    offsets = -ue_rel.transpose(0, 2, 1, 3)  # [w, m, j] = p_j - p_m
+    d_caps = [e._d_cap for e in envs]
+    d_cap = d_caps[0] if all(d == d_caps[0] for d in d_caps) else np.repeat(d_caps, m)[:, None]
+    flat = ring_gaps_from_offsets(
+        offsets.reshape(w_count * m, n, 2),
+        ue_dist.transpose(0, 2, 1).reshape(w_count * m, n),
+        d_cap,
+        cfg.alpha_cap,
+        eligible.reshape(w_count * m, n),
+    )
+    rings = RingGaps(*(f.reshape(w_count, m, *f.shape[1:]) for f in flat))
+    n_req = cfg.n_required
+    kappa = np.tanh((n_req - rings.count) / n_req)
+
+    # lambda_err for every USV: zero unless within d_cap of an uncaptured evader (its nearest such).
+    dist = np.where(rings.member.transpose(0, 2, 1), ue_dist, np.inf)  # (W, N, M)
+    nearest = np.argmin(dist, axis=-1)[..., None]
+
+    def at_nearest(per_target: np.ndarray) -> np.ndarray:  # (W, M, N) -> (W, N): USV i's value at its target
+        return np.take_along_axis(per_target.transpose(0, 2, 1), nearest, axis=-1)[..., 0]
+
+    has = np.isfinite(np.take_along_axis(dist, nearest, axis=-1)[..., 0])
+    # Gaps are NaN only for non-members, and where ``has`` the nearest is a member.
+    alpha_err = np.where(has, (at_nearest(rings.gap_ccw) - at_nearest(rings.gap_cw)) / 2.0, 0.0)
+    theta = at_nearest(rings.azimuth)  # azimuth of i around its evader
+    scale = alpha_err / np.pi  # zero where not ``has``
+    encircle = np.empty((w_count, n, 2))
+    np.multiply(-np.sin(theta), scale, out=encircle[..., 0])  # along the ccw tangent
+    np.multiply(np.cos(theta), scale, out=encircle[..., 1])
+
+    for w, env in enumerate(envs):
+        env._uu_rel, env._uu_dist = uu_rel[w], uu_dist[w]
+        env._ue_rel, env._ue_dist = ue_rel[w], ue_dist[w]
+        env._rings = RingGaps(*(f[w] for f in rings))
+        env._kappa, env._encircle = kappa[w], encircle[w]
+
+
+def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
+    """Observation batches ``{key: (W, N, ...)}`` of worlds of one configuration, in one set of numpy calls.
+
+    Features are written into preallocated float32 arrays: the hot path is numpy call overhead,
+    not arithmetic, hence one call per feature for all worlds. Axes: ``w`` world, ``i`` observer,
+    ``j`` the other USV, ``m`` evader.
+    """
+    cfg = envs[0].config
+    n, m = cfg.n_usvs, cfg.n_evaders
+    w_count = len(envs)
+    one = w_count == 1
+
+    def stack(parts: list[np.ndarray]) -> np.ndarray:
+        return parts[0][None] if one else np.stack(parts)
+
+    act = stack([e.usv_active for e in envs])  # (W, N)
+    captured = stack([e.captured for e in envs])  # (W, M)
+    uu_rel, uu_dist = stack([e._uu_rel for e in envs]), stack([e._uu_dist for e in envs])  # (W, N, N, 2), (W, N, N)
+    ue_rel, ue_dist = stack([e._ue_rel for e in envs]), stack([e._ue_dist for e in envs])  # (W, N, M, 2), (W, N, M)
+    v_u, psi_u = stack([e.usv.v for e in envs]), stack([e.usv.psi for e in envs])
+    v_e, psi_e = stack([e.evader.v for e in envs]), stack([e.evader.psi for e in envs])
+    kappa = stack([e._kappa for e in envs])  # (W, M)
+    encircle64 = stack([e._encircle for e in envs])  # (W, N, 2)
+    prev = stack([e.prev_action for e in envs])  # (W, N, 2)
+    vel_u = np.empty((w_count, n, 2))
+    np.multiply(v_u, np.cos(psi_u), out=vel_u[..., 0])
+    np.multiply(v_u, np.sin(psi_u), out=vel_u[..., 1])
+    vel_e = np.empty((w_count, m, 2))
+    np.multiply(v_e, np.cos(psi_e), out=vel_e[..., 0])
+    np.multiply(v_e, np.sin(psi_e), out=vel_e[..., 1])
+    vmax = cfg.usv_v_max
+    f32 = np.float32
+
+    # Friends: other active USVs within d_comm, nearest first.
+    f_ok = act[:, :, None] & act[:, None, :] & envs[0]._not_self & (uu_dist < cfg.d_comm)
+    bearing = np.arctan2(uu_rel[..., 1], uu_rel[..., 0])
+    f_feat = np.empty((w_count, n, n, len(FRIEND_FEATURES)), f32)
+    f_feat[..., 0] = uu_dist / cfg.d_comm
+    f_feat[..., 1:3] = uu_rel / cfg.d_comm
+    f_feat[..., 3] = (v_u[:, None, :] - v_u[:, :, None]) / vmax
+    f_feat[..., 4:6] = (vel_u[:, None, :, :] - vel_u[:, :, None, :]) / (2 * vmax)
+    f_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, :, None]) / np.pi
+    f_feat[..., 7] = wrap_angle_fast(bearing + np.pi - psi_u[:, None, :]) / np.pi
+    k = envs[0]._k_friends
+    friends, friends_mask = _gather_sorted(
+        f_feat.reshape(w_count * n, n, -1), uu_dist.reshape(w_count * n, n), f_ok.reshape(w_count * n, n), k
+    )
+
+    # Evaders: uncaptured evaders within d_obs, nearest first.
+    e_ok = act[:, :, None] & ~captured[:, None, :] & (ue_dist < cfg.d_obs)
+    bearing = np.arctan2(ue_rel[..., 1], ue_rel[..., 0])
+    e_feat = np.empty((w_count, n, m, len(EVADER_FEATURES)), f32)
+    e_feat[..., 0] = ue_dist / cfg.d_obs
+    e_feat[..., 1:3] = ue_rel / cfg.d_obs
+    e_feat[..., 3] = (v_e[:, None, :] - v_u[:, :, None]) / vmax
+    e_feat[..., 4:6] = (vel_e[:, None, :, :] - vel_u[:, :, None, :]) / (2 * vmax)
+    e_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, :, None]) / np.pi
+    e_feat[..., 7] = wrap_angle_fast(bearing + np.pi - psi_e[:, None, :]) / np.pi
+    e_feat[..., 8] = kappa[:, None, :]
+    evaders, evaders_mask = _gather_sorted(
+        e_feat.reshape(w_count * n, m, -1), ue_dist.reshape(w_count * n, m), e_ok.reshape(w_count * n, m), m
+    )
+
+    own = np.empty((w_count, n, 4), f32)
+    own[..., :2] = vel_u / vmax
+    own[..., 2:] = prev
+
+    # Global state relative to each USV (critic only; no range limit).
+    g_usv = np.empty((w_count, n, n, len(GLOBAL_USV_FEATURES)), f32)
+    g_usv[..., 0:2] = uu_rel / cfg.d_comm
+    g_usv[..., 2:4] = vel_u[:, None, :, :] / vmax
+    g_usv[..., 4] = act[:, None, :]
+    g_usv[..., 5] = envs[0]._eye
+    g_usv[..., 6:8] = encircle64[:, None, :, :]
+    g_usv[..., 8:10] = prev[:, None, :, :]
+    g_ev = np.empty((w_count, n, m, len(GLOBAL_EVADER_FEATURES)), f32)
+    g_ev[..., 0:2] = ue_rel / cfg.d_comm
+    g_ev[..., 2:4] = vel_e[:, None, :, :] / vmax
+    g_ev[..., 4] = captured[:, None, :]
+    g_ev[..., 5] = np.where(captured, 0.0, kappa)[:, None, :]
+    encircle = encircle64.astype(f32)
+    friends = friends.reshape(w_count, n, k, -1)
+    evaders = evaders.reshape(w_count, n, m, -1)
+    for arr in (friends, evaders, encircle, own):  # clip in place (np.clip's wrapper is slow)
+        np.minimum(np.maximum(arr, -1.0, out=arr), 1.0, out=arr)
+    batch = {
+        "friends": friends,
+        "friends_mask": friends_mask.reshape(w_count, n, k),
+        "evaders": evaders,
+        "evaders_mask": evaders_mask.reshape(w_count, n, m),
+        "encircle": encircle,
+        "self": own,
+        "global_usvs": g_usv,
+        "global_usvs_mask": np.ones((w_count, n, n), f32),
+        "global_evaders": g_ev,
+        "global_evaders_mask": np.ones((w_count, n, m), f32),
+    }
+    if not act.all():  # a failed USV sees nothing at all
+        for value in batch.values():
+            value[~act] = 0.0
+    return batch
 
 
 def _limit_tuple(limits: Limits) -> tuple[float, float, float, float]:
