@@ -11,7 +11,7 @@ import pytest
 import torch as th
 
 from usvhunt_sb3 import compare
-from usvhunt_sb3.compare import EXPERIMENTS, METHODS, PRESETS, build_settings, main, plan_jobs
+from usvhunt_sb3.compare import EXPERIMENTS, METHODS, PRESETS, _target_hyperparams, build_settings, main, plan_jobs
 
 ALL_METHODS = "dpomh,il,hist,minimap,heuristic,random"
 REQUIRED = {
@@ -175,7 +175,13 @@ def test_generalization_and_robustness_reuse_the_models(smoke_out: Path, tmp_pat
 
 # ---------------------------------------------------------------------------------- settings
 def test_presets_and_plans() -> None:
-    assert set(PRESETS) == {"smoke", "quick", "paper"}
+    assert set(PRESETS) == {"smoke", "quick", "warm", "paper"}
+    warm = build_settings("warm", methods="dpomh,il,hist,minimap", out="unused")
+    assert warm.seeds == (0, 1, 2) and warm.episodes >= 50
+    for algo in warm.methods:  # every trained method gets the same warm start and BC term, validated
+        hp = _target_hyperparams(warm, algo, "12v6")
+        assert hp["pretrain"]["steps"] == 1000 and hp["pretrain"]["dagger_rounds"] == 1
+        assert hp["bc_coef"] == 1.0 and hp["curriculum"] is None and hp["n_timesteps"] == warm.timesteps
     quick = build_settings("quick", out="unused")
     assert quick.scenarios == ("12v6",) and quick.episodes == 20 and quick.experiments == ("training",)
     paper = build_settings("paper", methods="dpomh", experiments="all", out="unused")
@@ -200,7 +206,7 @@ def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) 
     ("args", "message"),
     [
         (["--methods", "dpomh,ppo"], "valid methods: dpomh, il, hist, minimap, heuristic, random"),
-        (["--preset", "huge"], "valid presets: smoke, quick, paper"),
+        (["--preset", "huge"], "valid presets: smoke, quick, warm, paper"),
         (["--experiment", "speed"], "valid experiments: training, scaling, generalization, robustness or 'all'"),
         (["--scenarios", "12x6"], "scenarios: scenario '12x6' is not of the form 'NvM'"),
         (["--generalization-scenarios", "24v"], "generalization_scenarios:"),
