@@ -336,21 +336,26 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.prev_action = act
         self._t += 1
 
-    def _conclude(self) -> tuple[np.ndarray, bool, bool, list[dict]]:
-        """The step after the motion and its geometry, but the observation: captures, rewards, failures, infos."""
-        cfg = self.config
-        n = cfg.n_usvs
-        # Capture test on the new positions (the geometry is up to date), then neutralise the captured.
+    def _capture(self) -> tuple[np.ndarray, RingGaps]:
+        """Capture test on the new positions (the geometry is up to date), then neutralise the captured.
+
+        :return: the newly captured evaders and the rings that captured them.
+        """
         newly = self._rings.encircled & ~self.captured
-        self.captured |= newly
-        self.capture_time[newly] = self._t * cfg.dt
-        self.evader.v[newly] = 0.0
-        self.evader.omega[newly] = 0.0
         rings_at_capture = self._rings
         if newly.any():
+            self.captured |= newly
+            self.capture_time[newly] = self._t * self.config.dt
+            self.evader.v[newly] = 0.0
+            self.evader.omega[newly] = 0.0
             self._update_geometry()
+        return newly, rings_at_capture
 
-        rewards_vec, terms = self._rewards(newly, rings_at_capture)
+    def _conclude(
+        self, newly: np.ndarray, rewards_vec: np.ndarray, terms: dict[str, Any]
+    ) -> tuple[np.ndarray, bool, bool, list[dict]]:
+        """The step after the captures and rewards, but the observation: collisions, failures, infos."""
+        cfg = self.config
         collisions = self._count_collisions()
 
         # Node failure happens after the step so that its effect shows in the next observation;
@@ -382,16 +387,18 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         if done or truncated:
             common.update(self.episode_metrics())
         # Plain Python values, built column-wise (this runs for every agent at every step).
-        term_columns = [terms[k].tolist() for k in REWARD_TERMS]
+        capture, guide, collision, time_term = (terms[k].tolist() for k in REWARD_TERMS)
         was_active = active_this_step.tolist()
         failed_now = (active_this_step & ~self.usv_active).tolist()
-        infos: list[dict[str, Any]] = []
-        for i in range(n):
-            info = dict(common)
-            info["active"] = was_active[i]
-            info["failed_now"] = failed_now[i]
-            info["reward_terms"] = dict(zip(REWARD_TERMS, [col[i] for col in term_columns], strict=True))
-            infos.append(info)
+        infos: list[dict[str, Any]] = [
+            {
+                **common,
+                "active": a,
+                "failed_now": f,
+                "reward_terms": {"capture": r1, "guide": r2, "collision": r3, "time": r4},
+            }
+            for a, f, r1, r2, r3, r4 in zip(was_active, failed_now, capture, guide, collision, time_term, strict=True)
+        ]
         if done or truncated:
             self.agents = []
         if self.render_mode == "human":
@@ -461,42 +468,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
 
     # ------------------------------------------------------------------ reward
     def _rewards(self, newly: np.ndarray, rings: RingGaps) -> tuple[np.ndarray, dict[str, Any]]:
-        cfg = self.config
-        n = cfg.n_usvs
-        act = self.usv_active
-        # r1: each member of a newly closed ring gets its share of an even-ring bonus.
-        if newly.any():
-            share = np.nan_to_num((rings.gap_ccw + rings.gap_cw) / 2.0) / TWO_PI  # (M, N)
-            bonus = cfg.r_cap * np.exp(-cfg.k1 * rings.gap_std)  # (M,)
-            r1 = ((share * bonus[:, None]) * (rings.member & newly[:, None])).sum(axis=0)
-        else:
-            r1 = np.zeros(n)
-        # r2: guidance towards the nearest uncaptured evader.
-        open_ev = ~self.captured
-        if open_ev.any():
-            d_tar = self._ue_dist[:, open_ev].min(axis=1)
-            r2 = np.where(d_tar <= self._d_cap, cfg.r_guide, cfg.r_guide * np.exp(-cfg.k2 * (d_tar - self._d_cap)))
-        else:
-            r2 = np.full(n, cfg.r_guide)
-        # r3: collision risk from the nearest other active USV.
-        d_uu = np.where(act[None, :] & self._not_self, self._uu_dist, np.inf)
-        d_min = d_uu.min(axis=1)
-        r3 = np.where(np.isfinite(d_min), -cfg.r_crash * np.exp(-cfg.k3 * np.minimum(d_min, 1e6)), 0.0)
-        r4 = np.full(n, -cfg.r_time)
-        w = cfg.reward_weights
-        per_usv = w[0] * r1 + w[1] * r2 + w[2] * r3 + w[3] * r4
-        terms = {"capture": r1, "guide": r2, "collision": r3, "time": r4}
-        n_act = int(act.sum())
-        all_active = n_act == n
-        fleet = float(per_usv[act].sum()) / n_act if n_act else 0.0
-        if cfg.shared_reward:
-            rewards = np.full(n, fleet) if all_active else np.where(act, fleet, 0.0)
-        else:
-            rewards = per_usv if all_active else np.where(act, per_usv, 0.0)
-        if not all_active:
-            terms = {k: np.where(act, v, 0.0) for k, v in terms.items()}
-        terms["fleet"] = fleet
-        return rewards, terms
+        """Rewards of the step and their terms (see :func:`_rewards_of`)."""
+        return _rewards_of([self], [newly], [rings])[0]
 
     # ------------------------------------------------------------------ observation
     def _observations(self) -> dict[str, np.ndarray]:
@@ -602,9 +575,15 @@ def _advance_worlds(
             bodies[w] = moved
     for env, b, moved in zip(envs, begun, bodies, strict=True):
         env._place(b[0], moved)  # type: ignore[arg-type]
+    ends: list[tuple[np.ndarray, bool, bool, list[dict]]] = [None] * len(envs)  # type: ignore[list-item]
     for members in groups:
-        _update_geometry_of([envs[w] for w in members])
-    ends = [env._conclude() for env in envs]
+        group = [envs[w] for w in members]
+        _update_geometry_of(group)
+        captures = [env._capture() for env in group]
+        newly = [c[0] for c in captures]
+        rewards = _rewards_of(group, newly, [c[1] for c in captures])
+        for w, env, new, (rewards_vec, terms) in zip(members, group, newly, rewards, strict=True):
+            ends[w] = env._conclude(new, rewards_vec, terms)
     if len(groups) == 1:
         stacked = _observe(envs)
     else:
@@ -735,6 +714,68 @@ def _update_geometry_of(envs: Sequence[USVHuntEnv]) -> None:
         env._ue_rel, env._ue_dist = ue_rel[w], ue_dist[w]
         env._rings = RingGaps(*(f[w] for f in rings))
         env._kappa, env._encircle = kappa[w], encircle[w]
+
+
+def _rewards_of(
+    envs: Sequence[USVHuntEnv], newly: Sequence[np.ndarray], rings: Sequence[RingGaps]
+) -> list[tuple[np.ndarray, dict[str, Any]]]:
+    """Rewards and reward terms of worlds of one configuration, the dense terms in one set of numpy calls.
+
+    :param envs: the worlds, after their captures.
+    :param newly: per world, the (M,) evaders captured in this step.
+    :param rings: per world, the rings that captured them.
+    :return: per world, ``(rewards (N,), terms)``.
+    """
+    cfg = envs[0].config
+    n = cfg.n_usvs
+    w_count = len(envs)
+    one = w_count == 1
+
+    def stack(parts: list[np.ndarray]) -> np.ndarray:
+        return parts[0][None] if one else np.stack(parts)
+
+    act = stack([e.usv_active for e in envs])  # (W, N)
+    open_ev = ~stack([e.captured for e in envs])  # (W, M)
+    # r1: each member of a newly closed ring gets its share of an even-ring bonus (rare: per world).
+    r1 = np.zeros((w_count, n))
+    for w, (new, rg) in enumerate(zip(newly, rings, strict=True)):
+        if new.any():
+            share = np.nan_to_num((rg.gap_ccw + rg.gap_cw) / 2.0) / TWO_PI  # (M, N)
+            bonus = cfg.r_cap * np.exp(-cfg.k1 * rg.gap_std)  # (M,)
+            r1[w] = ((share * bonus[:, None]) * (rg.member & new[:, None])).sum(axis=0)
+    # r2: guidance towards the nearest uncaptured evader.
+    d_caps = [e._d_cap for e in envs]
+    d_cap = d_caps[0] if all(d == d_caps[0] for d in d_caps) else np.array(d_caps)[:, None]
+    d_tar = np.where(open_ev[:, None, :], stack([e._ue_dist for e in envs]), np.inf).min(axis=-1)  # (W, N)
+    r2 = np.where(d_tar <= d_cap, cfg.r_guide, cfg.r_guide * np.exp(-cfg.k2 * (d_tar - d_cap)))
+    any_open = open_ev.any(axis=-1)
+    if not any_open.all():
+        r2[~any_open] = cfg.r_guide
+    # r3: collision risk from the nearest other active USV.
+    d_uu = np.where(act[:, None, :] & envs[0]._not_self, stack([e._uu_dist for e in envs]), np.inf)
+    d_min = d_uu.min(axis=-1)
+    r3 = np.where(np.isfinite(d_min), -cfg.r_crash * np.exp(-cfg.k3 * np.minimum(d_min, 1e6)), 0.0)
+    r4 = np.full((w_count, n), -cfg.r_time)
+    wt = cfg.reward_weights
+    per_usv = wt[0] * r1 + wt[1] * r2 + wt[2] * r3 + wt[3] * r4
+    sums = per_usv.sum(axis=-1).tolist()
+    counts = act.sum(axis=-1).tolist()
+    out = []
+    for w in range(w_count):
+        n_act = counts[w]
+        all_active = n_act == n
+        terms: dict[str, Any] = {"capture": r1[w], "guide": r2[w], "collision": r3[w], "time": r4[w]}
+        if all_active:
+            fleet = sums[w] / n_act
+            rewards = np.full(n, fleet) if cfg.shared_reward else per_usv[w]
+        else:
+            a = act[w]
+            fleet = float(per_usv[w][a].sum()) / n_act if n_act else 0.0
+            rewards = np.where(a, fleet, 0.0) if cfg.shared_reward else np.where(a, per_usv[w], 0.0)
+            terms = {k: np.where(a, v, 0.0) for k, v in terms.items()}
+        terms["fleet"] = fleet
+        out.append((rewards, terms))
+    return out
 
 
 def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
