@@ -27,13 +27,17 @@ SuperSuit's ``SB3VecEnvWrapper``; it changes nothing on the step path except the
   :meth:`HuntVecEnv.set_difficulty` reach every world exactly once).
 - ``dones``: SuperSuit returns a uint8 array; SB3 expects booleans.
 
+Faster, same results: the world copies step together (:class:`StackedConcatVecEnv`,
+:func:`~usvhunt_sb3.envs.usv_hunt.step_worlds`) and hand over stacked observation batches
+(:class:`StackedMarkovVectorEnv`), instead of SuperSuit's per-copy, per-agent loops.
+
 Verified, not changed: ``SB3VecEnvWrapper`` merges terminated and truncated into ``dones``;
 the environment itself puts ``TimeLimit.truncated`` in every agent's info, and
 ``MarkovVectorEnv`` adds ``terminal_observation`` to every slot's info at the world's end,
 so RecurrentPPO's time-limit bootstrapping works. ``ProcConcatVec`` (``num_cpus >= 2``)
-returns malformed reset infos, hence ``num_cpus=0``. One quirk stays: at a world's last
-step SuperSuit merges the *reset* infos into the final infos, so the final ``active`` flag
-reads True (the reset value).
+returns malformed reset infos, hence ``num_cpus=0``. At a world's last step SuperSuit merges
+the *reset* infos over the final ones (a failed USV's last ``active`` would read True); here
+the final step's infos win.
 
 With ``seed=None`` no seed is set: SuperSuit's copies are rebuilt by ``EzPickle`` and each
 draws fresh OS entropy, so the worlds still differ (but runs are not reproducible).
@@ -144,8 +148,12 @@ class StackedMarkovVectorEnv(MarkovVectorEnv):
 
 
 class StackedConcatVecEnv(ConcatVecEnv):
-    """SuperSuit's ``ConcatVecEnv`` (what ``concat_vec_envs_v1(num_cpus=0)`` builds), joining Dict
-    observations key by key.
+    """SuperSuit's ``ConcatVecEnv`` (what ``concat_vec_envs_v1(num_cpus=0)`` builds), stepping its
+    hunting worlds together and joining Dict observations key by key.
+
+    ``step`` hands every world copy to :func:`~usvhunt_sb3.envs.usv_hunt.step_worlds`, which shares
+    the numpy calls of the step between the copies (physics, geometry, rewards, observations) with
+    bit-identical results; other sub-envs take SuperSuit's path.
 
     ``ConcatVecEnv.concat_obs`` splits every world's batch into one dict per slot with
     gymnasium's ``iterate`` and stacks them all again (about 170 us per 12v6 world step); the
