@@ -182,6 +182,10 @@ def test_presets_and_plans() -> None:
         hp = _target_hyperparams(warm, algo, "12v6")
         assert hp["pretrain"]["steps"] == 1000 and hp["pretrain"]["dagger_rounds"] == 1
         assert hp["bc_coef"] == 1.0 and hp["curriculum"] is None and hp["n_timesteps"] == warm.timesteps
+    assert build_settings("smoke", out="x").methods == tuple(ALL_METHODS.split(","))  # no ablation by default
+    abl = build_settings("smoke", methods="dpomh,ablations", out="x")
+    assert abl.methods == ("dpomh", "dpomh_nocmp", "dpomh_nocap", "dpomh_dropout", "dpomh_half", "dpomh_double")
+    assert all(METHODS[m].algo == m for m in abl.methods)  # each is a registered training algo
     quick = build_settings("quick", out="unused")
     assert quick.scenarios == ("12v6",) and quick.episodes == 20 and quick.experiments == ("training",)
     paper = build_settings("paper", methods="dpomh", experiments="all", out="unused")

@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.torch_layers import CombinedExtractor
 from torch import nn
 
+from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.extractors import FEBExtractor
 from usvhunt_sb3.train import (
     ALGOS,
@@ -24,6 +25,7 @@ from usvhunt_sb3.train import (
     run_dir_for,
     train,
 )
+from usvhunt_sb3.vec_env import make_vec_env
 from usvhunt_sb3.zoo import (
     CONF_DIR,
     HYPERPARAM_KEYS,
@@ -217,6 +219,14 @@ def test_parse_overrides_and_merge():
     assert "features_extractor_kwargs" not in swapped["policy_kwargs"] and swapped["policy_kwargs"]["rnn_type"] == "gru"
     same = merge_hyperparams(base, {"policy_kwargs": {"features_extractor_class": FEBExtractor}})
     assert same["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 8}
+    # kwargs for the same class merge over the old ones; a new class's kwargs replace them
+    more = merge_hyperparams(base, {"policy_kwargs": {"features_extractor_kwargs": {"dropout": 0.1}}})
+    assert more["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 8, "dropout": 0.1}
+    other = {"features_extractor_class": CombinedExtractor, "features_extractor_kwargs": {"cnn_output_dim": 4}}
+    assert merge_hyperparams(base, {"policy_kwargs": other})["policy_kwargs"]["features_extractor_kwargs"] == {
+        "cnn_output_dim": 4
+    }
+    assert base["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 8}  # inputs untouched
     assert set(HYPERPARAM_KEYS) >= {"n_timesteps", "policy", "n_envs", "policy_kwargs", "env_kwargs", "curriculum"}
 
 
@@ -235,6 +245,47 @@ def test_registry_layers_policy_kwargs(monkeypatch):
     with pytest.raises(ValueError, match="unknown algo 'ppo2'"):
         resolve_hyperparams("ppo2", "6v3")
     assert (CONF_DIR / "dpomh.yml").is_file()
+
+
+@pytest.mark.parametrize(
+    ("algo", "expected"),
+    [
+        ("dpomh_nocmp", {"embed_dim": 32, "use_max": False}),
+        ("dpomh_nocap", {"embed_dim": 32, "use_mean": False}),
+        ("dpomh_dropout", {"embed_dim": 32, "dropout": 0.1}),
+        ("dpomh_half", {"embed_dim": 16}),
+        ("dpomh_double", {"embed_dim": 64}),
+    ],
+)
+def test_ablation_variants_change_one_thing_of_dpomh(algo, expected):
+    """Table 4's variants: dpomh.yml's settings with one FEB setting changed, and they build."""
+    hp = resolve_hyperparams(algo, "3v1", n_timesteps=64, hyperparams={"n_envs": 1, "n_steps": 16, "batch_size": 16})
+    base = resolve_hyperparams(
+        "dpomh", "3v1", n_timesteps=64, hyperparams={"n_envs": 1, "n_steps": 16, "batch_size": 16}
+    )
+    assert hp["policy_kwargs"]["features_extractor_kwargs"] == expected
+    assert {k: v for k, v in hp["policy_kwargs"].items() if k != "features_extractor_kwargs"} == {
+        k: v for k, v in base["policy_kwargs"].items() if k != "features_extractor_kwargs"
+    }
+    assert {k: v for k, v in hp.items() if k != "policy_kwargs"} == {
+        k: v for k, v in base.items() if k != "policy_kwargs"
+    }
+    model = ALGOS[algo].cls(env=make_vec_env(HuntConfig.from_scenario("3v1"), n_envs=1, seed=0), **algo_kwargs(hp))
+    feb = model.policy.pi_features_extractor.extractor  # the actor's FEB
+    width = expected["embed_dim"] * (2 - ("use_max" in expected) - ("use_mean" in expected))
+    assert all(
+        feb.layout[f"{k}.{p}"].stop - feb.layout[f"{k}.{p}"].start == expected["embed_dim"]
+        for k in feb.set_keys
+        for p in ("max", "mean")
+        if f"{k}.{p}" in feb.layout
+    )
+    assert sum(
+        feb.layout[f"{k}.{p}"].stop - feb.layout[f"{k}.{p}"].start
+        for k in feb.set_keys
+        for p in ("max", "mean")
+        if f"{k}.{p}" in feb.layout
+    ) == width * len(feb.set_keys)
+    assert all(e.dropout.p == expected.get("dropout", 0.0) for e in feb.set_embeddings)
 
 
 # ---------------------------------------------------------------------------------- training

@@ -18,6 +18,13 @@ Methods (one trainer, one environment, one part swapped; see :data:`METHODS`):
 ``random``     uniform random actions (no training)
 =============  ====================================================================================
 
+Ablations (the paper's Table 4; ``--methods dpomh,ablations`` runs them all, none is in the default
+list): ``dpomh_nocmp`` / ``dpomh_nocap`` drop the FEB's max / average pooling, ``dpomh_dropout`` adds
+dropout 0.1 on its row embeddings (``dpomh`` has none), ``dpomh_half`` / ``dpomh_double`` halve /
+double its width (32). The curriculum's part: the same command with
+``--hyperparams curriculum.schedule=linear curriculum.start=0 curriculum.ramp_fraction=0.5``
+(presets without a curriculum) in another ``--out``.
+
 ``hist`` and ``minimap`` swap the features extractor of both encoders; the critic still reads the
 global state (through the extractor's internal FEB), so the only difference to ``dpomh`` is the
 encoding of the local sets.
@@ -94,6 +101,7 @@ from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain
 
 __all__ = [
+    "ABLATIONS",
     "EXPERIMENTS",
     "METHODS",
     "PRESETS",
@@ -140,7 +148,15 @@ METHODS: dict[str, Method] = {
     "minimap": Method("minimap", description="egocentric minimap encoder (21x21 @ 40 m)"),
     "heuristic": Method(None, "heuristic", description="scripted decentralised hunter"),
     "random": Method(None, "random", description="uniform random actions"),
+    # Ablations of the FEB (the paper's Table 4); not in the default method list.
+    "dpomh_nocmp": Method("dpomh_nocmp", description="dpomh without column-wise max pooling (CMP)"),
+    "dpomh_nocap": Method("dpomh_nocap", description="dpomh without column-wise average pooling (CAP)"),
+    "dpomh_dropout": Method("dpomh_dropout", description="dpomh with dropout 0.1 on the FEB row embeddings"),
+    "dpomh_half": Method("dpomh_half", description="dpomh with half the FEB width (16)"),
+    "dpomh_double": Method("dpomh_double", description="dpomh with double the FEB width (64)"),
 }
+#: The ablation methods (``--methods dpomh,ablations`` adds them all after ``dpomh``).
+ABLATIONS: tuple[str, ...] = ("dpomh_nocmp", "dpomh_nocap", "dpomh_dropout", "dpomh_half", "dpomh_double")
 
 #: Experiments in the order ``--experiment all`` runs them.
 EXPERIMENTS: tuple[str, ...] = ("training", "scaling", "generalization", "robustness")
@@ -262,7 +278,7 @@ PRESETS: dict[str, Preset] = {
     ),
 }
 DEFAULT_PRESET = "quick"
-DEFAULT_METHODS: tuple[str, ...] = tuple(METHODS)
+DEFAULT_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m not in ABLATIONS)
 
 
 @dataclass(frozen=True)
@@ -421,6 +437,8 @@ def build_settings(
     values.update(given)
     values["hyperparams"] = merge_hyperparams(dict(base.hyperparams), dict(hp_override or {}))
 
+    if isinstance(methods, str):  # "ablations" stands for every ablation method
+        methods = ",".join(",".join(ABLATIONS) if m.strip() == "ablations" else m for m in methods.split(","))
     methods_t = _names("methods", DEFAULT_METHODS if methods is None else methods, METHODS)
     experiments_t = _names("experiments", "training" if experiments is None else experiments, EXPERIMENTS, True)
     experiments_t = tuple(e for e in EXPERIMENTS if e in experiments_t)  # always in dependency order
@@ -1324,7 +1342,7 @@ def render_markdown(
 # ---------------------------------------------------------------------------------- CLI
 def _parser() -> argparse.ArgumentParser:
     presets = "\n".join(f"  {name:6s} {p.description}" for name, p in PRESETS.items())
-    methods = "\n".join(f"  {name:9s} {m.description}" for name, m in METHODS.items())
+    methods = "\n".join(f"  {name:13s} {m.description}" for name, m in METHODS.items())
     p = argparse.ArgumentParser(
         prog="python benchmarks/compare.py",
         description="Train and evaluate the hunting methods the same way; write tables, plots and records.",
@@ -1332,7 +1350,11 @@ def _parser() -> argparse.ArgumentParser:
         epilog=f"presets:\n{presets}\n\nmethods:\n{methods}\n\nexperiments: {', '.join(EXPERIMENTS)}, all",
     )
     p.add_argument("--preset", default=DEFAULT_PRESET, help=f"one of {', '.join(PRESETS)} (default: quick)")
-    p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help="comma-separated (default: all six)")
+    p.add_argument(
+        "--methods",
+        default=",".join(DEFAULT_METHODS),
+        help="comma-separated; 'ablations' stands for the five dpomh_* ablations (default: the six others)",
+    )
     p.add_argument("--experiment", "--experiments", dest="experiments", default="training", help="or 'all'")
     p.add_argument("--out", default=None, help="output folder (default: results/<timestamp>); reuse it to resume")
     g = p.add_argument_group("preset fields (override the preset)")
@@ -1394,7 +1416,8 @@ def _print_plan(settings: Settings) -> None:
         print(f"\n{experiment}: {len(jobs)} runs")
         for job in jobs:
             evals = ", ".join(f"{e.scenario}" + (f" f{e.failures}" if e.failures else "") for e in job.evals)
-            print(f"  {job.method:9s} train {job.train_scenario or '-':7s} seed {job.seed}: eval {evals}")
+            width = max(9, *(len(m) for m in settings.methods))
+            print(f"  {job.method:{width}s} train {job.train_scenario or '-':7s} seed {job.seed}: eval {evals}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

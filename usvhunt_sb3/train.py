@@ -127,6 +127,12 @@ ALGOS: dict[str, AlgoSpec] = {
             "features_extractor_kwargs": {"size": 21, "pixel_size": 40.0},
         },
     ),
+    # Ablations of the FEB (the paper's Table 4): each changes one thing of ``dpomh``.
+    "dpomh_nocmp": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"use_max": False}}),
+    "dpomh_nocap": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"use_mean": False}}),
+    "dpomh_dropout": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"dropout": 0.1}}),
+    "dpomh_half": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"embed_dim": 16}}),
+    "dpomh_double": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"embed_dim": 64}}),
 }
 
 

@@ -242,10 +242,14 @@ def merge_hyperparams(base: Mapping[str, Any], update: Mapping[str, Any]) -> dic
 
 
 def _drop_foreign_extractor_kwargs(merged: dict[str, Any], old: Mapping[str, Any], new: Mapping[str, Any]) -> None:
-    """Extractor kwargs belong to their class: a new class without new kwargs starts from none."""
+    """Extractor kwargs belong to their class: a new class without new kwargs starts from none; new
+    kwargs for the same class are merged over the old ones (``dropout=0.1`` keeps ``embed_dim``)."""
     cls_key, kw_key = "features_extractor_class", "features_extractor_kwargs"
-    if cls_key in new and kw_key not in new and kw_key in old and not _same_object(new[cls_key], old.get(cls_key)):
+    same_class = cls_key not in new or _same_object(new[cls_key], old.get(cls_key))
+    if not same_class and kw_key not in new and kw_key in old:
         del merged[kw_key]
+    elif same_class and isinstance(new.get(kw_key), Mapping) and isinstance(old.get(kw_key), Mapping):
+        merged[kw_key] = {**copy.deepcopy(dict(old[kw_key])), **copy.deepcopy(dict(new[kw_key]))}
 
 
 def _same_object(a: Any, b: Any) -> bool:
