@@ -691,7 +691,7 @@ def test_step_worlds_equals_stepping_one_by_one():
 
 def test_step_worlds_with_an_unbatched_strategy():
     """A strategy registered without ``batched`` sees one world at a time, with the same result."""
-    from usvhunt_sb3.envs.evaders import _BATCHED_STRATEGIES, apf_strategy, register_evader_strategy
+    from usvhunt_sb3.envs.evaders import apf_strategy, is_batched_strategy, register_evader_strategy
 
     calls = []
 
@@ -700,7 +700,9 @@ def test_step_worlds_with_an_unbatched_strategy():
         return apf_strategy(view)
 
     register_evader_strategy("test_one_world", one_world)
-    assert one_world not in _BATCHED_STRATEGIES
+    assert not is_batched_strategy(one_world)
+    register_evader_strategy("test_apf_alias", apf_strategy)  # batched=None keeps what is known
+    assert is_batched_strategy(apf_strategy)
     together = _run_worlds((4, 5), (1.0, 1.0), True, steps=10, strategy="test_one_world")
     assert set(calls) == {(2, 2)}  # never a batch of worlds
     _assert_same_records(together, _run_worlds((4, 5), (1.0, 1.0), True, steps=10))  # plain apf, batched
@@ -724,3 +726,42 @@ def test_step_worlds_checks_every_world_before_moving():
     for env, saved in zip(envs, before, strict=True):
         assert all(np.array_equal(x, y) for x, y in zip(_world_state(env), saved, strict=True))
         assert env._t == 0
+
+
+def test_unhashable_strategy_and_duplicate_worlds():
+    """A callable dataclass instance (unhashable) works as a strategy; one world twice is refused."""
+    from dataclasses import dataclass
+
+    from usvhunt_sb3.envs.evaders import apf_strategy, is_batched_strategy, register_evader_strategy
+    from usvhunt_sb3.envs.usv_hunt import step_worlds
+
+    @dataclass
+    class Slower:
+        factor: float = 0.9
+
+        def __call__(self, view):
+            v, psi = apf_strategy(view)
+            return self.factor * v, psi
+
+    strategy = Slower()
+    register_evader_strategy("test_slower", strategy)
+    assert not is_batched_strategy(strategy)
+    env = make(3, 1, evader_strategy=strategy)
+    env.reset(seed=0)
+    env.step_batch(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="same world twice"):
+        step_worlds([env, env], [np.zeros((3, 2))] * 2)
+
+
+def test_guidance_with_every_evader_captured_and_k2_zero():
+    """With no target left the guidance term is r_guide, without a 0 * inf warning when k2 = 0."""
+    import warnings
+
+    env = make(3, 1, k2=0.0)
+    env.reset(seed=0)
+    env.captured[:] = True
+    env._update_geometry()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, terms = env._rewards(np.zeros(1, bool), env._rings)
+    assert np.all(terms["guide"] == env.config.r_guide)

@@ -280,7 +280,8 @@ def test_make_vec_env_matches_stock_supersuit_stack():
     for _ in range(25):  # two episode ends with auto-reset
         for key in obs_s:
             np.testing.assert_array_equal(obs_o[key], obs_s[key])
-        acts = rng.uniform(-1, 1, (12, 2)).astype(np.float32)
+        # float64 half the time: both paths round the actions to the float32 action space
+        acts = rng.uniform(-1, 1, (12, 2)).astype(np.float32 if rng.random() < 0.5 else np.float64)
         obs_o, rew_o, done_o, _ = ours.step(acts)
         obs_s, rew_s, done_s, _ = stock.step(acts)
         np.testing.assert_array_equal(rew_o, rew_s)

@@ -117,7 +117,9 @@ class StackedMarkovVectorEnv(MarkovVectorEnv):
 
         :param result: ``(batch, rewards, terminated, truncated, infos)`` of the world's step.
         :param copy: copy the observation batch (the world keeps it as ``last_observation_batch``);
-            False where the caller copies anyway.
+            False where the caller does not hand the batch on as it is (:class:`StackedConcatVecEnv`
+            returns its stacked arrays, which only the worlds' read-only ``last_observation_batch``
+            shares; its ``concat_obs`` shortcut never matches them, ``last[0]`` being None).
         """
         batch, rewards, done, truncated, infos = result
         n = len(infos)
@@ -178,6 +180,8 @@ class StackedConcatVecEnv(ConcatVecEnv):
         worlds = [venv.batch_world() if isinstance(venv, StackedMarkovVectorEnv) else None for venv in self.vec_envs]
         if any(w is None for w in worlds) or not isinstance(actions, np.ndarray):
             return super().step(actions)
+        # As SuperSuit's path, actions take the action space's dtype (float32) first.
+        actions = np.asarray(actions, dtype=self.action_space.dtype)
         # The copies have the same slot count (ConcatVecEnv of one constructor): one slice per world.
         stacked, results = step_worlds(worlds, list(actions.reshape(len(worlds), -1, *actions.shape[1:])))
         # The stacked (W, N, ...) batches are the slots' observations already (fresh arrays every step,

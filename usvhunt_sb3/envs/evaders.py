@@ -13,7 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EvaderView", "EvaderStrategy", "apf_strategy", "register_evader_strategy", "get_evader_strategy"]
+__all__ = [
+    "EvaderView",
+    "EvaderStrategy",
+    "apf_strategy",
+    "get_evader_strategy",
+    "is_batched_strategy",
+    "register_evader_strategy",
+]
 
 
 @dataclass(frozen=True)
@@ -67,26 +74,36 @@ def apf_strategy(view: EvaderView) -> tuple[np.ndarray, np.ndarray]:
 
 
 _REGISTRY: dict[str, EvaderStrategy] = {"apf": apf_strategy}
-#: Strategies that take views with leading world axes (see :class:`EvaderView`).
-_BATCHED_STRATEGIES: set[EvaderStrategy] = {apf_strategy}
+#: Strategies that take views with leading world axes (see :class:`EvaderView`). A list compared by
+#: identity: a strategy need not be hashable (a callable dataclass instance is not).
+_BATCHED_STRATEGIES: list[EvaderStrategy] = [apf_strategy]
 
 
-def register_evader_strategy(name: str, strategy: EvaderStrategy, batched: bool = False) -> None:
+def is_batched_strategy(strategy: EvaderStrategy) -> bool:
+    """Whether ``strategy`` was registered as taking batched views (the built-in ``apf`` does).
+
+    :param strategy: an evader strategy.
+    """
+    return any(s is strategy for s in _BATCHED_STRATEGIES)
+
+
+def register_evader_strategy(name: str, strategy: EvaderStrategy, batched: bool | None = None) -> None:
     """Register an evader strategy under ``name``.
 
     :param name: the name to use in ``HuntConfig.evader_strategy``.
     :param strategy: callable ``(EvaderView) -> (v_exp, psi_exp)``.
-    :param batched: the strategy also takes views with a leading world axis (``(W, M, 2)`` positions,
-        ``v_max`` a float or ``(W, 1)``) and returns ``(W, M)`` arrays; the VecEnv then moves all its
-        worlds in one call. Unbatched strategies are called once per world.
+    :param batched: True: the strategy also takes views with a leading world axis (``(W, M, 2)``
+        positions, ``v_max`` a float or ``(W, 1)``) and returns ``(W, M)`` arrays, so that the VecEnv
+        moves all its worlds in one call; False: it is called once per world; None (default): as
+        known so far (False for a new callable, True for the built-in ``apf``).
     """
     if not callable(strategy):
         raise TypeError(f"evader strategy {name!r} must be callable, got {type(strategy).__name__}")
     _REGISTRY[name] = strategy
-    if batched:
-        _BATCHED_STRATEGIES.add(strategy)
-    else:
-        _BATCHED_STRATEGIES.discard(strategy)
+    if batched and not is_batched_strategy(strategy):
+        _BATCHED_STRATEGIES.append(strategy)
+    elif batched is False:
+        _BATCHED_STRATEGIES[:] = [s for s in _BATCHED_STRATEGIES if s is not strategy]
 
 
 def get_evader_strategy(name: str) -> EvaderStrategy:

@@ -58,7 +58,7 @@ from pettingzoo import ParallelEnv
 
 from ..config import HuntConfig
 from .dynamics import Bodies, Limits, action_to_command, integrate, track
-from .evaders import _BATCHED_STRATEGIES, EvaderStrategy, EvaderView, get_evader_strategy
+from .evaders import EvaderStrategy, EvaderView, get_evader_strategy, is_batched_strategy
 from .geometry import TWO_PI, RingGaps, ring_gaps_from_offsets, wrap_angle, wrap_angle_fast
 
 __all__ = [
@@ -547,6 +547,8 @@ def step_worlds(
     """
     if len(actions) != len(envs):
         raise ValueError(f"step_worlds needs one action array per world: {len(envs)} worlds, {len(actions)} arrays")
+    if len({id(env) for env in envs}) != len(envs):
+        raise ValueError("step_worlds got the same world twice")
     sizes = {(env.config.n_usvs, env.config.n_evaders) for env in envs}
     if len(sizes) > 1:
         raise ValueError(f"step_worlds needs worlds of one size (n_usvs, n_evaders), got {sorted(sizes)}")
@@ -595,7 +597,7 @@ def _advance_worlds(
 
 def _batchable(a: USVHuntEnv, b: USVHuntEnv) -> bool:
     """Whether two worlds can move in one physics batch (same sizes, gains, limits and strategy)."""
-    return a is b or (a.config == b.config and a._strategy is b._strategy and a._strategy in _BATCHED_STRATEGIES)
+    return a.config == b.config and a._strategy is b._strategy and is_batched_strategy(a._strategy)
 
 
 def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[Bodies]:
@@ -629,7 +631,7 @@ def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarr
     any_dead, any_frozen = bool(dead.any()), not bool(active_ev.all())
     frozen = ~active_ev
     strategy = envs[0]._strategy
-    batched = strategy in _BATCHED_STRATEGIES
+    batched = is_batched_strategy(strategy)
     h = cfg.dt / cfg.substeps
     for _ in range(cfg.substeps):
         if batched:
@@ -747,10 +749,10 @@ def _rewards_of(
     d_caps = [e._d_cap for e in envs]
     d_cap = d_caps[0] if all(d == d_caps[0] for d in d_caps) else np.array(d_caps)[:, None]
     d_tar = np.where(open_ev[:, None, :], stack([e._ue_dist for e in envs]), np.inf).min(axis=-1)  # (W, N)
-    r2 = np.where(d_tar <= d_cap, cfg.r_guide, cfg.r_guide * np.exp(-cfg.k2 * (d_tar - d_cap)))
     any_open = open_ev.any(axis=-1)
-    if not any_open.all():
-        r2[~any_open] = cfg.r_guide
+    if not any_open.all():  # no target left: the guidance term is full (and inf - d_cap must not meet k2 = 0)
+        d_tar[~any_open] = 0.0
+    r2 = np.where(d_tar <= d_cap, cfg.r_guide, cfg.r_guide * np.exp(-cfg.k2 * (d_tar - d_cap)))
     # r3: collision risk from the nearest other active USV.
     d_uu = np.where(act[:, None, :] & envs[0]._not_self, stack([e._uu_dist for e in envs]), np.inf)
     d_min = d_uu.min(axis=-1)
