@@ -242,3 +242,27 @@ def test_workers_run_trainings_in_parallel(tmp_path: Path) -> None:
     doc = results(out)
     assert doc["stats"]["trained"] == 2 and doc["failed"] == []
     assert sorted(r["method"] for r in doc["records"]) == ["dpomh", "heuristic", "il"]
+
+
+def test_seed_gaps_pair_by_seed() -> None:
+    from usvhunt_sb3.compare import GAP_METRICS, seed_gaps
+
+    settings = build_settings("smoke", methods="dpomh,il,heuristic", seeds="0,1,2", out="x")
+
+    def rec(method: str, seed: int, value: float) -> dict:
+        train = None if method == "heuristic" else "3v1"  # scripted methods have no training scenario
+        base = {"experiment": "training", "train_scenario": train, "scenario": "3v1", "failures": 0}
+        return {**base, "method": method, "seed": seed, **{m: value for m in GAP_METRICS}}
+
+    records = [rec("dpomh", s, v) for s, v in ((0, 1.0), (1, 2.0), (2, 4.0))]
+    records += [rec("il", s, v) for s, v in ((0, 0.5), (1, 1.0), (2, 1.0))]  # il seed 1 matches dpomh seed 1
+    records += [rec("heuristic", 0, 3.0)]
+    gaps = {g["method"]: g for g in seed_gaps(settings, records)}
+    assert set(gaps) == {"il", "heuristic"} and gaps["il"]["reference"] == "dpomh"
+    # paired differences 0.5, 1.0, 3.0: mean 1.5, sample std 1.3229, t(2) = 4.303
+    assert gaps["il"]["reward_per_step_gap"] == pytest.approx(1.5)
+    assert gaps["il"]["reward_per_step_gap_ci95_half_width"] == pytest.approx(4.303 * 1.3229 / 3**0.5, rel=1e-3)
+    assert gaps["heuristic"]["n_seeds"] == 3 and gaps["heuristic"]["success_rate_gap"] == pytest.approx(-2 / 3)
+    one = seed_gaps(settings, [r for r in records if r["seed"] == 0])
+    assert {g["method"]: g["n_seeds"] for g in one} == {"il": 1, "heuristic": 1}
+    assert all(g["reward_per_step_gap_ci95_half_width"] is None for g in one)

@@ -44,7 +44,9 @@ Evaluation is the same for every method: the episode seeds ``eval_seed_base + k`
 deterministic actions, full difficulty (d = 1), the same world parameters (``t_max``,
 ``--env-kwargs``). Statistics are over all episodes of all training seeds (mean, sample std and the
 95 % Student-t interval of the mean, :func:`~usvhunt_sb3.evaluation.confidence_interval`); the
-standard deviation of the per-seed means is reported as ``<metric>_seed_std``. Robustness efficiency
+standard deviation of the per-seed means is reported as ``<metric>_seed_std``, and :func:`seed_gaps`
+gives the first trained method's gap over each other method paired by training seed, with its
+95 % interval over seeds (``gaps`` in ``results.json``, a table in ``results.md``). Robustness efficiency
 is ``reward_per_step(k failures) / reward_per_step(0 failures)`` of the same method (ratio of the
 pooled means); it is undefined (null) when the no-failure reward per step is not positive.
 
@@ -107,6 +109,7 @@ __all__ = [
     "PRESETS",
     "ComparisonResult",
     "EvalSpec",
+    "GAP_METRICS",
     "Job",
     "Method",
     "Preset",
@@ -115,6 +118,7 @@ __all__ = [
     "main",
     "plan_jobs",
     "run_comparison",
+    "seed_gaps",
 ]
 
 log = logging.getLogger("usvhunt_sb3.compare")
@@ -1108,6 +1112,73 @@ def _fill_efficiency(rows: list[dict[str, Any]]) -> None:
             row["efficiency"] = row["reward_per_step"] / base if base is not None and base > 0 else None
 
 
+#: Metrics of the seed-paired gap table (the issue's "gap as mean +- CI over seeds").
+GAP_METRICS: tuple[str, ...] = ("success_rate", "completion_time_s", "reward_per_step", "captures_per_episode")
+
+
+def seed_gaps(settings: Settings, records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Gap of the reference method over every other method, paired by training seed.
+
+    The reference is the first trained method of ``settings.methods`` (``dpomh`` in the default
+    order). For each condition (experiment, training scenario, scenario, failures) and metric,
+    ``gap = reference - other`` per training seed both have (a scripted method, evaluated once, is
+    paired with every seed of the reference); the row gives the mean gap and its 95 % Student-t
+    interval over seeds, which is what "better by more than the seed noise" is about (the episode
+    CIs of the summary ignore the variation between training seeds).
+
+    :param settings: the comparison.
+    :param records: per-seed evaluation records.
+    :return: one row per (condition, other method), ``<metric>_gap`` and ``<metric>_gap_ci95_half_width``
+        (None for a single seed).
+    """
+    trained = [m for m in settings.methods if METHODS[m].trained]
+    if not trained:
+        return []
+    reference = trained[0]
+    groups: dict[tuple, dict[str, dict[int, Mapping[str, Any]]]] = {}
+    scripted: dict[tuple, dict[str, dict[int, Mapping[str, Any]]]] = {}  # no training scenario
+    for r in records:
+        condition = (r["experiment"], r["scenario"], r["failures"])
+        if r["train_scenario"] is None:
+            scripted.setdefault(condition, {}).setdefault(r["method"], {})[r["seed"]] = r
+        else:
+            groups.setdefault((*condition, r["train_scenario"]), {}).setdefault(r["method"], {})[r["seed"]] = r
+    order = {m: i for i, m in enumerate(settings.methods)}
+    rows = []
+    for (experiment, scenario, failures, train_scenario), trained_by_method in groups.items():
+        ref = trained_by_method.get(reference)
+        if ref is None:
+            continue
+        by_method = {**trained_by_method, **scripted.get((experiment, scenario, failures), {})}
+        for method in sorted(by_method, key=lambda m: order.get(m, 99)):
+            if method == reference:
+                continue
+            other = by_method[method]
+            if METHODS[method].trained:
+                pairs = [(ref[s], other[s]) for s in sorted(set(ref) & set(other))]
+            else:
+                only = next(iter(other.values()))
+                pairs = [(ref[s], only) for s in sorted(ref)]
+            if not pairs:
+                continue
+            row: dict[str, Any] = {
+                "experiment": experiment,
+                "train_scenario": train_scenario,
+                "scenario": scenario,
+                "failures": failures,
+                "reference": reference,
+                "method": method,
+                "n_seeds": len(pairs),
+            }
+            for metric in GAP_METRICS:
+                ci = confidence_interval([a[metric] - b[metric] for a, b in pairs])
+                row[f"{metric}_gap"] = ci["mean"]
+                half = ci["ci95_half_width"]
+                row[f"{metric}_gap_ci95_half_width"] = half if math.isfinite(half) else None
+            rows.append(row)
+    return rows
+
+
 # ---------------------------------------------------------------------------------- reporting
 def _versions() -> dict[str, Any]:
     meta = run_metadata()
@@ -1172,6 +1243,7 @@ def _report(
         "failed": failed,
         "records": records,
         "summary": summary,
+        "gaps": seed_gaps(settings, records),
     }
     files["json"] = out / "results.json"
     _write_json(files["json"], document)
@@ -1233,7 +1305,27 @@ _COLUMNS = (
     ("completion time (s)", "completion_time_s", 1),
     ("reward / step", "reward_per_step", 4),
     ("collisions / ep.", "collisions_per_episode", 2),
+    ("captures / ep.", "captures_per_episode", 2),
 )
+
+
+def _gap_table(gaps: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown of :func:`seed_gaps` rows of one experiment."""
+    digits = {"success_rate": 2, "completion_time_s": 1, "reward_per_step": 4, "captures_per_episode": 2}
+    titles = {c[1]: c[0] for c in _COLUMNS}
+
+    def cell(g: Mapping[str, Any], metric: str) -> str:
+        d, half = digits[metric], g[f"{metric}_gap_ci95_half_width"]
+        text = f"{g[f'{metric}_gap']:+.{d}f}"
+        return text if half is None else f"{text} ± {half:.{d}f}"
+
+    header = ["method", "scenario", "seeds", *(titles[m] for m in GAP_METRICS)]
+    body = [[g["method"], g["scenario"], str(g["n_seeds"]), *(cell(g, m) for m in GAP_METRICS)] for g in gaps]
+    intro = (
+        f"**{gaps[0]['reference']} minus each method, paired by training seed** (mean ± 95 % CI over seeds; "
+        "a scripted method is paired with every seed; a negative completion time means faster):"
+    )
+    return intro + "\n\n" + _table(header, body)
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -1307,6 +1399,9 @@ def render_markdown(
                 for r in rows
             ]
             parts.append(_table(header, body))
+            gaps = [g for g in document.get("gaps", []) if g["experiment"] == experiment]
+            if gaps:
+                parts += ["", _gap_table(gaps)]
         elif experiment == "generalization":
             parts += [
                 f"Models trained on {settings.base_scenario}, evaluated unchanged on larger fleets (Fig. 16).",
