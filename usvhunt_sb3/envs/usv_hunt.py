@@ -604,29 +604,24 @@ def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarr
     """Integrate the sub-steps of one decision step for compatible worlds, stacked as (W, N + M)."""
     cfg = envs[0].config
     n = cfg.n_usvs
-    one = len(envs) == 1
-
-    def stack(parts: list[np.ndarray]) -> np.ndarray:
-        return parts[0][None] if one else np.stack(parts)
-
     bodies = Bodies(
-        stack([np.concatenate([e.usv.xy, e.evader.xy]) for e in envs]),
-        stack([np.concatenate([e.usv.psi, e.evader.psi]) for e in envs]),
-        stack([np.concatenate([e.usv.v, e.evader.v]) for e in envs]),
-        stack([np.concatenate([e.usv.omega, e.evader.omega]) for e in envs]),
+        _stack([np.concatenate([e.usv.xy, e.evader.xy]) for e in envs]),
+        _stack([np.concatenate([e.usv.psi, e.evader.psi]) for e in envs]),
+        _stack([np.concatenate([e.usv.v, e.evader.v]) for e in envs]),
+        _stack([np.concatenate([e.usv.omega, e.evader.omega]) for e in envs]),
     )
     v_cmd = np.empty(bodies.v.shape)
     psi_cmd = np.empty(bodies.v.shape)
-    v_cmd[:, :n] = stack([b[1] for b in begun])
-    psi_cmd[:, :n] = stack([b[2] for b in begun])
+    v_cmd[:, :n] = _stack([b[1] for b in begun])
+    psi_cmd[:, :n] = _stack([b[2] for b in begun])
     same_limits = all(e._ev_v_max == envs[0]._ev_v_max for e in envs)
     if same_limits:  # the usual case: one curriculum level for every world, the (K,) limits broadcast
         limits, ev_v_max = envs[0]._limits, envs[0]._ev_v_max
     else:
-        limits = Limits(*(stack([getattr(e._limits, f) for e in envs]) for f in _LIMIT_FIELDS))
+        limits = Limits(*(_stack([getattr(e._limits, f) for e in envs]) for f in _LIMIT_FIELDS))
         ev_v_max = np.array([[e._ev_v_max] for e in envs])
-    active_usv = stack([e.usv_active for e in envs])
-    active_ev = ~stack([e.captured for e in envs])
+    active_usv = _stack([e.usv_active for e in envs])
+    active_ev = ~_stack([e.captured for e in envs])
     dead = ~active_usv
     any_dead, any_frozen = bool(dead.any()), not bool(active_ev.all())
     frozen = ~active_ev
@@ -669,13 +664,8 @@ def _update_geometry_of(envs: Sequence[USVHuntEnv]) -> None:
     cfg = envs[0].config
     n, m = cfg.n_usvs, cfg.n_evaders
     w_count = len(envs)
-    one = w_count == 1
-
-    def stack(parts: list[np.ndarray]) -> np.ndarray:
-        return parts[0][None] if one else np.stack(parts)
-
-    usv_xy, ev_xy = stack([e.usv.xy for e in envs]), stack([e.evader.xy for e in envs])
-    active, captured = stack([e.usv_active for e in envs]), stack([e.captured for e in envs])
+    usv_xy, ev_xy = _stack([e.usv.xy for e in envs]), _stack([e.evader.xy for e in envs])
+    active, captured = _stack([e.usv_active for e in envs]), _stack([e.captured for e in envs])
     uu_rel = usv_xy[:, None, :, :] - usv_xy[:, :, None, :]  # [w, i, j] = p_j - p_i
     uu_dist = np.hypot(uu_rel[..., 0], uu_rel[..., 1])
     ue_rel = ev_xy[:, None, :, :] - usv_xy[:, :, None, :]  # [w, i, m] = p_m - p_i
@@ -731,13 +721,8 @@ def _rewards_of(
     cfg = envs[0].config
     n = cfg.n_usvs
     w_count = len(envs)
-    one = w_count == 1
-
-    def stack(parts: list[np.ndarray]) -> np.ndarray:
-        return parts[0][None] if one else np.stack(parts)
-
-    act = stack([e.usv_active for e in envs])  # (W, N)
-    open_ev = ~stack([e.captured for e in envs])  # (W, M)
+    act = _stack([e.usv_active for e in envs])  # (W, N)
+    open_ev = ~_stack([e.captured for e in envs])  # (W, M)
     # r1: each member of a newly closed ring gets its share of an even-ring bonus (rare: per world).
     r1 = np.zeros((w_count, n))
     for w, (new, rg) in enumerate(zip(newly, rings, strict=True)):
@@ -748,13 +733,13 @@ def _rewards_of(
     # r2: guidance towards the nearest uncaptured evader.
     d_caps = [e._d_cap for e in envs]
     d_cap = d_caps[0] if all(d == d_caps[0] for d in d_caps) else np.array(d_caps)[:, None]
-    d_tar = np.where(open_ev[:, None, :], stack([e._ue_dist for e in envs]), np.inf).min(axis=-1)  # (W, N)
+    d_tar = np.where(open_ev[:, None, :], _stack([e._ue_dist for e in envs]), np.inf).min(axis=-1)  # (W, N)
     any_open = open_ev.any(axis=-1)
     if not any_open.all():  # no target left: the guidance term is full (and inf - d_cap must not meet k2 = 0)
         d_tar[~any_open] = 0.0
     r2 = np.where(d_tar <= d_cap, cfg.r_guide, cfg.r_guide * np.exp(-cfg.k2 * (d_tar - d_cap)))
     # r3: collision risk from the nearest other active USV.
-    d_uu = np.where(act[:, None, :] & envs[0]._not_self, stack([e._uu_dist for e in envs]), np.inf)
+    d_uu = np.where(act[:, None, :] & envs[0]._not_self, _stack([e._uu_dist for e in envs]), np.inf)
     d_min = d_uu.min(axis=-1)
     r3 = np.where(np.isfinite(d_min), -cfg.r_crash * np.exp(-cfg.k3 * np.minimum(d_min, 1e6)), 0.0)
     r4 = np.full((w_count, n), -cfg.r_time)
@@ -790,20 +775,15 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
     cfg = envs[0].config
     n, m = cfg.n_usvs, cfg.n_evaders
     w_count = len(envs)
-    one = w_count == 1
-
-    def stack(parts: list[np.ndarray]) -> np.ndarray:
-        return parts[0][None] if one else np.stack(parts)
-
-    act = stack([e.usv_active for e in envs])  # (W, N)
-    captured = stack([e.captured for e in envs])  # (W, M)
-    uu_rel, uu_dist = stack([e._uu_rel for e in envs]), stack([e._uu_dist for e in envs])  # (W, N, N, 2), (W, N, N)
-    ue_rel, ue_dist = stack([e._ue_rel for e in envs]), stack([e._ue_dist for e in envs])  # (W, N, M, 2), (W, N, M)
-    v_u, psi_u = stack([e.usv.v for e in envs]), stack([e.usv.psi for e in envs])
-    v_e, psi_e = stack([e.evader.v for e in envs]), stack([e.evader.psi for e in envs])
-    kappa = stack([e._kappa for e in envs])  # (W, M)
-    encircle64 = stack([e._encircle for e in envs])  # (W, N, 2)
-    prev = stack([e.prev_action for e in envs])  # (W, N, 2)
+    act = _stack([e.usv_active for e in envs])  # (W, N)
+    captured = _stack([e.captured for e in envs])  # (W, M)
+    uu_rel, uu_dist = _stack([e._uu_rel for e in envs]), _stack([e._uu_dist for e in envs])  # (W, N, N, 2), (W, N, N)
+    ue_rel, ue_dist = _stack([e._ue_rel for e in envs]), _stack([e._ue_dist for e in envs])  # (W, N, M, 2), (W, N, M)
+    v_u, psi_u = _stack([e.usv.v for e in envs]), _stack([e.usv.psi for e in envs])
+    v_e, psi_e = _stack([e.evader.v for e in envs]), _stack([e.evader.psi for e in envs])
+    kappa = _stack([e._kappa for e in envs])  # (W, M)
+    encircle64 = _stack([e._encircle for e in envs])  # (W, N, 2)
+    prev = _stack([e.prev_action for e in envs])  # (W, N, 2)
     vel_u = np.empty((w_count, n, 2))
     np.multiply(v_u, np.cos(psi_u), out=vel_u[..., 0])
     np.multiply(v_u, np.sin(psi_u), out=vel_u[..., 1])
@@ -815,14 +795,9 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
 
     # Friends: other active USVs within d_comm, nearest first.
     f_ok = act[:, :, None] & act[:, None, :] & envs[0]._not_self & (uu_dist < cfg.d_comm)
-    bearing = np.arctan2(uu_rel[..., 1], uu_rel[..., 0])
+    usvs = (v_u, vel_u, psi_u)
     f_feat = np.empty((w_count, n, n, len(FRIEND_FEATURES)), f32)
-    f_feat[..., 0] = uu_dist / cfg.d_comm
-    f_feat[..., 1:3] = uu_rel / cfg.d_comm
-    f_feat[..., 3] = (v_u[:, None, :] - v_u[:, :, None]) / vmax
-    f_feat[..., 4:6] = (vel_u[:, None, :, :] - vel_u[:, :, None, :]) / (2 * vmax)
-    f_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, :, None]) / np.pi
-    f_feat[..., 7] = wrap_angle_fast(bearing + np.pi - psi_u[:, None, :]) / np.pi
+    _fill_relative(f_feat, uu_rel, uu_dist, cfg.d_comm, vmax, usvs, usvs)
     k = envs[0]._k_friends
     friends, friends_mask = _gather_sorted(
         f_feat.reshape(w_count * n, n, -1), uu_dist.reshape(w_count * n, n), f_ok.reshape(w_count * n, n), k
@@ -830,14 +805,8 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
 
     # Evaders: uncaptured evaders within d_obs, nearest first.
     e_ok = act[:, :, None] & ~captured[:, None, :] & (ue_dist < cfg.d_obs)
-    bearing = np.arctan2(ue_rel[..., 1], ue_rel[..., 0])
     e_feat = np.empty((w_count, n, m, len(EVADER_FEATURES)), f32)
-    e_feat[..., 0] = ue_dist / cfg.d_obs
-    e_feat[..., 1:3] = ue_rel / cfg.d_obs
-    e_feat[..., 3] = (v_e[:, None, :] - v_u[:, :, None]) / vmax
-    e_feat[..., 4:6] = (vel_e[:, None, :, :] - vel_u[:, :, None, :]) / (2 * vmax)
-    e_feat[..., 6] = wrap_angle_fast(bearing - psi_u[:, :, None]) / np.pi
-    e_feat[..., 7] = wrap_angle_fast(bearing + np.pi - psi_e[:, None, :]) / np.pi
+    _fill_relative(e_feat, ue_rel, ue_dist, cfg.d_obs, vmax, usvs, (v_e, vel_e, psi_e))
     e_feat[..., 8] = kappa[:, None, :]
     evaders, evaders_mask = _gather_sorted(
         e_feat.reshape(w_count * n, m, -1), ue_dist.reshape(w_count * n, m), e_ok.reshape(w_count * n, m), m
@@ -881,6 +850,37 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
         for value in batch.values():
             value[~act] = 0.0
     return batch
+
+
+def _stack(parts: list[np.ndarray]) -> np.ndarray:
+    """Per-world arrays stacked on a new leading axis (a view for one world)."""
+    return parts[0][None] if len(parts) == 1 else np.stack(parts)
+
+
+def _fill_relative(
+    out: np.ndarray,
+    rel: np.ndarray,
+    dist: np.ndarray,
+    scale: float,
+    vmax: float,
+    observer: tuple[np.ndarray, np.ndarray, np.ndarray],
+    other: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """The eight relative features of a set (friends or evaders) into ``out[..., :8]`` (W, N, K, F).
+
+    :param rel: (W, N, K, 2) positions of the rows relative to the observers; ``dist`` their norms.
+    :param observer: the observers' ``(v, velocity, psi)``, (W, N), (W, N, 2), (W, N).
+    :param other: the rows' ``(v, velocity, psi)``, (W, K), (W, K, 2), (W, K).
+    """
+    v_i, vel_i, psi_i = observer
+    v_o, vel_o, psi_o = other
+    bearing = np.arctan2(rel[..., 1], rel[..., 0])
+    out[..., 0] = dist / scale
+    out[..., 1:3] = rel / scale
+    out[..., 3] = (v_o[:, None, :] - v_i[:, :, None]) / vmax
+    out[..., 4:6] = (vel_o[:, None, :, :] - vel_i[:, :, None, :]) / (2 * vmax)
+    out[..., 6] = wrap_angle_fast(bearing - psi_i[:, :, None]) / np.pi  # Q_ij: seen from i's heading
+    out[..., 7] = wrap_angle_fast(bearing + np.pi - psi_o[:, None, :]) / np.pi  # Q_ji: seen from the row's
 
 
 def _limit_tuple(limits: Limits) -> tuple[float, float, float, float]:
