@@ -245,28 +245,6 @@ PRESETS: dict[str, Preset] = {
     # the recipe of zoo_configs/dpomh_tuned.yml at a smaller budget. From scratch nothing captures at
     # the quick budget, so only this protocol tells the encoders apart on hunting. Measured on 2 shared
     # cores: dpomh, il and hist about 5 min per seed; minimap's CNN makes it about ten times dearer.
-    "warm": Preset(
-        description="12v6, warm start (BC + 1 DAgger round) + 245760 PPO timesteps with bc_coef 1, 3 seeds, "
-        "50 episodes",
-        scenarios=("12v6",),
-        scaling_scenarios=("6v3", "12v6", "18v9"),
-        base_scenario="12v6",
-        generalization_scenarios=("24v12", "36v18", "48v24"),
-        max_failures=6,
-        failure_interval=15.0,
-        timesteps=40 * 6144,
-        seeds=(0, 1, 2),
-        episodes=50,
-        t_max=None,
-        hyperparams={
-            "curriculum": None,
-            "learning_rate": 1e-4,
-            "clip_range": 0.1,
-            "ent_coef": 0.0,
-            "bc_coef": 1.0,
-            "pretrain": {"steps": 1000, "dagger_rounds": 1, "dagger_steps": 1000, "epochs": 8},
-        },
-    ),
     "paper": Preset(
         description="the paper's protocol: scenarios 6v3..24v12, 3 seeds, 6e6 timesteps, 50 episodes",
         scenarios=PAPER_SCENARIOS,
@@ -281,6 +259,27 @@ PRESETS: dict[str, Preset] = {
         t_max=None,
     ),
 }
+# Every trained method starts from the same kind of warm start (behaviour cloning of the heuristic
+# plus a DAgger round, usvhunt_sb3.imitation) and fine-tunes with PPO + the behaviour-cloning term:
+# the recipe of zoo_configs/dpomh_tuned.yml at a smaller budget. From scratch nothing captures at
+# the quick budget, so only this protocol tells the encoders apart on hunting. Measured on 2 shared
+# cores (3 jobs): dpomh-like methods about 6 min per seed, minimap (its CNN) about 50 min.
+PRESETS["warm"] = dataclasses.replace(
+    PRESETS["quick"],
+    description="12v6, warm start (BC + 1 DAgger round) + 245760 PPO timesteps with bc_coef 1, 3 seeds, 50 episodes",
+    timesteps=40 * 6144,
+    seeds=(0, 1, 2),
+    episodes=50,
+    hyperparams={
+        "curriculum": None,
+        "learning_rate": 1e-4,
+        "clip_range": 0.1,
+        "ent_coef": 0.0,
+        "bc_coef": 1.0,
+        "pretrain": {"steps": 1000, "dagger_rounds": 1, "dagger_steps": 1000, "epochs": 8},
+    },
+)
+PRESETS = {name: PRESETS[name] for name in ("smoke", "quick", "warm", "paper")}  # --help order
 DEFAULT_PRESET = "quick"
 DEFAULT_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m not in ABLATIONS)
 
