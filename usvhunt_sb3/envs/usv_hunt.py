@@ -571,15 +571,11 @@ def _advance_worlds(
             groups.append([w])
         else:
             group.append(w)
-    bodies: list[Bodies | None] = [None] * len(envs)
-    for members in groups:
-        for w, moved in zip(members, _move([envs[w] for w in members], [begun[w] for w in members]), strict=True):
-            bodies[w] = moved
-    for env, b, moved in zip(envs, begun, bodies, strict=True):
-        env._place(b[0], moved)  # type: ignore[arg-type]
     ends: list[tuple[np.ndarray, bool, bool, list[dict]]] = [None] * len(envs)  # type: ignore[list-item]
     for members in groups:
         group = [envs[w] for w in members]
+        for env, w, moved in zip(group, members, _move(group, [begun[w] for w in members]), strict=True):
+            env._place(begun[w][0], moved)
         _update_geometry_of(group)
         captures = [env._capture() for env in group]
         newly = [c[0] for c in captures]
