@@ -12,7 +12,13 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.envs import ENV_ID, usv_hunt_v0
-from usvhunt_sb3.envs.usv_hunt import EVADER_FEATURES, GLOBAL_EVADER_FEATURES, GLOBAL_USV_FEATURES, USVHuntEnv
+from usvhunt_sb3.envs.usv_hunt import (
+    EVADER_FEATURES,
+    GLOBAL_EVADER_FEATURES,
+    GLOBAL_USV_FEATURES,
+    REWARD_TERMS,
+    USVHuntEnv,
+)
 
 FAR = 1.0e5  # a position no USV can see or reach within a short episode
 CAPTURED_COL = GLOBAL_EVADER_FEATURES.index("captured")
@@ -308,6 +314,7 @@ def test_capture_reward_shares_sum_to_even_ring_bonus():
     # Each share is the mean of the member's two neighbouring gaps over 2 pi.
     assert capture[:3] == pytest.approx(bonus * (ccw + cw) / 2 / (2 * np.pi), rel=1e-9)
     assert rewards["usv_0"] == pytest.approx(sum(infos["usv_0"]["reward_terms"].values()))
+    assert all(tuple(infos[a]["reward_terms"]) == REWARD_TERMS for a in env.possible_agents)  # names and order
 
 
 def test_reward_terms_formulas_and_shared_mean():

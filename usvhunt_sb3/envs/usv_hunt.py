@@ -386,7 +386,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         }
         if done or truncated:
             common.update(self.episode_metrics())
-        # Plain Python values, built column-wise (this runs for every agent at every step).
+        # Plain Python values, built column-wise (this runs for every agent at every step); the
+        # literal's keys are REWARD_TERMS, in order (tested).
         capture, guide, collision, time_term = (terms[k].tolist() for k in REWARD_TERMS)
         was_active = active_this_step.tolist()
         failed_now = (active_this_step & ~self.usv_active).tolist()
