@@ -764,11 +764,13 @@ def test_guidance_with_every_evader_captured_and_k2_zero():
     """With no target left the guidance term is r_guide, without a 0 * inf warning when k2 = 0."""
     import warnings
 
+    from usvhunt_sb3.envs.usv_hunt import _rewards_of
+
     env = make(3, 1, k2=0.0)
     env.reset(seed=0)
     env.captured[:] = True
     env._update_geometry()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        _, terms = env._rewards(np.zeros(1, bool), env._rings)
+        _, terms = _rewards_of([env], [np.zeros(1, bool)], [env._rings])[0]
     assert np.all(terms["guide"] == env.config.r_guide)

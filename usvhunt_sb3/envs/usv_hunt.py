@@ -468,10 +468,6 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         return int(new.sum()) // 2  # symmetric, zero diagonal: each pair counted twice
 
     # ------------------------------------------------------------------ reward
-    def _rewards(self, newly: np.ndarray, rings: RingGaps) -> tuple[np.ndarray, dict[str, Any]]:
-        """Rewards of the step and their terms (see :func:`_rewards_of`)."""
-        return _rewards_of([self], [newly], [rings])[0]
-
     # ------------------------------------------------------------------ observation
     def _observations(self) -> dict[str, np.ndarray]:
         """The observation batch ``{key: (N, ...)}`` of the current state."""
