@@ -266,3 +266,24 @@ def test_seed_gaps_pair_by_seed() -> None:
     one = seed_gaps(settings, [r for r in records if r["seed"] == 0])
     assert {g["method"]: g["n_seeds"] for g in one} == {"il": 1, "heuristic": 1}
     assert all(g["reward_per_step_gap_ci95_half_width"] is None for g in one)
+
+
+def test_results_of_an_older_version_are_reused_when_only_new_defaults_differ() -> None:
+    # A folder written before pretrain.bucket existed stores a pretrain section without it.
+    current = compare._json_safe(
+        compare.to_plain(compare.validate_hyperparams({"pretrain": {"steps": 10}, "n_steps": 16}, "usv_hunt-3v1"))
+    )
+    older = json.loads(json.dumps(current))
+    del older["pretrain"]["bucket"]
+    assert compare._same_hyperparams(older, current, "usv_hunt-3v1")
+    changed = json.loads(json.dumps(older))
+    changed["pretrain"]["steps"] = 11
+    assert not compare._same_hyperparams(changed, current, "usv_hunt-3v1")
+    assert not compare._same_hyperparams({"pretrain": {"stepz": 1}}, current, "usv_hunt-3v1")  # invalid: no match
+    assert not compare._same_hyperparams(None, current, "usv_hunt-3v1")
+    key = {"method": "dpomh", "train_scenario": "3v1", "episodes": 5, "hyperparams": current}
+    assert compare._same_eval_key({**key, "hyperparams": older}, key)
+    assert not compare._same_eval_key({**key, "hyperparams": older, "episodes": 6}, key)
+    assert not compare._same_eval_key({**key, "hyperparams": changed}, key)
+    scripted = {**key, "hyperparams": None}
+    assert compare._same_eval_key(dict(scripted), scripted) and not compare._same_eval_key(key, scripted)

@@ -13,6 +13,7 @@ from usvhunt_sb3.imitation import (
     PRETRAIN_DEFAULTS,
     Demonstrations,
     _episodes,
+    _minibatches,
     collect,
     fit,
     pretrain,
@@ -52,6 +53,32 @@ def test_validate_pretrain_defaults_and_errors():
         validate_pretrain({"epochs": True})
     with pytest.raises(ValueError, match=r"pretrain\.teacher must be 'heuristic'"):
         validate_pretrain({"teacher": "random"})
+    with pytest.raises(ValueError, match=r"pretrain\.bucket must be true or false, got 'yes'"):
+        validate_pretrain({"bucket": "yes"})
+
+
+@pytest.mark.parametrize("bucket", [False, True])
+def test_minibatches_cover_every_episode_once(bucket):
+    lengths = np.random.default_rng(0).integers(1, 400, size=101)
+    batches = _minibatches(lengths, 8, np.random.default_rng(1), bucket)
+    assert sorted(np.concatenate(batches).tolist()) == list(range(101))
+    assert [len(b) for b in batches].count(8) == 12
+
+
+def test_bucketed_minibatches_pad_less_and_stay_shuffled():
+    lengths = np.random.default_rng(0).integers(1, 400, size=320)
+
+    def padded(batches):
+        return sum(int(lengths[b].max()) * len(b) - int(lengths[b].sum()) for b in batches)
+
+    plain = _minibatches(lengths, 32, np.random.default_rng(1), bucket=False)
+    bucketed = _minibatches(lengths, 32, np.random.default_rng(1), bucket=True)
+    assert padded(bucketed) < 0.25 * padded(plain)
+    # The batch order is random (not shortest first) and differs between epochs.
+    first = [int(lengths[b].max()) for b in bucketed]
+    assert first != sorted(first)
+    again = _minibatches(lengths, 32, np.random.default_rng(2), bucket=True)
+    assert [b.tolist() for b in again] != [b.tolist() for b in bucketed]
 
 
 def test_zoo_pretrain_section_is_validated():
@@ -93,11 +120,26 @@ def test_fit_imitates_the_teacher():
     first = fit(model.policy, demo, epochs=1, batch_episodes=4, learning_rate=3e-3)
     later = fit(model.policy, demo, epochs=15, batch_episodes=4, learning_rate=3e-3)
     assert later["bc_loss"] < 0.5 * first["bc_loss"]
+    assert 0.0 <= later["padded_fraction"] < 1.0
     assert np.isfinite(later["value_loss"])
     # The fitted mean, run step by step through predict (the rollout path), matches the sequence fit.
     obs0 = {k: v[0] for k, v in demo.obs.items()}
     action, _ = model.predict(obs0, episode_start=np.ones(6, dtype=bool), deterministic=True)
     assert np.mean((np.clip(demo.actions[0], -1, 1) - action) ** 2) < 4 * later["bc_loss"] + 0.05
+
+
+def test_bucketed_fit_imitates_with_less_padding():
+    th.manual_seed(0)
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config, n_envs=3)
+    demo = collect(venv, HeuristicPolicy(config), steps=50)
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    plain = fit(model.policy, demo, epochs=1, batch_episodes=4, learning_rate=3e-3)
+    model.policy.load_state_dict(start)
+    first = fit(model.policy, demo, epochs=1, batch_episodes=4, learning_rate=3e-3, bucket=True)
+    later = fit(model.policy, demo, epochs=15, batch_episodes=4, learning_rate=3e-3, bucket=True)
+    assert first["padded_fraction"] < plain["padded_fraction"]
+    assert later["bc_loss"] < 0.5 * first["bc_loss"]
 
 
 def test_pretrain_runs_dagger_and_sets_log_std():
@@ -107,6 +149,7 @@ def test_pretrain_runs_dagger_and_sets_log_std():
     assert result["env_steps"] == (20 + 10) * 6
     assert len(result["fits"]) == 2
     assert th.allclose(model.policy.log_std, th.full_like(model.policy.log_std, -1.5))
+    assert result["bucket"] is False
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['stepz'\]"):
         pretrain(model, config, venv, stepz=3)
 

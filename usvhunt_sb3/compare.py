@@ -100,7 +100,7 @@ from .config import HuntConfig, parse_scenario
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
 from .provenance import run_metadata
 from .train import resolve_hyperparams, run_dir_for, train
-from .zoo import merge_hyperparams, parse_overrides, to_plain
+from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
 
 __all__ = [
     "ABLATIONS",
@@ -712,7 +712,7 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
         path = _record_path(settings, job, spec)
         key = _eval_key(settings, job, spec, hp)
         old = _read_json(path)
-        if old is not None and old.get("key") == key:
+        if old is not None and _same_eval_key(old.get("key"), key):
             outcome.eval_skipped += 1
             continue
         error_name = f"error_eval_{spec.scenario}_f{spec.failures}.txt"
@@ -762,6 +762,32 @@ def _world(settings: Settings, spec: EvalSpec | str) -> HuntConfig:
     return HuntConfig.from_scenario(spec.scenario, **{**settings.world_kwargs(), **extra})
 
 
+def _same_hyperparams(stored: Any, current: Mapping[str, Any], env_id: str) -> bool:
+    """Whether stored (JSON) hyperparameters are ``current``'s (plain JSON form), once the stored ones
+    are normalised: a key that a later version added, at its default, is no change (the runs and
+    evaluations of an older results folder are reused, not redone)."""
+    if stored == current:
+        return True
+    if not isinstance(stored, Mapping):
+        return False
+    try:
+        normalised = _json_safe(to_plain(dict(validate_hyperparams(dict(stored), env_id))))
+    except (TypeError, ValueError):
+        return False
+    return normalised == current
+
+
+def _same_eval_key(stored: Any, current: Mapping[str, Any]) -> bool:
+    """Whether a stored evaluation key is ``current`` (hyperparameters compared normalised)."""
+    if not isinstance(stored, Mapping) or set(stored) != set(current):
+        return False
+    if any(stored[k] != current[k] for k in current if k != "hyperparams"):
+        return False
+    if current["hyperparams"] is None or stored["hyperparams"] is None:
+        return stored["hyperparams"] == current["hyperparams"]
+    return _same_hyperparams(stored["hyperparams"], current["hyperparams"], current["train_scenario"])
+
+
 def _ensure_trained(
     settings: Settings, job: Job, algo: str, hp: Mapping[str, Any], run_dir: Path, progress: bool
 ) -> tuple[dict[str, Any], bool]:
@@ -769,7 +795,11 @@ def _ensure_trained(
     marker = run_dir / "compare_train.json"
     info = _read_json(marker)
     hp_plain = _json_safe(to_plain(dict(hp)))
-    if info is not None and info.get("hyperparams") == hp_plain and (run_dir / "model.zip").is_file():
+    if (
+        info is not None
+        and _same_hyperparams(info.get("hyperparams"), hp_plain, job.train_scenario)
+        and (run_dir / "model.zip").is_file()
+    ):
         return info, False
     marker.unlink(missing_ok=True)
     start = time.perf_counter()

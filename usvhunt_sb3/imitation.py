@@ -48,6 +48,7 @@ PRETRAIN_DEFAULTS: dict[str, Any] = {
     "vf_coef": 1.0,
     "log_std": -2.0,  # of the Gaussian actions handed to PPO
     "dagger_log_std": -1.2,  # of the learner while it plays the DAgger rounds (wider: more varied states)
+    "bucket": False,  # minibatches of episodes of similar length (less padding; see fit)
 }
 
 
@@ -72,6 +73,8 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
         out[key] = _as_float(f"pretrain.{key}", out[key], 0.0)
     for key in ("log_std", "dagger_log_std"):
         out[key] = _as_float(f"pretrain.{key}", out[key], -5.0, 1.0)
+    if not isinstance(out["bucket"], bool):
+        raise ValueError(f"pretrain.bucket must be true or false, got {out['bucket']!r}")
     return out
 
 
@@ -181,6 +184,23 @@ def _episodes(demo: Demonstrations, gamma: float) -> tuple[list[tuple[int, int, 
     return segments, returns
 
 
+def _minibatches(lengths: np.ndarray, batch_episodes: int, rng: np.random.Generator, bucket: bool) -> list[np.ndarray]:
+    """One epoch's minibatches: indices into ``lengths``, each segment exactly once.
+
+    Without ``bucket`` the segments are shuffled and cut into batches. With it they are shuffled,
+    sorted by length (stably, so equal lengths stay in random order), cut into batches of similar
+    length, and the batches are shuffled: the padding to each batch's longest episode shrinks,
+    at the price of batches that are not a uniform sample of episode lengths.
+    """
+    order = rng.permutation(len(lengths))
+    if bucket:
+        order = order[np.argsort(lengths[order], kind="stable")]
+    batches = [order[b0 : b0 + batch_episodes] for b0 in range(0, len(order), batch_episodes)]
+    if bucket:
+        batches = [batches[i] for i in rng.permutation(len(batches))]
+    return batches
+
+
 def _sequence_outputs(policy: Any, obs: dict[str, th.Tensor], t_len: int, n_seq: int) -> tuple[th.Tensor, th.Tensor]:
     """Mean actions and values of a padded ``(T, n_seq)`` time-major batch, RNNs from zero states."""
     out = []
@@ -214,6 +234,7 @@ def fit(
     max_grad_norm: float = 1.0,
     seed: int = 0,
     progress: bool = False,
+    bucket: bool = False,
 ) -> dict[str, float]:
     """Behaviour cloning of the actor's mean and Monte-Carlo regression of the critic.
 
@@ -232,9 +253,13 @@ def fit(
     :param max_grad_norm: gradient clipping norm.
     :param seed: seed of the minibatch order.
     :param progress: show a tqdm bar over epochs.
-    :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means).
+    :param bucket: group episodes of similar length into a minibatch (less padding, so less
+        compute per epoch; the batches' order is still random).
+    :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means),
+        and ``padded_fraction``, the share of the last epoch's computed steps that were padding.
     """
     segments, returns = _episodes(demo, gamma)
+    lengths = np.array([seg[2] for seg in segments])
     t_len, n = demo.starts.shape
     device = policy.device
     flat_obs = {k: th.as_tensor(v.reshape(t_len * n, *v.shape[2:]), device=device) for k, v in demo.obs.items()}
@@ -243,17 +268,17 @@ def fit(
     optimiser = th.optim.Adam(policy.parameters(), lr=learning_rate)
     rng = np.random.default_rng(seed)
     policy.set_training_mode(True)
-    history = {"bc_loss": math.nan, "value_loss": math.nan}
+    history = {"bc_loss": math.nan, "value_loss": math.nan, "padded_fraction": math.nan}
     iterator: Any = range(epochs)
     if progress:
         from tqdm.auto import tqdm
 
         iterator = tqdm(iterator, desc="behaviour cloning", unit="epoch")
     for _ in iterator:
-        order = rng.permutation(len(segments))
         bc_sum = vf_sum = bc_n = vf_n = 0.0
-        for b0 in range(0, len(order), batch_episodes):
-            batch = [segments[i] for i in order[b0 : b0 + batch_episodes]]
+        computed = 0
+        for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
+            batch = [segments[i] for i in chosen]
             longest = max(seg[2] for seg in batch)
             steps = np.arange(longest)[:, None]
             t_idx = np.array([seg[1] for seg in batch])[None, :] + steps  # (L, B)
@@ -275,7 +300,12 @@ def fit(
             bc_n += float(mask.sum())
             vf_sum += float(vf.detach()) * float(vmask.sum())
             vf_n += float(vmask.sum())
-        history = {"bc_loss": bc_sum / max(bc_n, 1.0), "value_loss": vf_sum / max(vf_n, 1.0)}
+            computed += longest * len(batch)
+        history = {
+            "bc_loss": bc_sum / max(bc_n, 1.0),
+            "value_loss": vf_sum / max(vf_n, 1.0),
+            "padded_fraction": 1.0 - bc_n / max(computed, 1),
+        }
         if progress:
             iterator.set_postfix(history)
     policy.set_training_mode(False)
@@ -309,7 +339,7 @@ def pretrain(
         ``batch_episodes``, ``learning_rate`` and ``vf_coef`` (of the fits), ``log_std`` (given to
         the Gaussian actions afterwards: the clone is close to a deterministic teacher, and a small
         std keeps PPO's first rollouts on its track), ``dagger_log_std`` (of the learner while it
-        plays the DAgger rounds).
+        plays the DAgger rounds), ``bucket`` (minibatches of similar episode lengths, see :func:`fit`).
     :return: ``env_steps`` (transitions played, all slots), ``wall_time_s``, per fit the losses
         (``fits``), and the settings used.
     :raises ValueError: on a bad setting, naming it.
@@ -325,6 +355,7 @@ def pretrain(
         vf_coef=settings["vf_coef"],
         gamma=float(getattr(model, "gamma", 0.99)),
         progress=progress,
+        bucket=settings["bucket"],
     )
     demo = collect(venv, expert, settings["steps"], progress=progress)
     env_steps = demo.n_transitions
