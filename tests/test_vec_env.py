@@ -201,6 +201,15 @@ def test_trainer_throughput_quick(tmp_path):
     assert "dpomh_ppo_gru/recurrent_ppo" in data["ratios"] and data["package_version"]
 
 
+def test_imitation_fit_benchmark_quick(tmp_path):
+    argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "40", "--epochs", "1", "--repeats", "1"]
+    data = _run_benchmark("imitation_fit", [*argv, "--out", str(tmp_path / "fit.json")])
+    assert data["transitions"] == 40 * 2 * 3
+    random, bucketed = data["records"]["random"][0], data["records"]["bucketed"][0]
+    assert bucketed["padded_fraction"] <= random["padded_fraction"]
+    assert data["cpu_ratio_bucketed_over_random"] > 0 and data["package_version"]
+
+
 def _same_info(ours: dict, theirs: dict) -> bool:
     if ours.keys() != theirs.keys():
         return False

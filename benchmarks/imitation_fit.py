@@ -1,0 +1,102 @@
+"""Behaviour-cloning fit with and without length buckets, side by side in one run.
+
+Records the heuristic on a scenario (default 12v6, 4 worlds, the tuned recipe's network from
+``zoo_configs/dpomh_tuned.yml``), then times :func:`usvhunt_sb3.imitation.fit` epochs with random
+minibatches (``bucket=False``, the recipe's) and with minibatches of similar episode lengths
+(``bucket=True``), alternating, each from the same initial weights. Prints the CPU time per epoch,
+the padded share of the computed steps, the ratio, and each variant's BC loss after its epochs
+(measured on the training recording; a speed-up that learns worse would show there).
+
+Usage::
+
+    python benchmarks/imitation_fit.py                          # 2000 teacher steps, 2 x 2 epochs
+    python benchmarks/imitation_fit.py --steps 400 --epochs 1   # smoke run
+
+Results: a table on stdout and a JSON record (``--out``, default ``results/imitation_fit.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+from typing import Any
+
+from usvhunt_sb3.provenance import write_results
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; see the module docstring.
+
+    :param argv: command-line arguments (default: ``sys.argv``).
+    :return: exit status.
+    """
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="12v6", help="NvM (default: 12v6)")
+    parser.add_argument("--n-envs", type=int, default=4, help="world copies (default: 4)")
+    parser.add_argument("--steps", type=int, default=2000, help="VecEnv steps of teacher play (default: 2000)")
+    parser.add_argument("--epochs", type=int, default=2, help="fit epochs per timing (default: 2)")
+    parser.add_argument("--repeats", type=int, default=2, help="alternating timings per variant (default: 2)")
+    parser.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads (default: 1)")
+    parser.add_argument("--out", default="results/imitation_fit.json", help="JSON output")
+    args = parser.parse_args(argv)
+    for name in ("n_envs", "steps", "epochs", "repeats", "torch_threads"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+
+    import torch as th
+
+    from usvhunt_sb3.algos import DPOMHPPO
+    from usvhunt_sb3.config import HuntConfig, parse_scenario
+    from usvhunt_sb3.imitation import collect, fit
+    from usvhunt_sb3.policies.scripted import HeuristicPolicy
+    from usvhunt_sb3.vec_env import make_vec_env
+    from usvhunt_sb3.zoo import algo_kwargs, default_conf_path, load_hyperparams
+
+    th.set_num_threads(args.torch_threads)
+    env_id = f"usv_hunt-{args.scenario}"
+    n_usvs, n_evaders = parse_scenario(args.scenario)
+    config = HuntConfig(n_usvs=n_usvs, n_evaders=n_evaders)
+    # Only the network matters here; one minibatch per rollout keeps batch_size valid on any scenario.
+    rollout = {"n_envs": args.n_envs, "n_steps": 128, "batch_size": 128 * args.n_envs * n_usvs}
+    hp = load_hyperparams(default_conf_path("dpomh_tuned"), env_id, algo="dpomh", overrides=rollout)
+    venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
+    model = DPOMHPPO(env=venv, seed=args.seed, **algo_kwargs(hp))
+    demo = collect(venv, HeuristicPolicy(config), args.steps)
+    start_weights = copy.deepcopy(model.policy.state_dict())
+    fit_kw = dict(epochs=args.epochs, batch_episodes=hp["pretrain"]["batch_episodes"], seed=args.seed)
+
+    rows: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
+    for _ in range(args.repeats):
+        for bucket in (False, True):
+            model.policy.load_state_dict(start_weights)
+            cpu = time.process_time()
+            history = fit(model.policy, demo, bucket=bucket, **fit_kw)
+            rows[bucket].append({"cpu_s_per_epoch": (time.process_time() - cpu) / args.epochs, **history})
+    venv.close()
+
+    def mean(bucket: bool, key: str) -> float:
+        return sum(r[key] for r in rows[bucket]) / len(rows[bucket])
+
+    print(f"{demo.n_transitions} transitions ({args.steps} steps x {demo.starts.shape[1]} slots), {args.epochs} epochs")
+    print(f"{'minibatches':<12} {'CPU s / epoch':>14} {'padded':>8} {'bc_loss':>9}")
+    for bucket, name in ((False, "random"), (True, "bucketed")):
+        print(
+            f"{name:<12} {mean(bucket, 'cpu_s_per_epoch'):>14.2f} {mean(bucket, 'padded_fraction'):>8.3f}"
+            f" {mean(bucket, 'bc_loss'):>9.4f}"
+        )
+    ratio = mean(True, "cpu_s_per_epoch") / mean(False, "cpu_s_per_epoch")
+    print(f"bucketed / random CPU time per epoch: {ratio:.3f}")
+    write_results(
+        args.out,
+        settings=vars(args),
+        transitions=demo.n_transitions,
+        records={"random": rows[False], "bucketed": rows[True]},
+        cpu_ratio_bucketed_over_random=ratio,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
