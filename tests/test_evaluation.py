@@ -16,6 +16,7 @@ from usvhunt_sb3.evaluation import (
     confidence_interval,
     evaluate,
     load_model,
+    proportion_interval,
     resolve_checkpoint,
 )
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, RandomPolicy
@@ -65,7 +66,7 @@ def check_result(result: dict, episodes: int, scenario: str) -> None:
     for metric, stats in result["metrics"].items():
         assert set(stats) == STAT_KEYS and stats["n"] == episodes
         assert result[metric] == stats["mean"]
-        if episodes > 1:
+        if episodes > 1 or metric == "success_rate":  # Wilson's interval exists for one episode too
             assert stats["ci95_low"] <= stats["mean"] <= stats["ci95_high"]
         else:
             assert stats["std"] == 0.0 and math.isnan(stats["ci95_half_width"])
@@ -115,6 +116,22 @@ def test_confidence_interval():
     assert (rate["ci95_low"], rate["ci95_high"]) == (0.0, 1.0)
     with pytest.raises(ValueError):
         confidence_interval([])
+
+
+def test_proportion_interval_is_wilson():
+    none = proportion_interval([0.0] * 100)
+    assert none["mean"] == 0.0 and none["ci95_low"] == 0.0
+    assert none["ci95_high"] == pytest.approx(0.0370, abs=1e-4)  # not the t-interval's zero width
+    assert none["ci95_half_width"] == pytest.approx(none["ci95_high"])
+    some = proportion_interval([1.0] * 47 + [0.0] * 53)
+    assert (some["ci95_low"], some["ci95_high"]) == (pytest.approx(0.3751, abs=1e-4), pytest.approx(0.5671, abs=1e-4))
+    assert some["ci95_half_width"] == pytest.approx(0.5671 - 0.47, abs=1e-4)
+    assert proportion_interval([1.0])["ci95_low"] == pytest.approx(0.2065, abs=1e-4)
+    assert proportion_interval([1.0] * 5)["ci95_high"] == 1.0
+    with pytest.raises(ValueError, match="0/1 outcomes"):
+        proportion_interval([0.5])
+    with pytest.raises(ValueError, match="at least one"):
+        proportion_interval([])
 
 
 def test_trained_model_and_cross_size_loading(tiny_model_path):

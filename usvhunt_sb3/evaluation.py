@@ -46,6 +46,7 @@ __all__ = [
     "METRICS",
     "HuntEvalCallback",
     "confidence_interval",
+    "proportion_interval",
     "evaluate",
     "eval_seeds",
     "load_model",
@@ -111,16 +112,46 @@ def confidence_interval(values: Sequence[float], bounds: tuple[float, float] | N
     return {"mean": mean, "std": std, "ci95_low": low, "ci95_high": high, "ci95_half_width": half, "n": n}
 
 
+def proportion_interval(values: Sequence[float]) -> dict[str, float]:
+    """Mean, sample std and the 95 % Wilson score interval of a rate of 0/1 outcomes.
+
+    Unlike the Student-t interval, it does not collapse to zero width at 0 or n successes
+    (0 of 100 gives [0, 0.037]) and stays inside [0, 1].
+
+    :param values: one 0/1 outcome per episode.
+    :return: the keys of :func:`confidence_interval`; ``ci95_half_width`` is the larger distance
+        from the mean to an end of the (asymmetric) interval, so that "mean +- half-width" covers it.
+    :raises ValueError: if ``values`` is empty or holds anything but 0 and 1.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    n = int(x.size)
+    if n == 0:
+        raise ValueError("proportion_interval needs at least one value")
+    if not np.all((x == 0.0) | (x == 1.0)):
+        raise ValueError("proportion_interval needs 0/1 outcomes")
+    p = float(x.mean())
+    z2 = _Z975**2
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    spread = _Z975 * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    # At 0 (or n) successes the end is exactly 0 (1); the formula leaves a rounding residue.
+    low = 0.0 if p == 0.0 else max(0.0, centre - spread)
+    high = 1.0 if p == 1.0 else min(1.0, centre + spread)
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    half = max(p - low, high - p)
+    return {"mean": p, "std": std, "ci95_low": low, "ci95_high": high, "ci95_half_width": half, "n": n}
+
+
 def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:
     """Aggregate episode records into :data:`METRICS` statistics.
 
     :param records: per-episode records of :func:`evaluate`.
-    :return: ``{metric: confidence_interval(...)}``.
+    :return: ``{metric: confidence_interval(...)}``; the success rate's interval is Wilson's
+        (:func:`proportion_interval`).
     """
     out = {}
     for metric, key in METRICS.items():
         values = [float(r[key]) for r in records]
-        out[metric] = confidence_interval(values, bounds=(0.0, 1.0) if metric == "success_rate" else None)
+        out[metric] = proportion_interval(values) if metric == "success_rate" else confidence_interval(values)
     return out
 
 
