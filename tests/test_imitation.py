@@ -253,6 +253,50 @@ def test_bc_coef_is_validated_and_not_saved_with_teacher(tmp_path):
         validate_hyperparams({"bc_coef": -0.1})
 
 
+def test_bc_coef_schedule_fades_the_teacher_term(tmp_path):
+    from stable_baselines3.common.utils import LinearSchedule
+
+    from usvhunt_sb3.zoo import algo_kwargs, uses_teacher
+
+    config = HuntConfig(**SMALL)
+
+    def model_with(schedule):
+        model = DPOMHPPO(
+            env=make_vec_env(config, n_envs=2, seed=0),
+            n_steps=8,
+            batch_size=24,
+            n_epochs=1,
+            bc_coef=schedule,
+            policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+        )
+        model.set_teacher(HeuristicPolicy(config))
+        return model
+
+    # Four rollouts: the updates see progress remaining 0.75, 0.5, 0.25, 0.
+    half = model_with(LinearSchedule(1.0, 0.5, 1.0))
+    assert half.current_bc_coef() == 1.0
+    half.learn(4 * 8 * 6)
+    assert half.rollout_buffer.labelled and half.logger.name_to_value["train/bc_coef"] == pytest.approx(0.5)
+    # Faded to 0: the last rollout is not labelled (its update would not use the labels) and that
+    # update is plain PPO.
+    faded = model_with(LinearSchedule(1.0, 0.0, 1.0))
+    faded.learn(4 * 8 * 6)
+    assert not faded.rollout_buffer.labelled and "train/bc_coef" not in faded.logger.name_to_value
+    assert faded.current_bc_coef() == pytest.approx(0.0)
+    faded.save(tmp_path / "m.zip")
+    assert DPOMHPPO.load(tmp_path / "m.zip").current_bc_coef(0.5) == pytest.approx(0.5)
+    # Zoo configs: "lin_<start>" is validated, kept as the string and turned into the schedule.
+    hp = validate_hyperparams({"bc_coef": "lin_2.0"})
+    assert hp["bc_coef"] == "lin_2.0" and uses_teacher(hp) and not uses_teacher({"bc_coef": 0.0})
+    assert algo_kwargs(hp)["bc_coef"](0.5) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"bc_coef must be a number in \(0, inf\], got 'x'"):
+        validate_hyperparams({"bc_coef": "lin_x"})
+    with pytest.raises(ValueError, match=r"bc_coef='fast' is invalid: allowed a number >= 0 or 'lin_<number > 0>'"):
+        validate_hyperparams({"bc_coef": "fast"})
+    with pytest.raises(ValueError, match=r"bc_coef\(1\.0\)=-1\.0 is out of range"):
+        DPOMHPPO(env=make_vec_env(config, n_envs=1), bc_coef=lambda _: -1.0)
+
+
 def test_tuned_zoo_config_is_valid():
     """The shipped policy's recipe parses and keeps the warm start and the teacher term."""
     import pathlib

@@ -73,6 +73,7 @@ from .zoo import (
     merge_hyperparams,
     parse_overrides,
     to_plain,
+    uses_teacher,
     validate_hyperparams,
 )
 
@@ -477,7 +478,7 @@ def train(
         if verbose >= 1:
             print(f"resuming {run_dir} from {zip_path.name} ({model.num_timesteps} timesteps)")
 
-    if hp.get("bc_coef", 0.0) > 0 and hasattr(model, "set_teacher"):
+    if uses_teacher(hp) and hasattr(model, "set_teacher"):
         # The teacher is not saved with the model: a resumed run gets a fresh one.
         from .policies.scripted import HeuristicPolicy
 

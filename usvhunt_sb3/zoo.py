@@ -39,8 +39,9 @@ Keys (all optional in a section; the merged result is validated):
 ``vf_coef``             >= 0
 ``max_grad_norm``       > 0
 ``target_kl``           null or > 0
-``bc_coef``             >= 0: weight of the behaviour-cloning term towards the heuristic in
-                        PPO's loss (:class:`~usvhunt_sb3.algos.DPOMHPPO`; 0 = plain PPO)
+``bc_coef``             >= 0 or ``lin_<value>``: weight of the behaviour-cloning term towards the
+                        heuristic in PPO's loss (:class:`~usvhunt_sb3.algos.DPOMHPPO`; 0 = plain
+                        PPO; ``lin_`` fades it linearly to 0 over the run)
 ``env_kwargs``          :class:`~usvhunt_sb3.config.HuntConfig` overrides (not ``n_usvs`` /
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
@@ -78,6 +79,7 @@ __all__ = [
     "parse_schedule",
     "resolve_name",
     "resolve_policy_kwargs",
+    "uses_teacher",
     "to_plain",
     "validate_hyperparams",
 ]
@@ -314,9 +316,19 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         out["gamma"] = _as_float("gamma", out["gamma"], 0.0, 1.0, low_open=True)
     if "gae_lambda" in out:
         out["gae_lambda"] = _as_float("gae_lambda", out["gae_lambda"], 0.0, 1.0)
-    for key in ("ent_coef", "vf_coef", "bc_coef"):
+    for key in ("ent_coef", "vf_coef"):
         if key in out:
             out[key] = _as_float(key, out[key], 0.0)
+    if "bc_coef" in out:
+        if isinstance(out["bc_coef"], str) and out["bc_coef"].startswith("lin_"):
+            parse_schedule("bc_coef", out["bc_coef"])  # a linear fade of the teacher term to 0
+        else:
+            try:
+                out["bc_coef"] = _as_float("bc_coef", out["bc_coef"], 0.0)
+            except ValueError:
+                raise ValueError(
+                    f"bc_coef={out['bc_coef']!r} is invalid: allowed a number >= 0 or 'lin_<number > 0>'"
+                ) from None
     if "max_grad_norm" in out:
         out["max_grad_norm"] = _as_float("max_grad_norm", out["max_grad_norm"], 0.0, low_open=True)
     if out.get("target_kl") is not None:
@@ -402,6 +414,15 @@ def _number(name: str, value: Any, expected: str) -> float | int:
         except ValueError:
             pass
     raise ValueError(f"{name} must be {expected}, got {value!r}")
+
+
+def uses_teacher(hp: Mapping[str, Any]) -> bool:
+    """Whether validated hyperparameters ask for the behaviour-cloning term (``bc_coef`` > 0 or a schedule).
+
+    :param hp: validated hyperparameters.
+    """
+    bc = hp.get("bc_coef", 0.0)
+    return isinstance(bc, str) or callable(bc) or float(bc) > 0
 
 
 def parse_schedule(name: str, value: Any) -> float | Callable[[float], float]:
@@ -554,6 +575,8 @@ def algo_kwargs(hp: Mapping[str, Any]) -> dict[str, Any]:
     for key in ("learning_rate", "clip_range", "clip_range_vf"):
         if out.get(key) is not None:
             out[key] = parse_schedule(key, out[key])
+    if isinstance(out.get("bc_coef"), str):
+        out["bc_coef"] = parse_schedule("bc_coef", out["bc_coef"])
     if isinstance(out.get("policy"), str) and "." in out["policy"]:
         out["policy"] = _policy_class(out["policy"])
     if "policy_kwargs" in out:

@@ -77,6 +77,12 @@ def check_capacity_compatible(saved_space: spaces.Space, new_space: spaces.Space
     return capacity_changed
 
 
+def _check_bc_coef(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+        raise ValueError(f"{name}={value!r} is out of range: must be a finite number >= 0")
+    return float(value)
+
+
 class DPOMHPPO(RecurrentPPO):
     """DPOMH-PPO: :class:`~sb3_contrib.RecurrentPPO` with the DPOMH recurrent actor-critic by default.
 
@@ -110,8 +116,10 @@ class DPOMHPPO(RecurrentPPO):
     :param seed: random seed.
     :param device: torch device.
     :param bc_coef: weight of a behaviour-cloning term ``||mean action - teacher action||^2`` added
-        to PPO's loss on the rollout's own transitions (0: plain RecurrentPPO). Needs a teacher, given
-        with :meth:`set_teacher`; the training CLI uses the heuristic when the zoo config sets it.
+        to PPO's loss on the rollout's own transitions (0: plain RecurrentPPO), or a schedule of the
+        remaining progress (1 -> 0) like ``learning_rate``'s, to fade the teacher out. Needs a
+        teacher, given with :meth:`set_teacher`; the training CLI uses the heuristic when the zoo
+        config sets it.
     :param _init_setup_model: build the networks now.
     """
 
@@ -145,12 +153,14 @@ class DPOMHPPO(RecurrentPPO):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
-        bc_coef: float = 0.0,
+        bc_coef: float | Schedule = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
-        if not (isinstance(bc_coef, int | float) and np.isfinite(bc_coef) and bc_coef >= 0):
-            raise ValueError(f"bc_coef={bc_coef!r} is out of range: must be a finite number >= 0")
-        self.bc_coef = float(bc_coef)
+        if callable(bc_coef):
+            _check_bc_coef(bc_coef(1.0), "bc_coef(1.0)")
+            self.bc_coef: float | Schedule = bc_coef
+        else:
+            self.bc_coef = _check_bc_coef(bc_coef, "bc_coef")
         self.teacher: Callable[..., np.ndarray] | None = None
         super().__init__(
             policy,
@@ -212,6 +222,17 @@ class DPOMHPPO(RecurrentPPO):
         if teacher is not None and hasattr(teacher, "reset"):
             teacher.reset()
 
+    def current_bc_coef(self, progress_remaining: float | None = None) -> float:
+        """The behaviour-cloning weight: ``bc_coef``, or its schedule at the remaining progress.
+
+        :param progress_remaining: where to read the schedule (default: the model's current progress).
+        :raises ValueError: if a schedule returns a negative or non-finite weight.
+        """
+        if callable(self.bc_coef):
+            progress = self._current_progress_remaining if progress_remaining is None else progress_remaining
+            return _check_bc_coef(self.bc_coef(progress), "bc_coef schedule value")
+        return self.bc_coef
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "teacher"]
 
@@ -225,7 +246,14 @@ class DPOMHPPO(RecurrentPPO):
         :return: False if a callback asked to stop.
         """
         result = super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        if self.bc_coef > 0 and self.teacher is not None and isinstance(rollout_buffer, TeacherRolloutBuffer):
+        # Label when the update that follows will weigh the term: learn() advances the progress
+        # between the rollout and train(), so read the schedule where train() will.
+        after = 1.0 - float(self.num_timesteps) / float(max(self._total_timesteps, 1))
+        if (
+            self.current_bc_coef(after) > 0
+            and self.teacher is not None
+            and isinstance(rollout_buffer, TeacherRolloutBuffer)
+        ):
             rollout_buffer.label(self.teacher)
         return result
 
@@ -235,9 +263,10 @@ class DPOMHPPO(RecurrentPPO):
         Without labels (``bc_coef`` 0 or no teacher) this is exactly :meth:`RecurrentPPO.train`.
         """
         buffer = self.rollout_buffer
-        if not (self.bc_coef > 0 and isinstance(buffer, TeacherRolloutBuffer) and buffer.labelled):
+        if not (isinstance(buffer, TeacherRolloutBuffer) and buffer.labelled):
             super().train()
             return
+        bc_coef = self.current_bc_coef()
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)
@@ -278,7 +307,7 @@ class DPOMHPPO(RecurrentPPO):
                 entropy_losses.append(entropy_loss.item())
                 bc_loss = th.mean(((mean - teacher_actions) ** 2).sum(dim=-1)[mask])
                 bc_losses.append(bc_loss.item())
-                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + self.bc_coef * bc_loss
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + bc_coef * bc_loss
                 with th.no_grad():
                     log_ratio = log_prob - rollout_data.old_log_prob
                     approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
@@ -300,6 +329,7 @@ class DPOMHPPO(RecurrentPPO):
         self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
         self.logger.record("train/value_loss", np.mean(value_losses))
         self.logger.record("train/bc_loss", np.mean(bc_losses))
+        self.logger.record("train/bc_coef", bc_coef)
         self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
         self.logger.record("train/clip_fraction", np.mean(clip_fractions))
         self.logger.record("train/loss", loss.item())
