@@ -186,6 +186,8 @@ def test_presets_and_plans() -> None:
     abl = build_settings("smoke", methods="dpomh,ablations", out="x")
     assert abl.methods == ("dpomh", "dpomh_nocmp", "dpomh_nocap", "dpomh_dropout", "dpomh_half", "dpomh_double")
     assert all(METHODS[m].algo == m for m in abl.methods)  # each is a registered training algo
+    ext = build_settings("smoke", methods="dpomh,dpomh_relational", out="x")  # extensions: named explicitly
+    assert ext.methods == ("dpomh", "dpomh_relational") and METHODS["dpomh_relational"].algo == "dpomh_relational"
     quick = build_settings("quick", out="unused")
     assert quick.scenarios == ("12v6",) and quick.episodes == 20 and quick.experiments == ("training",)
     paper = build_settings("paper", methods="dpomh", experiments="all", out="unused")

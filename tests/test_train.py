@@ -420,3 +420,26 @@ def test_resume_accepts_a_config_written_before_a_key_gained_a_default(tmp_path)
     (run_dir / "config.yml").write_text(yaml.safe_dump(config, sort_keys=False))
     model, _ = train("dpomh", "usv_hunt-6v3", n_timesteps=192, resume=True, **common)
     assert model.num_timesteps == 192
+
+
+def test_relational_extension_swaps_only_the_extractor():
+    from usvhunt_sb3.extractors import RelationalFEBExtractor
+
+    small = {"n_envs": 1, "n_steps": 16, "batch_size": 16}
+    hp = resolve_hyperparams("dpomh_relational", "3v1", n_timesteps=64, hyperparams=small)
+    base = resolve_hyperparams("dpomh", "3v1", n_timesteps=64, hyperparams=small)
+    assert hp["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 32}
+    pk, base_pk = hp["policy_kwargs"], base["policy_kwargs"]
+    changed = {k for k in set(pk) | set(base_pk) if pk.get(k) != base_pk.get(k)}
+    assert changed == {"features_extractor_class"}
+    # Dropout given on the command line merges over the algo's kwargs (same class).
+    hp = resolve_hyperparams(
+        "dpomh_relational",
+        "3v1",
+        hyperparams={**small, "policy_kwargs": {"features_extractor_kwargs": {"dropout": 0.1}}},
+    )
+    assert hp["policy_kwargs"]["features_extractor_kwargs"] == {"embed_dim": 32, "dropout": 0.1}
+    model = ALGOS["dpomh_relational"].cls(
+        env=make_vec_env(HuntConfig.from_scenario("3v1"), n_envs=1), **algo_kwargs(hp)
+    )
+    assert isinstance(model.policy.pi_features_extractor.extractor, RelationalFEBExtractor)

@@ -25,6 +25,9 @@ double its width (32). The curriculum's part: the same command with
 ``--hyperparams curriculum.schedule=linear curriculum.start=0 curriculum.ramp_fraction=0.5``
 (presets without a curriculum) in another ``--out``.
 
+Extensions (not in the default list either): ``dpomh_relational``, the FEB with friend-evader
+relation columns on the evader rows (:class:`~usvhunt_sb3.extractors.RelationalFEBExtractor`).
+
 ``hist`` and ``minimap`` swap the features extractor of both encoders; the critic still reads the
 global state (through the extractor's internal FEB), so the only difference to ``dpomh`` is the
 encoding of the local sets.
@@ -104,6 +107,7 @@ from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperpar
 
 __all__ = [
     "ABLATIONS",
+    "EXTENSIONS",
     "EXPERIMENTS",
     "METHODS",
     "PRESETS",
@@ -158,6 +162,8 @@ METHODS: dict[str, Method] = {
     "dpomh_dropout": Method("dpomh_dropout", description="dpomh with dropout 0.1 on the FEB row embeddings"),
     "dpomh_half": Method("dpomh_half", description="dpomh with half the FEB width (16)"),
     "dpomh_double": Method("dpomh_double", description="dpomh with double the FEB width (64)"),
+    # Extensions beyond the paper; not in the default method list either.
+    "dpomh_relational": Method("dpomh_relational", description="dpomh with friend-evader relation columns"),
 }
 #: The ablation methods (``--methods dpomh,ablations`` adds them all after ``dpomh``).
 ABLATIONS: tuple[str, ...] = ("dpomh_nocmp", "dpomh_nocap", "dpomh_dropout", "dpomh_half", "dpomh_double")
@@ -281,7 +287,9 @@ PRESETS["warm"] = dataclasses.replace(
 )
 PRESETS = {name: PRESETS[name] for name in ("smoke", "quick", "warm", "paper")}  # --help order
 DEFAULT_PRESET = "quick"
-DEFAULT_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m not in ABLATIONS)
+#: Extensions beyond the paper (named explicitly in ``--methods``).
+EXTENSIONS: tuple[str, ...] = ("dpomh_relational",)
+DEFAULT_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m not in ABLATIONS + EXTENSIONS)
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ from .algos import DPOMHPPO
 from .callbacks import CurriculumCallback, HuntMetricsCallback
 from .config import HuntConfig
 from .evaluation import HuntEvalCallback
-from .extractors import HistogramExtractor, MinimapExtractor
+from .extractors import HistogramExtractor, MinimapExtractor, RelationalFEBExtractor
 from .vec_env import make_vec_env
 from .zoo import (
     CONF_DIR,
@@ -134,6 +134,15 @@ ALGOS: dict[str, AlgoSpec] = {
     "dpomh_dropout": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"dropout": 0.1}}),
     "dpomh_half": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"embed_dim": 16}}),
     "dpomh_double": AlgoSpec(DPOMHPPO, {"centralised_critic": True, "features_extractor_kwargs": {"embed_dim": 64}}),
+    # An extension beyond the paper: the FEB with friend-evader relation columns on the evader rows.
+    "dpomh_relational": AlgoSpec(
+        DPOMHPPO,
+        {
+            "centralised_critic": True,
+            "features_extractor_class": RelationalFEBExtractor,
+            "features_extractor_kwargs": {"embed_dim": 32},
+        },
+    ),
 }
 
 
