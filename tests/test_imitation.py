@@ -15,6 +15,7 @@ from usvhunt_sb3.imitation import (
     _episodes,
     _minibatches,
     collect,
+    evaluate_bc,
     fit,
     pretrain,
     validate_pretrain,
@@ -126,6 +127,23 @@ def test_fit_imitates_the_teacher():
     obs0 = {k: v[0] for k, v in demo.obs.items()}
     action, _ = model.predict(obs0, episode_start=np.ones(6, dtype=bool), deterministic=True)
     assert np.mean((np.clip(demo.actions[0], -1, 1) - action) ** 2) < 4 * later["bc_loss"] + 0.05
+
+
+def test_evaluate_bc_measures_the_fit_without_training():
+    th.manual_seed(0)
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    demo = collect(venv, HeuristicPolicy(config), steps=40)
+    held_out = collect(make_vec_env(config, n_envs=2, seed=5), HeuristicPolicy(config), steps=40)
+    before = evaluate_bc(model.policy, held_out)
+    weights = [p.detach().clone() for p in model.policy.parameters()]
+    assert evaluate_bc(model.policy, held_out) == before  # deterministic, and no update
+    assert all(th.equal(a, b) for a, b in zip(weights, model.policy.parameters(), strict=True))
+    last = fit(model.policy, demo, epochs=15, batch_episodes=4, learning_rate=3e-3)
+    on_train, after = evaluate_bc(model.policy, demo), evaluate_bc(model.policy, held_out)
+    assert on_train["bc_loss"] == pytest.approx(last["bc_loss"], rel=0.5)  # the fit's own measure, after its updates
+    assert after["bc_loss"] < 0.9 * before["bc_loss"]  # some of what was learnt carries over to unseen episodes
+    assert np.isfinite(after["value_loss"])
 
 
 def test_bucketed_fit_imitates_with_less_padding():

@@ -210,6 +210,20 @@ def test_imitation_fit_benchmark_quick(tmp_path):
     assert data["cpu_ratio_bucketed_over_random"] > 0 and data["package_version"]
 
 
+def test_imitation_capacity_benchmark_quick(tmp_path):
+    argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "30", "--held-out-steps", "20", "--epochs", "2"]
+    argv += ["--every", "1", "--extractors", "feb,relational"]
+    data = _run_benchmark("imitation_capacity", [*argv, "--out", str(tmp_path / "cap.json")])
+    assert data["transitions"] == {"train": 30 * 2 * 3, "held_out": 20 * 2 * 3}
+    assert [(r["extractor"], r["epochs"]) for r in data["records"]] == [
+        ("feb", 1),
+        ("feb", 2),
+        ("relational", 1),
+        ("relational", 2),
+    ]
+    assert all(r["held_out_bc_loss"] > 0 for r in data["records"])
+
+
 def _same_info(ours: dict, theirs: dict) -> bool:
     if ours.keys() != theirs.keys():
         return False

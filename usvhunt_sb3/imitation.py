@@ -34,7 +34,7 @@ from .config import HuntConfig
 from .contract import is_critic_key
 from .policies.scripted import HeuristicPolicy
 
-__all__ = ["Demonstrations", "collect", "fit", "pretrain", "PRETRAIN_DEFAULTS", "validate_pretrain"]
+__all__ = ["Demonstrations", "collect", "evaluate_bc", "fit", "pretrain", "PRETRAIN_DEFAULTS", "validate_pretrain"]
 
 #: Defaults of the ``pretrain`` section of a zoo config (and :func:`pretrain`'s keyword arguments).
 PRETRAIN_DEFAULTS: dict[str, Any] = {
@@ -223,6 +223,72 @@ def _sequence_outputs(policy: Any, obs: dict[str, th.Tensor], t_len: int, n_seq:
     return out[0], out[1]
 
 
+def _flatten(
+    demo: Demonstrations, returns: np.ndarray, device: Any
+) -> tuple[dict[str, th.Tensor], th.Tensor, th.Tensor]:
+    """The recording as flat ``(T * S, ...)`` tensors: observations, teacher actions, returns."""
+    t_len, n = demo.starts.shape
+    flat_obs = {k: th.as_tensor(v.reshape(t_len * n, *v.shape[2:]), device=device) for k, v in demo.obs.items()}
+    flat_act = th.as_tensor(demo.actions.reshape(t_len * n, 2), device=device)
+    flat_ret = th.as_tensor(returns.reshape(t_len * n), device=device)
+    return flat_obs, flat_act, flat_ret
+
+
+def _batch_losses(
+    policy: Any,
+    batch: list[tuple[int, int, int, bool]],
+    n: int,
+    flat_obs: dict[str, th.Tensor],
+    flat_act: th.Tensor,
+    flat_ret: th.Tensor,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    """BC and value losses of one minibatch of episodes (padded to the longest), and their masks."""
+    device = flat_act.device
+    longest = max(seg[2] for seg in batch)
+    steps = np.arange(longest)[:, None]
+    t_idx = np.array([seg[1] for seg in batch])[None, :] + steps  # (L, B)
+    valid = steps < np.array([seg[2] for seg in batch])[None, :]
+    idx = np.where(valid, t_idx, 0) * n + np.array([seg[0] for seg in batch])[None, :]
+    idx_t = th.as_tensor(idx.reshape(-1), device=device)
+    obs = {k: v[idx_t] for k, v in flat_obs.items()}
+    mean, value = _sequence_outputs(policy, obs, longest, len(batch))
+    mask = th.as_tensor(valid.reshape(-1), device=device, dtype=th.float32)
+    vmask = mask * th.as_tensor(np.array([seg[3] for seg in batch] * longest), dtype=th.float32, device=device)
+    bc = (((mean - flat_act[idx_t]) ** 2).sum(-1) * mask).sum() / mask.sum()
+    vf = (((value - flat_ret[idx_t]) ** 2) * vmask).sum() / vmask.sum().clamp(min=1.0)
+    return bc, vf, mask, vmask
+
+
+def evaluate_bc(policy: Any, demo: Demonstrations, batch_episodes: int = 32, gamma: float = 0.99) -> dict[str, float]:
+    """The losses :func:`fit` minimises, on a recording, without training (e.g. a held-out one).
+
+    The policy runs in evaluation mode (no dropout) over whole episodes from zero RNN states, as
+    in :func:`fit`.
+
+    :param policy: the policy (as for :func:`fit`).
+    :param demo: the recording.
+    :param batch_episodes: episodes per forward pass (memory, not the result).
+    :param gamma: discount of the returns.
+    :return: ``bc_loss`` (squared error of the mean action, per transition) and ``value_loss``
+        (over the episodes that end inside the recording).
+    """
+    segments, returns = _episodes(demo, gamma)
+    n = demo.starts.shape[1]
+    flat_obs, flat_act, flat_ret = _flatten(demo, returns, policy.device)
+    policy.set_training_mode(False)
+    bc_sum = vf_sum = bc_n = vf_n = 0.0
+    with th.no_grad():
+        for b0 in range(0, len(segments), batch_episodes):
+            bc, vf, mask, vmask = _batch_losses(
+                policy, segments[b0 : b0 + batch_episodes], n, flat_obs, flat_act, flat_ret
+            )
+            bc_sum += float(bc) * float(mask.sum())
+            bc_n += float(mask.sum())
+            vf_sum += float(vf) * float(vmask.sum())
+            vf_n += float(vmask.sum())
+    return {"bc_loss": bc_sum / max(bc_n, 1.0), "value_loss": vf_sum / max(vf_n, 1.0) if vf_n else math.nan}
+
+
 def fit(
     policy: Any,
     demo: Demonstrations,
@@ -260,11 +326,8 @@ def fit(
     """
     segments, returns = _episodes(demo, gamma)
     lengths = np.array([seg[2] for seg in segments])
-    t_len, n = demo.starts.shape
-    device = policy.device
-    flat_obs = {k: th.as_tensor(v.reshape(t_len * n, *v.shape[2:]), device=device) for k, v in demo.obs.items()}
-    flat_act = th.as_tensor(demo.actions.reshape(t_len * n, 2), device=device)
-    flat_ret = th.as_tensor(returns.reshape(t_len * n), device=device)
+    n = demo.starts.shape[1]
+    flat_obs, flat_act, flat_ret = _flatten(demo, returns, policy.device)
     optimiser = th.optim.Adam(policy.parameters(), lr=learning_rate)
     rng = np.random.default_rng(seed)
     policy.set_training_mode(True)
@@ -280,17 +343,7 @@ def fit(
         for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
             batch = [segments[i] for i in chosen]
             longest = max(seg[2] for seg in batch)
-            steps = np.arange(longest)[:, None]
-            t_idx = np.array([seg[1] for seg in batch])[None, :] + steps  # (L, B)
-            valid = steps < np.array([seg[2] for seg in batch])[None, :]
-            idx = np.where(valid, t_idx, 0) * n + np.array([seg[0] for seg in batch])[None, :]
-            idx_t = th.as_tensor(idx.reshape(-1), device=device)
-            obs = {k: v[idx_t] for k, v in flat_obs.items()}
-            mean, value = _sequence_outputs(policy, obs, longest, len(batch))
-            mask = th.as_tensor(valid.reshape(-1), device=device, dtype=th.float32)
-            vmask = mask * th.as_tensor(np.array([seg[3] for seg in batch] * longest), dtype=th.float32, device=device)
-            bc = (((mean - flat_act[idx_t]) ** 2).sum(-1) * mask).sum() / mask.sum()
-            vf = (((value - flat_ret[idx_t]) ** 2) * vmask).sum() / vmask.sum().clamp(min=1.0)
+            bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret)
             loss = bc + vf_coef * vf
             optimiser.zero_grad()
             loss.backward()
