@@ -10,7 +10,11 @@ for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and wri
     python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --failures 6   # robustness
 
 ``--policies`` takes ``heuristic``, ``random``, ``pretrained`` (the shipped DPOMH-PPO policy) and
-checkpoint paths; a model trained at one fleet size is loaded for each scenario's.
+checkpoint paths; a model trained at one fleet size is loaded for each scenario's. ``--seed-base``
+moves the episodes to other seeds, e.g. to choose between candidate models on seeds that the
+final evaluation (10000 + k) does not use::
+
+    python benchmarks/heuristic_oracle.py --policies logs/a/model.zip,logs/b/model.zip --seed-base 20000
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import time
 from pathlib import Path
 
 from usvhunt_sb3.config import HuntConfig
-from usvhunt_sb3.evaluation import eval_seeds, evaluate, load_model
+from usvhunt_sb3.evaluation import EVAL_SEED_BASE, eval_seeds, evaluate, load_model
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
@@ -41,10 +45,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and policy")
     parser.add_argument("--failures", type=int, default=0, help="max_failures (one USV every 15 s)")
+    parser.add_argument(
+        "--seed-base", type=int, default=EVAL_SEED_BASE, help=f"episode k uses seed base + k (default {EVAL_SEED_BASE})"
+    )
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes={args.episodes} must be >= 1")
+    if args.seed_base < 0:
+        parser.error(f"--seed-base={args.seed_base} must be >= 0")
+    seeds = eval_seeds(args.episodes, base=args.seed_base)
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     for p in policies:
         if p not in ("heuristic", "random", "pretrained") and not Path(p).exists():
@@ -60,7 +70,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 policy = load_model(pretrained_path(), config)
             elif name not in ("heuristic", "random"):
                 policy = load_model(name, config)
-            result = evaluate(policy, config, episodes=args.episodes, progress=True)
+            result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
                 "method": name,
                 "scenario": config.scenario,
@@ -68,7 +78,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 "timesteps": 0,
                 "episodes": args.episodes,
                 "failures": args.failures,
-                "eval_seeds": [eval_seeds(args.episodes)[0], eval_seeds(args.episodes)[-1]],
+                "eval_seeds": [seeds[0], seeds[-1]],
                 "seconds": time.perf_counter() - start,
             }
             for key in METRICS:

@@ -70,3 +70,22 @@ def test_heuristic_oracle_meets_the_80_percent_bar():
     rand = evaluate("random", cfg, episodes=100)
     assert heur["metrics"]["success_rate"]["mean"] >= 0.8
     assert rand["metrics"]["success_rate"]["mean"] <= 0.02
+
+
+def test_heuristic_oracle_script_takes_other_seeds(tmp_path):
+    import json
+    import pathlib
+    import runpy
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    main = runpy.run_path(str(script), run_name="bench_oracle")["main"]
+    out = tmp_path / "o.json"
+    argv = ["--policies", "random", "--scenarios", "3v1", "--episodes", "2", "--out", str(out)]
+    moved = main([*argv, "--seed-base", "500"])
+    assert moved[0]["eval_seeds"] == [500, 501] and json.loads(out.read_text())["records"][0]["eval_seeds"] == [
+        500,
+        501,
+    ]
+    assert main(argv)[0]["eval_seeds"] == [10_000, 10_001]
+    with pytest.raises(SystemExit):
+        main([*argv, "--seed-base", "-1"])
