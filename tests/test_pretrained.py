@@ -36,3 +36,25 @@ def test_demo_defaults_to_the_shipped_policy(tmp_path, capsys):
     assert main(["--scenario", "3v1", "--max-steps", "4", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "dpomh_12v6_3v1_seed0.gif").exists() and (tmp_path / "dpomh_12v6_3v1_seed0.png").exists()
     assert "wrote" in capsys.readouterr().out
+
+
+def test_export_policy_drops_the_optimiser_state_and_acts_the_same(tmp_path):
+    from usvhunt_sb3 import DPOMHPPO, make_vec_env
+    from usvhunt_sb3.pretrained import export_policy
+
+    env = make_vec_env("3v1", n_envs=1, seed=0, t_max=10.0)
+    model = DPOMHPPO(env=env, n_steps=8, batch_size=24, n_epochs=1, seed=0, policy_kwargs={"lstm_hidden_size": 16})
+    model.learn(24)  # Adam now holds moments for every weight
+    model.save(tmp_path / "trained.zip")
+    out = export_policy(tmp_path / "trained", tmp_path / "shipped.zip")
+    assert out == tmp_path / "shipped.zip" and out.stat().st_size < (tmp_path / "trained.zip").stat().st_size
+    shipped = DPOMHPPO.load(out)
+    assert not shipped.policy.optimizer.state_dict()["state"]
+    obs = env.reset()
+    start = np.ones(3, dtype=bool)
+    np.testing.assert_array_equal(
+        shipped.predict(obs, episode_start=start, deterministic=True)[0],
+        model.predict(obs, episode_start=start, deterministic=True)[0],
+    )
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        export_policy(tmp_path / "missing", tmp_path / "x.zip")

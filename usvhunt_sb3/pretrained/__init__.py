@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PRETRAINED_DIR", "available", "pretrained_path", "pretrained_info"]
+__all__ = ["PRETRAINED_DIR", "available", "export_policy", "pretrained_path", "pretrained_info"]
 
 #: Folder of the shipped ``<name>.zip`` weights and ``<name>.json`` reports.
 PRETRAINED_DIR = Path(__file__).resolve().parent
@@ -47,3 +47,28 @@ def pretrained_info(name: str = "dpomh_12v6") -> dict[str, Any]:
     pretrained_path(name)
     info = PRETRAINED_DIR / f"{name}.json"
     return json.loads(info.read_text()) if info.is_file() else {}
+
+
+def export_policy(source: str | Path, destination: str | Path) -> Path:
+    """Write a trained model for shipping: the same policy without the optimiser's state.
+
+    Adam keeps two moments per weight, about twice the size of the weights; a shipped policy
+    does not need them (a model that resumes training starts a fresh optimiser). The weights,
+    hyperparameters and observation space are kept, so the exported model acts identically.
+
+    :param source: a saved :class:`~usvhunt_sb3.algos.DPOMHPPO` model (zip, ``path`` without
+        ``.zip`` or a run directory).
+    :param destination: the zip to write.
+    :return: the path written.
+    :raises FileNotFoundError: if ``source`` is not a saved model.
+    """
+    from usvhunt_sb3.algos import DPOMHPPO
+    from usvhunt_sb3.evaluation import resolve_checkpoint
+
+    model = DPOMHPPO.load(resolve_checkpoint(source), device="cpu")  # its own observation space, as saved
+    policy = model.policy
+    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=policy.optimizer.param_groups[0]["lr"])
+    destination = Path(destination)
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    model.save(destination)
+    return destination if destination.suffix == ".zip" else destination.with_suffix(destination.suffix + ".zip")
