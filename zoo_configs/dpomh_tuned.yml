@@ -1,7 +1,7 @@
 # DPOMH-PPO on 12v6: the recipe of the shipped policy (usvhunt_sb3/pretrained/dpomh_12v6.zip).
 #
 #   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
-#       --eval-freq 245760 --eval-episodes 20      # about 50 + 25 minutes on one CPU core
+#       --eval-freq 245760 --eval-episodes 20      # about 60 + 30 minutes on one shared CPU core
 #
 # TUNED, in the sense of "chosen from the runs recorded in docs/results.md", not by a sweep.
 # What mattered, measured on 12v6 (docs/results.md has the numbers and commands):
@@ -12,7 +12,10 @@
 #   shaped reward but lost success (to 0-5 % within 0.5-0.75 M steps);
 # - PPO with a behaviour-cloning term towards the heuristic on its own rollouts (`bc_coef`)
 #   kept and raised success. No curriculum: the warm start already plays the full task.
-# The network is the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
+# - dropout 0.1 on the FEB row embeddings (the paper's FEB has it; dpomh.yml does not): the same
+#   recipe without it (the first shipped policy) scored 0.47 / 0.25 / 0.36 success on three blocks
+#   of 100 fresh 12v6 seeds, with it 0.48 / 0.43 / 0.46 (docs/results.md, section 9).
+# The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
 
 default:
   n_timesteps: !!float 2e6   # PPO timesteps after the warm start (the shipped policy: 2,002,944)
@@ -38,6 +41,7 @@ default:
     features_extractor_class: usvhunt_sb3.extractors.FEBExtractor
     features_extractor_kwargs:
       embed_dim: 32
+      dropout: 0.1
   env_kwargs: {}
   curriculum: null
   pretrain:
