@@ -342,7 +342,6 @@ def fit(
         computed = 0
         for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
             batch = [segments[i] for i in chosen]
-            longest = max(seg[2] for seg in batch)
             bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret)
             loss = bc + vf_coef * vf
             optimiser.zero_grad()
@@ -353,7 +352,7 @@ def fit(
             bc_n += float(mask.sum())
             vf_sum += float(vf.detach()) * float(vmask.sum())
             vf_n += float(vmask.sum())
-            computed += longest * len(batch)
+            computed += mask.numel()  # padded steps included
         history = {
             "bc_loss": bc_sum / max(bc_n, 1.0),
             "value_loss": vf_sum / max(vf_n, 1.0),
