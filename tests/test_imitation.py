@@ -172,6 +172,95 @@ def test_pretrain_runs_dagger_and_sets_log_std():
         pretrain(model, config, venv, stepz=3)
 
 
+def _interrupt_after(monkeypatch, when):
+    """Make the warm start's state saver raise Ctrl-C right after the save for which ``when`` holds."""
+    from usvhunt_sb3 import imitation
+
+    original = imitation._WarmStartState.save
+
+    def save(self, policy, stage, recorded, fit_state, *rest):
+        original(self, policy, stage, recorded, fit_state, *rest)
+        if when(stage, fit_state):
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(imitation._WarmStartState, "save", save)
+
+
+def _dropout_model(config: HuntConfig) -> tuple[DPOMHPPO, object]:
+    venv = make_vec_env(config, n_envs=2, seed=0)
+    kwargs = dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8, dropout=0.2))
+    return DPOMHPPO(env=venv, n_steps=8, batch_size=24, seed=0, policy_kwargs=kwargs), venv
+
+
+def test_pretrain_resumed_mid_fit_gives_the_uninterrupted_weights(tmp_path, monkeypatch):
+    config = HuntConfig(**SMALL)
+    settings = dict(steps=20, dagger_rounds=0, epochs=3)
+    model, venv = _dropout_model(config)
+    whole = pretrain(model, config, venv, state_dir=tmp_path / "a", **settings)
+    expected = [p.detach().clone() for p in model.policy.parameters()]
+
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None and fit_state["epoch"] == 2)
+        model, venv = _dropout_model(config)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path / "b", **settings)
+    assert (tmp_path / "b" / "recording_0.npz").is_file()
+    model, venv = _dropout_model(config)  # a new process: fresh weights, fresh worlds
+    resumed = pretrain(model, config, venv, state_dir=tmp_path / "b", **settings)
+    assert resumed["resumed"] == 1 and whole["resumed"] == 0
+    assert resumed["env_steps"] == whole["env_steps"] == 20 * 6  # the teacher play is not counted twice
+    assert resumed["fits"] == whole["fits"]
+    for got, want in zip(model.policy.parameters(), expected, strict=True):
+        assert th.equal(got, want)  # same optimiser moments, minibatch order and dropout draws
+
+
+def test_pretrain_resumed_between_fits_plays_fresh_worlds(tmp_path, monkeypatch):
+    config = HuntConfig(**SMALL)
+    settings = dict(steps=20, dagger_rounds=1, dagger_steps=10, epochs=1, log_std=-1.5)
+    model, venv = _model(config)
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: stage == 1 and fit_state is None)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path, **settings)
+    assert not (tmp_path / "recording_1.npz").exists()
+    model, venv = _model(config)
+    result = pretrain(model, config, venv, state_dir=tmp_path, **settings)
+    assert result["resumed"] == 1 and len(result["fits"]) == 2
+    assert result["env_steps"] == (20 + 10) * 6
+    assert th.allclose(model.policy.log_std, th.full_like(model.policy.log_std, -1.5))
+    with np.load(tmp_path / "recording_0.npz") as teacher, np.load(tmp_path / "recording_1.npz") as learner:
+        # The rebuilt VecEnv starts from the run's seed: the DAgger round must not replay those worlds.
+        keys = [k for k in teacher.files if k.startswith("obs.")]
+        assert not all(np.array_equal(teacher[k][0], learner[k][0]) for k in keys)
+        assert learner["actions"].shape == (10, 6, 2)
+
+
+def test_pretrain_state_of_other_settings_is_refused(tmp_path, monkeypatch):
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    with pytest.raises(ValueError, match=r"differs in \['settings', 'pretrain.epochs'\]"):
+        pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=3)
+    with pytest.raises(ValueError, match=r"differs in \['seed'\]"):
+        pretrain(model, config, venv, seed=1, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    (tmp_path / "state.pt").write_bytes(b"truncated")
+    with pytest.raises(ValueError, match="cannot read the saved warm start"):
+        pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+
+
+def test_pretrain_without_a_state_drops_stale_recordings(tmp_path):
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    np.savez(tmp_path / "recording_0.npz", actions=np.zeros((3, 6, 2)))  # a start killed between two writes
+    result = pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=1)
+    assert result["resumed"] == 0 and result["env_steps"] == 20 * 6
+    with np.load(tmp_path / "recording_0.npz") as rec:
+        assert rec["actions"].shape == (20, 6, 2)
+
+
 def test_concat_demonstrations():
     config = HuntConfig(**SMALL)
     venv = make_vec_env(config, n_envs=1, seed=0)
@@ -197,6 +286,45 @@ def test_train_with_pretrain_section(tmp_path):
     report = json.loads((run_dir / "pretrain.json").read_text())
     assert report["env_steps"] == 16 * 3 and (run_dir / "pretrained.zip").is_file()
     assert model.num_timesteps == 24  # PPO's counter does not include the warm start's transitions
+    assert report["resumed"] == 0 and not (run_dir / "pretrain_state").exists()
+
+
+def test_train_resumes_an_interrupted_warm_start(tmp_path, monkeypatch):
+    from usvhunt_sb3.train import TrainingInterrupted, main, train
+
+    hp = {
+        "n_envs": 1,
+        "n_steps": 8,
+        "batch_size": 24,
+        "n_epochs": 1,
+        "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
+        "pretrain": {"steps": 16, "dagger_rounds": 1, "dagger_steps": 8, "epochs": 2},
+        "curriculum": None,
+        "env_kwargs": {"t_max": 10.0},
+    }
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: stage == 1 and fit_state is not None)
+        with pytest.raises(TrainingInterrupted, match="the warm start interrupted") as stop:
+            train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
+    assert stop.value.warm_start and stop.value.num_timesteps == 0
+    state_dir = stop.value.checkpoint
+    assert (state_dir / "state.pt").is_file() and (state_dir / "recording_1.npz").is_file()
+    # Other hyperparameters than the interrupted warm start's are refused (as for a PPO checkpoint).
+    changed = {**hp, "pretrain": {**hp["pretrain"], "epochs": 3}}
+    with pytest.raises(ValueError, match="--resume"):
+        train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=changed, resume=True)
+    model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp, resume=True)
+    report = json.loads((run_dir / "pretrain.json").read_text())
+    assert report["resumed"] == 1 and len(report["fits"]) == 2
+    assert report["env_steps"] == (16 + 8) * 3
+    assert model.num_timesteps == 24 and not state_dir.exists()
+
+    # The command line says where the state is and how to go on.
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
+        args = ["--algo", "dpomh", "--env", "usv_hunt-3v1", "-n", "24", "-f", str(tmp_path / "cli"), "--no-progress"]
+        args += ["--hyperparams", "n_envs=1", "n_steps=8", "batch_size=24", "pretrain.steps=16", "pretrain.epochs=1"]
+        assert main(args) == 130
 
 
 def test_bc_coef_zero_is_plain_recurrent_ppo():

@@ -14,6 +14,11 @@ PPO then improves on it with the real reward. This module does the cloning:
    action to the teacher's (MSE) and the critic to the discounted Monte-Carlo return;
 3. :func:`pretrain` runs BC then DAgger rounds and sets the policy's log-std for fine-tuning.
 
+With ``state_dir``, :func:`pretrain` saves its progress (the recordings once, the policy, the
+optimiser and the random states after every epoch) so that an interrupted warm start (Ctrl-C, a
+crash, a pre-empted job) resumes where it stopped: at most one epoch is lost, and a fit resumed
+within the teacher stage gives the same weights as an uninterrupted one.
+
 The environment steps the teacher and the learner play here are counted in the result
 (``env_steps``): they are part of the sample cost of a warm-started run.
 """
@@ -21,9 +26,11 @@ The environment steps the teacher and the learner play here are counted in the r
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -50,6 +57,12 @@ PRETRAIN_DEFAULTS: dict[str, Any] = {
     "dagger_log_std": -1.2,  # of the learner while it plays the DAgger rounds (wider: more varied states)
     "bucket": False,  # minibatches of episodes of similar length (less padding; see fit)
 }
+
+#: Base of the world seeds of the first learner play after a resume (fresh episodes rather than a
+#: replay of the teacher's; clear of the evaluation seeds 10_000 + k and of PPO's resume seeds).
+_RESUME_SEED_OFFSET = 2**30
+#: Layout version of the files in a warm start's ``state_dir``.
+_STATE_VERSION = 1
 
 
 def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
@@ -301,6 +314,8 @@ def fit(
     seed: int = 0,
     progress: bool = False,
     bucket: bool = False,
+    resume_state: Mapping[str, Any] | None = None,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, float]:
     """Behaviour cloning of the actor's mean and Monte-Carlo regression of the critic.
 
@@ -321,6 +336,11 @@ def fit(
     :param progress: show a tqdm bar over epochs.
     :param bucket: group episodes of similar length into a minibatch (less padding, so less
         compute per epoch; the batches' order is still random).
+    :param resume_state: a state that ``on_epoch`` got from an interrupted call with the same
+        arguments: the fit goes on after that epoch with the same optimiser moments, minibatch order
+        and dropout draws (restoring the policy's parameters is the caller's part).
+    :param on_epoch: called after every epoch with the state to resume from (``epoch``,
+        ``optimiser``, ``rng``, ``torch_rng``, ``history``).
     :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means),
         and ``padded_fraction``, the share of the last epoch's computed steps that were padding.
     """
@@ -332,12 +352,19 @@ def fit(
     rng = np.random.default_rng(seed)
     policy.set_training_mode(True)
     history = {"bc_loss": math.nan, "value_loss": math.nan, "padded_fraction": math.nan}
-    iterator: Any = range(epochs)
+    first_epoch = 0
+    if resume_state is not None:
+        optimiser.load_state_dict(resume_state["optimiser"])
+        rng.bit_generator.state = resume_state["rng"]
+        th.set_rng_state(resume_state["torch_rng"])  # dropout masks
+        history = dict(resume_state["history"])
+        first_epoch = int(resume_state["epoch"])
+    iterator: Any = range(first_epoch, epochs)
     if progress:
         from tqdm.auto import tqdm
 
-        iterator = tqdm(iterator, desc="behaviour cloning", unit="epoch")
-    for _ in iterator:
+        iterator = tqdm(iterator, desc="behaviour cloning", unit="epoch", initial=first_epoch, total=epochs)
+    for epoch in iterator:
         bc_sum = vf_sum = bc_n = vf_n = 0.0
         computed = 0
         for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
@@ -360,6 +387,16 @@ def fit(
         }
         if progress:
             iterator.set_postfix(history)
+        if on_epoch is not None:
+            on_epoch(
+                {
+                    "epoch": epoch + 1,
+                    "optimiser": optimiser.state_dict(),
+                    "rng": rng.bit_generator.state,
+                    "torch_rng": th.get_rng_state(),
+                    "history": dict(history),
+                }
+            )
     policy.set_training_mode(False)
     return history
 
@@ -371,6 +408,7 @@ def pretrain(
     seed: int = 0,
     progress: bool = False,
     verbose: int = 0,
+    state_dir: str | Path | None = None,
     **settings: Any,
 ) -> dict[str, Any]:
     """Warm-start ``model``'s policy: BC on teacher play, then DAgger rounds on the learner's play.
@@ -384,6 +422,12 @@ def pretrain(
     :param seed: seed of the fits.
     :param progress: tqdm bars.
     :param verbose: 1 prints a line per fit.
+    :param state_dir: a folder for the progress (recordings, and after every epoch the policy, the
+        optimiser and the random states). If it holds the progress of an interrupted call with the
+        same settings and seed, the warm start resumes from it: a fit goes on after its last saved
+        epoch, and the next DAgger round plays fresh worlds (seeds from ``2**30``). The folder is left
+        in place, complete, for the caller to delete once the model is saved (it holds every
+        recording: about 1.4 kB per transition at 12v6). None: nothing is saved.
     :param settings: keys of :data:`PRETRAIN_DEFAULTS` (the zoo's ``pretrain`` section), checked
         by :func:`validate_pretrain`: ``teacher`` (``"heuristic"``), ``steps`` (VecEnv steps of
         teacher play), ``dagger_rounds`` (rounds after the first fit), ``dagger_steps`` (VecEnv
@@ -392,9 +436,10 @@ def pretrain(
         the Gaussian actions afterwards: the clone is close to a deterministic teacher, and a small
         std keeps PPO's first rollouts on its track), ``dagger_log_std`` (of the learner while it
         plays the DAgger rounds), ``bucket`` (minibatches of similar episode lengths, see :func:`fit`).
-    :return: ``env_steps`` (transitions played, all slots), ``wall_time_s``, per fit the losses
-        (``fits``), and the settings used.
-    :raises ValueError: on a bad setting, naming it.
+    :return: ``env_steps`` (transitions played, all slots, interrupted plays not counted twice),
+        ``wall_time_s`` (summed over the interrupted parts), ``resumed`` (how many times it was
+        resumed), per fit the losses (``fits``), and the settings used.
+    :raises ValueError: on a bad setting, naming it, or a ``state_dir`` of other settings or seed.
     """
     settings = validate_pretrain(settings)
     start = time.perf_counter()
@@ -409,24 +454,144 @@ def pretrain(
         progress=progress,
         bucket=settings["bucket"],
     )
-    demo = collect(venv, expert, settings["steps"], progress=progress)
-    env_steps = demo.n_transitions
-    fits = [fit(policy, demo, seed=seed, **fit_kw)]
-    if verbose >= 1:
-        print(f"pretrain: BC on {env_steps} teacher transitions: {fits[-1]}")
-    for k in range(settings["dagger_rounds"]):
-        with th.no_grad():
-            policy.log_std.fill_(settings["dagger_log_std"])
-        extra = collect(venv, expert, settings["dagger_steps"], learner=model, progress=progress)
-        env_steps += extra.n_transitions
-        # Pad the shorter recording's time axis by splitting it into chunks of the teacher length.
-        demo = _append(demo, extra)
-        fits.append(fit(policy, demo, seed=seed + k + 1, **fit_kw))
+    n_stages = settings["dagger_rounds"] + 1  # stage 0: teacher play and BC; stage k: DAgger round k
+    store = None if state_dir is None else _WarmStartState(Path(state_dir), settings, seed)
+    saved = None if store is None else store.load()
+    fits: list[dict[str, float]] = []
+    env_steps, first_stage, fit_state, resumed, earlier_s, recorded = 0, 0, None, 0, 0.0, False
+    if store is not None and saved is None:
+        store.clear()  # recordings of a start that did not get as far as saving its state
+    if saved is not None:
+        policy.load_state_dict(saved["policy"])
+        fits, env_steps, first_stage = list(saved["fits"]), int(saved["env_steps"]), int(saved["stage"])
+        fit_state, resumed, earlier_s = saved["fit"], int(saved["resumed"]) + 1, float(saved["wall_time_s"])
+        recorded = bool(saved["recorded"])
         if verbose >= 1:
-            print(f"pretrain: DAgger round {k + 1}: {demo.n_transitions} transitions: {fits[-1]}")
+            where = f"epoch {fit_state['epoch']} of " if fit_state is not None else ""
+            print(f"pretrain: resuming {store.path} at {where}stage {first_stage} of {n_stages}")
+    demo: Demonstrations | None = None
+    if store is not None and first_stage < n_stages:
+        for stage in range(first_stage):
+            part = store.recording(stage)
+            demo = part if demo is None else _append(demo, part)
+    fresh_worlds = resumed > 0
+
+    def save(stage: int, stage_recorded: bool, fit_now: dict[str, Any] | None) -> None:
+        if store is not None:
+            wall = earlier_s + time.perf_counter() - start
+            store.save(policy, stage, stage_recorded, fit_now, fits, env_steps, resumed, wall)
+
+    for stage in range(first_stage, n_stages):
+        # Only a recording the state counts (an interruption between the two writes re-plays it).
+        extra = store.recording(stage) if store is not None and recorded and stage == first_stage else None
+        if extra is None:
+            learner = None
+            if stage > 0:
+                learner = model
+                with th.no_grad():
+                    policy.log_std.fill_(settings["dagger_log_std"])
+                if fresh_worlds:
+                    # The VecEnv was rebuilt with the run's seed: do not replay the teacher's worlds.
+                    model.set_random_seed(seed + _RESUME_SEED_OFFSET + stage)
+                    venv.seed(seed + _RESUME_SEED_OFFSET + stage)
+            fresh_worlds = False
+            steps = settings["steps"] if stage == 0 else settings["dagger_steps"]
+            extra = collect(venv, expert, steps, learner=learner, progress=progress)
+            env_steps += extra.n_transitions
+            if store is not None:
+                store.save_recording(stage, extra)
+                save(stage, True, None)
+        # DAgger: pad the shorter recording's time axis by splitting the other into chunks.
+        demo = extra if demo is None else _append(demo, extra)
+        on_epoch = None if store is None else (lambda state, stage=stage: save(stage, True, state))
+        fits.append(fit(policy, demo, seed=seed + stage, resume_state=fit_state, on_epoch=on_epoch, **fit_kw))
+        fit_state = None
+        save(stage + 1, False, None)
+        if verbose >= 1:
+            what = (
+                f"BC on {demo.n_transitions} teacher" if stage == 0 else f"DAgger round {stage}: {demo.n_transitions}"
+            )
+            print(f"pretrain: {what} transitions: {fits[-1]}")
     with th.no_grad():
         policy.log_std.fill_(settings["log_std"])
-    return {"env_steps": int(env_steps), "wall_time_s": time.perf_counter() - start, "fits": fits, **settings}
+    wall = earlier_s + time.perf_counter() - start
+    return {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
+
+
+class _WarmStartState:
+    """The files of a resumable :func:`pretrain`: ``state.pt`` (policy, stage, fit state, report so
+    far) and one ``recording_<stage>.npz`` per stage. Every file is written to a temporary name and
+    renamed, so an interruption mid-write leaves the previous state."""
+
+    def __init__(self, path: Path, settings: Mapping[str, Any], seed: int) -> None:
+        self.path = path
+        self.key = {"version": _STATE_VERSION, "seed": int(seed), "settings": dict(settings)}
+
+    def load(self) -> dict[str, Any] | None:
+        file = self.path / "state.pt"
+        if not file.is_file():
+            return None
+        try:
+            state = th.load(file, map_location="cpu", weights_only=True)
+        except Exception as err:  # a truncated or foreign file
+            raise ValueError(f"pretrain: cannot read the saved warm start {file} ({err}); delete {self.path}") from err
+        differ = sorted(k for k in set(self.key) | set(state["key"]) if self.key.get(k) != state["key"].get(k))
+        if "settings" in differ:
+            a, b = self.key["settings"], state["key"].get("settings", {})
+            differ += [f"pretrain.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        if differ:
+            raise ValueError(
+                f"pretrain: the saved warm start in {self.path} differs in {differ}; resume with the "
+                f"settings it was started with, or delete {self.path} to start over"
+            )
+        return state
+
+    def save(
+        self,
+        policy: Any,
+        stage: int,
+        recorded: bool,
+        fit_state: dict[str, Any] | None,
+        fits: list[dict[str, float]],
+        env_steps: int,
+        resumed: int,
+        wall_time_s: float,
+    ) -> None:
+        state = {
+            "key": self.key,
+            "policy": policy.state_dict(),
+            "stage": int(stage),
+            "recorded": bool(recorded),
+            "fit": fit_state,
+            "fits": list(fits),
+            "env_steps": int(env_steps),
+            "resumed": int(resumed),
+            "wall_time_s": float(wall_time_s),
+        }
+        self.path.mkdir(parents=True, exist_ok=True)
+        tmp = self.path / "state.pt.partial"
+        th.save(state, tmp)
+        os.replace(tmp, self.path / "state.pt")
+
+    def clear(self) -> None:
+        for file in self.path.glob("recording_*.npz"):
+            file.unlink()
+
+    def save_recording(self, stage: int, demo: Demonstrations) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        arrays = {"actions": demo.actions, "starts": demo.starts, "rewards": demo.rewards, "dones": demo.dones}
+        arrays.update({f"obs.{k}": v for k, v in demo.obs.items()})
+        tmp = self.path / f"recording_{stage}.partial.npz"
+        np.savez(tmp, **arrays)
+        os.replace(tmp, self.path / f"recording_{stage}.npz")
+
+    def recording(self, stage: int) -> Demonstrations | None:
+        file = self.path / f"recording_{stage}.npz"
+        if not file.is_file():
+            return None
+        with np.load(file) as data:
+            obs = {k[4:]: data[k] for k in data.files if k.startswith("obs.")}
+            return Demonstrations(obs, data["actions"], data["starts"], data["rewards"], data["dones"])
 
 
 def _append(a: Demonstrations, b: Demonstrations) -> Demonstrations:

@@ -21,6 +21,8 @@ Run directory ``<log-folder>/<algo>/<env_id>_<seed>/``:
 ``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``)
 ``pretrained.zip``, ``pretrain.json``  the warm-started model and its report (``pretrain`` section:
                                       behaviour cloning of the heuristic, before PPO)
+``pretrain_state/``                   the warm start's progress while it runs (recordings, policy
+                                      and optimiser after every epoch); deleted once it is done
 ``model.zip``                         the final model
 ``tb/``                               TensorBoard events (unless ``--tensorboard-log`` is given)
 ====================================  ==========================================================
@@ -33,7 +35,8 @@ slots, as SB3's ``num_timesteps`` does: one world step of ``n_envs`` worlds of N
 which saves a checkpoint first): the step counter (``reset_num_timesteps=False``), the TensorBoard
 run, the curriculum and the best evaluation score continue. The saved ``config.yml`` is
 authoritative; options given again must agree with it, except ``--n-timesteps``, which may grow.
-Without a checkpoint, ``--resume`` starts a fresh run.
+An interrupted warm start resumes too, after its last epoch (``pretrain_state/``). Without a
+checkpoint or a warm start, ``--resume`` starts a fresh run.
 
 Algorithms are entries of :data:`ALGOS` (name -> class and policy_kwargs overrides);
 :func:`register_algo` adds more (the encoder baselines do).
@@ -45,6 +48,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import signal
 import sys
 from collections.abc import Mapping, Sequence
@@ -170,19 +174,24 @@ class TrainingInterrupted(KeyboardInterrupt):
     """Ctrl-C during :func:`train`, after a checkpoint was saved (resume with ``resume=True``).
 
     :param run_dir: the run directory.
-    :param checkpoint: the checkpoint just written.
+    :param checkpoint: the checkpoint just written (the warm start's state folder, during it).
     :param num_timesteps: the step counter at the interruption.
+    :param warm_start: True when the ``pretrain`` warm start was interrupted (before any PPO step).
     """
 
-    def __init__(self, run_dir: Path, checkpoint: Path, num_timesteps: int) -> None:
-        super().__init__(f"training interrupted at {num_timesteps} timesteps; checkpoint {checkpoint}")
+    def __init__(self, run_dir: Path, checkpoint: Path, num_timesteps: int, warm_start: bool = False) -> None:
+        what = "the warm start" if warm_start else f"training at {num_timesteps} timesteps"
+        super().__init__(f"{what} interrupted; checkpoint {checkpoint}")
         self.run_dir = run_dir
         self.checkpoint = checkpoint
         self.num_timesteps = num_timesteps
+        self.warm_start = warm_start
 
 
 # ---------------------------------------------------------------------------------- checkpoints
 _PREFIX = "rl_model"
+#: Folder of a running warm start's progress, in the run directory (see :func:`usvhunt_sb3.imitation.pretrain`).
+_PRETRAIN_STATE = "pretrain_state"
 _RESUME_SEED_OFFSET = 2**20
 
 
@@ -442,7 +451,9 @@ def train(
             "or choose another --seed or --log-folder"
         )
     saved = None
-    if last is not None:
+    # A warm start (done, or interrupted) was made with the saved hyperparameters: hold them too.
+    warm = (run_dir / "pretrained.zip").is_file() or (run_dir / _PRETRAIN_STATE / "state.pt").is_file()
+    if last is not None or (resume and warm and config_path.is_file()):
         if not config_path.is_file():
             raise FileNotFoundError(f"cannot resume: {config_path} is missing")
         saved = yaml.safe_load(config_path.read_text())["hyperparams"]
@@ -569,19 +580,27 @@ def _pretrain(
     progress: bool,
     verbose: int,
 ) -> None:
-    """Warm start (``pretrain`` section): reuse ``pretrained.zip`` of an interrupted run, else clone."""
+    """Warm start (``pretrain`` section): reuse ``pretrained.zip`` of an interrupted run, else clone
+    (resuming an interrupted clone from ``pretrain_state/``)."""
     from .imitation import pretrain
 
-    saved, report = run_dir / "pretrained.zip", run_dir / "pretrain.json"
+    saved, report, state_dir = run_dir / "pretrained.zip", run_dir / "pretrain.json", run_dir / _PRETRAIN_STATE
     if saved.is_file() and report.is_file():
         # A fresh start after a crash before the first checkpoint: the warm start is already done.
         model.set_parameters(str(saved), exact_match=True, device=model.device)
+        shutil.rmtree(state_dir, ignore_errors=True)
         if verbose >= 1:
             print(f"pretrain: reusing {saved}")
         return
-    result = pretrain(model, hunt_config, venv, seed=seed, progress=progress, verbose=verbose, **settings)
+    try:
+        result = pretrain(
+            model, hunt_config, venv, seed=seed, progress=progress, verbose=verbose, state_dir=state_dir, **settings
+        )
+    except KeyboardInterrupt:
+        raise TrainingInterrupted(run_dir, state_dir, 0, warm_start=True) from None
     model.save(saved)
     report.write_text(json.dumps(to_plain(result), indent=2))
+    shutil.rmtree(state_dir, ignore_errors=True)  # every recording: hundreds of MB at 12v6
     if verbose >= 1:
         print(
             f"pretrain: {result['env_steps']} teacher/DAgger transitions in {result['wall_time_s']:.0f} s "
@@ -672,8 +691,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             command=shlex.join(["python", "-m", "usvhunt_sb3.train", *argv_list]),
         )
     except TrainingInterrupted as stop:
+        where = "during the warm start" if stop.warm_start else f"at {stop.num_timesteps} timesteps"
         print(
-            f"\ninterrupted at {stop.num_timesteps} timesteps; checkpoint saved to {stop.checkpoint}\n"
+            f"\ninterrupted {where}; checkpoint saved to {stop.checkpoint}\n"
             f"continue with: python -m usvhunt_sb3.train {shlex.join(argv_list)}"
             + ("" if "--resume" in argv_list else " --resume"),
             file=sys.stderr,
