@@ -214,6 +214,24 @@ def test_pretrain_resumed_mid_fit_gives_the_uninterrupted_weights(tmp_path, monk
         assert th.equal(got, want)  # same optimiser moments, minibatch order and dropout draws
 
 
+def test_pretrain_resumed_before_a_fit_gives_the_uninterrupted_weights(tmp_path, monkeypatch):
+    config = HuntConfig(**SMALL)
+    settings = dict(steps=20, dagger_rounds=0, epochs=2)
+    model, venv = _dropout_model(config)
+    pretrain(model, config, venv, **settings)
+    expected = [p.detach().clone() for p in model.policy.parameters()]
+    with monkeypatch.context() as patch:  # stop right after the recording is saved, before any epoch
+        _interrupt_after(patch, lambda stage, fit_state: stage == 0 and fit_state is None)
+        model, venv = _dropout_model(config)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path, **settings)
+    model, venv = _dropout_model(config)
+    th.manual_seed(123)  # another process's RNG state: the saved one must replace it
+    assert pretrain(model, config, venv, state_dir=tmp_path, **settings)["resumed"] == 1
+    for got, want in zip(model.policy.parameters(), expected, strict=True):
+        assert th.equal(got, want)
+
+
 def test_pretrain_resumed_between_fits_plays_fresh_worlds(tmp_path, monkeypatch):
     config = HuntConfig(**SMALL)
     settings = dict(steps=20, dagger_rounds=1, dagger_steps=10, epochs=1, log_std=-1.5)

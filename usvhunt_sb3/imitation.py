@@ -16,8 +16,9 @@ PPO then improves on it with the real reward. This module does the cloning:
 
 With ``state_dir``, :func:`pretrain` saves its progress (the recordings once, the policy, the
 optimiser and the random states after every epoch) so that an interrupted warm start (Ctrl-C, a
-crash, a pre-empted job) resumes where it stopped: at most one epoch is lost, and a fit resumed
-within the teacher stage gives the same weights as an uninterrupted one.
+crash, a pre-empted job) resumes where it stopped: at most one epoch is lost, and the fit it
+resumes ends with the weights of an uninterrupted one, bit for bit (on a CPU). Only the plays that
+follow differ: the first one after a resume gets fresh worlds.
 
 The environment steps the teacher and the learner play here are counted in the result
 (``env_steps``): they are part of the sample cost of a warm-started run.
@@ -466,6 +467,7 @@ def pretrain(
         fits, env_steps, first_stage = list(saved["fits"]), int(saved["env_steps"]), int(saved["stage"])
         fit_state, resumed, earlier_s = saved["fit"], int(saved["resumed"]) + 1, float(saved["wall_time_s"])
         recorded = bool(saved["recorded"])
+        th.set_rng_state(saved["torch_rng"])  # a fit restarted from its first epoch draws the same dropout masks
         if verbose >= 1:
             where = f"epoch {fit_state['epoch']} of " if fit_state is not None else ""
             print(f"pretrain: resuming {store.path} at {where}stage {first_stage} of {n_stages}")
@@ -567,6 +569,7 @@ class _WarmStartState:
             "env_steps": int(env_steps),
             "resumed": int(resumed),
             "wall_time_s": float(wall_time_s),
+            "torch_rng": th.get_rng_state(),
         }
         self.path.mkdir(parents=True, exist_ok=True)
         tmp = self.path / "state.pt.partial"
