@@ -23,6 +23,16 @@ from usvhunt_sb3.imitation import (
 from usvhunt_sb3.zoo import validate_hyperparams
 
 SMALL = dict(n_usvs=3, n_evaders=1, t_max=20.0)
+#: Hyperparameters of a seconds-long `train` run on usv_hunt-3v1 (the tests add a pretrain section).
+TINY_TRAIN = {
+    "n_envs": 1,
+    "n_steps": 8,
+    "batch_size": 24,
+    "n_epochs": 1,
+    "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
+    "curriculum": None,
+    "env_kwargs": {"t_max": 10.0},
+}
 
 
 def _model(config: HuntConfig, n_envs: int = 2, seed: int = 0) -> tuple[DPOMHPPO, object]:
@@ -290,16 +300,7 @@ def test_concat_demonstrations():
 def test_train_with_pretrain_section(tmp_path):
     from usvhunt_sb3.train import train
 
-    hp = {
-        "n_envs": 1,
-        "n_steps": 8,
-        "batch_size": 24,
-        "n_epochs": 1,
-        "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
-        "pretrain": {"steps": 16, "dagger_rounds": 0, "epochs": 1},
-        "curriculum": None,
-        "env_kwargs": {"t_max": 10.0},
-    }
+    hp = {**TINY_TRAIN, "pretrain": {"steps": 16, "dagger_rounds": 0, "epochs": 1}}
     model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
     report = json.loads((run_dir / "pretrain.json").read_text())
     assert report["env_steps"] == 16 * 3 and (run_dir / "pretrained.zip").is_file()
@@ -310,16 +311,7 @@ def test_train_with_pretrain_section(tmp_path):
 def test_train_resumes_an_interrupted_warm_start(tmp_path, monkeypatch):
     from usvhunt_sb3.train import TrainingInterrupted, main, train
 
-    hp = {
-        "n_envs": 1,
-        "n_steps": 8,
-        "batch_size": 24,
-        "n_epochs": 1,
-        "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
-        "pretrain": {"steps": 16, "dagger_rounds": 1, "dagger_steps": 8, "epochs": 2},
-        "curriculum": None,
-        "env_kwargs": {"t_max": 10.0},
-    }
+    hp = {**TINY_TRAIN, "pretrain": {"steps": 16, "dagger_rounds": 1, "dagger_steps": 8, "epochs": 2}}
     with monkeypatch.context() as patch:
         _interrupt_after(patch, lambda stage, fit_state: stage == 1 and fit_state is not None)
         with pytest.raises(TrainingInterrupted, match="the warm start interrupted") as stop:
