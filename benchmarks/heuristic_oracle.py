@@ -10,7 +10,10 @@ for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and wri
     python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --failures 6   # robustness
 
 ``--policies`` takes ``heuristic``, ``random``, ``pretrained`` (the shipped DPOMH-PPO policy) and
-checkpoint paths; a model trained at one fleet size is loaded for each scenario's. ``--seed-base``
+checkpoint paths; a model trained at one fleet size is loaded for each scenario's. With two or
+more policies, each after the first is also compared with the first on the same seeds (paired
+difference of success, completion time and collisions, 95 % t-interval); the JSON keeps every
+episode (``episode_records``) for other comparisons (``usvhunt_sb3.evaluation.paired_difference``). ``--seed-base``
 moves the episodes to other seeds, e.g. to choose between candidate models on seeds that the
 final evaluation (10000 + k) does not use::
 
@@ -24,11 +27,13 @@ import time
 from pathlib import Path
 
 from usvhunt_sb3.config import HuntConfig
-from usvhunt_sb3.evaluation import EVAL_SEED_BASE, eval_seeds, evaluate, load_model
+from usvhunt_sb3.evaluation import EVAL_SEED_BASE, eval_seeds, evaluate, load_model, paired_difference
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
+#: Per-episode fields compared with the first policy (record field, label).
+PAIRED = (("is_success", "success"), ("completion_time_s", "completion (s)"), ("collisions", "collisions"))
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -63,6 +68,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     records = []
     for scenario in args.scenarios.split(","):
         config = HuntConfig.from_scenario(scenario.strip(), max_failures=args.failures)
+        first = None
         for name in policies:
             start = time.perf_counter()
             policy = name
@@ -84,12 +90,23 @@ def main(argv: list[str] | None = None) -> list[dict]:
             for key in METRICS:
                 rec[key] = result["metrics"][key]["mean"]
                 rec[key + "_ci95"] = result["metrics"][key]["ci95_half_width"]
-            records.append(rec)
             print(
                 f"{config.scenario:>6} {name:>9} (failures {args.failures}): success {rec['success_rate']:.2f} "
                 f"+- {rec['success_rate_ci95']:.2f}, completion {rec['completion_time_s']:.0f} s, "
                 f"reward/step {rec['reward_per_step']:.4f}, collisions {rec['collisions_per_episode']:.2f}"
             )
+            if first is None:
+                first = (name, result["records"])
+            else:
+                paired = {key: paired_difference(first[1], result["records"], key) for key, _ in PAIRED}
+                rec["paired_vs"] = {"policy": first[0], **paired}
+                diffs = ", ".join(
+                    f"{label} {d['mean']:+.2f} [{d['ci95_low']:+.2f}, {d['ci95_high']:+.2f}]"
+                    for (key, label), d in ((kl, paired[kl[0]]) for kl in PAIRED)
+                )
+                print(f"{'':>6} {'':>9} minus {first[0]}, same seeds: {diffs}")
+            rec["episode_records"] = result["records"]
+            records.append(rec)
     write_results(args.out, records=records)
     return records
 

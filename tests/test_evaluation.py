@@ -16,6 +16,7 @@ from usvhunt_sb3.evaluation import (
     confidence_interval,
     evaluate,
     load_model,
+    paired_difference,
     proportion_interval,
     resolve_checkpoint,
 )
@@ -132,6 +133,21 @@ def test_proportion_interval_is_wilson():
         proportion_interval([0.5])
     with pytest.raises(ValueError, match="at least one"):
         proportion_interval([])
+
+
+def test_paired_difference_removes_the_shared_variance():
+    base = [{"seed": s, "is_success": s % 2, "collisions": s} for s in range(10)]
+    other = [{"seed": s, "is_success": 1, "collisions": s + 1} for s in range(10)]
+    wins = paired_difference(base, other)
+    assert wins["mean"] == pytest.approx(0.5) and wins["n"] == 10
+    shift = paired_difference(base, other, "collisions")
+    # Every world adds the same +1: the paired interval has zero width, the unpaired ones do not.
+    assert shift["mean"] == pytest.approx(1.0) and shift["ci95_half_width"] == pytest.approx(0.0)
+    assert confidence_interval([r["collisions"] for r in base])["ci95_half_width"] > 1.0
+    with pytest.raises(ValueError, match="same seeds"):
+        paired_difference(base, other[::-1])
+    with pytest.raises(ValueError, match="no 'captures'"):
+        paired_difference(base, other, "captures")
 
 
 def test_trained_model_and_cross_size_loading(tiny_model_path):

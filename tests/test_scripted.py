@@ -87,5 +87,11 @@ def test_heuristic_oracle_script_takes_other_seeds(tmp_path):
         501,
     ]
     assert main(argv)[0]["eval_seeds"] == [10_000, 10_001]
+    assert [r["seed"] for r in moved[0]["episode_records"]] == [500, 501]
+    both = main(["--policies", "random,heuristic", "--scenarios", "3v1", "--episodes", "3", "--out", str(out)])
+    paired = both[1]["paired_vs"]
+    assert paired["policy"] == "random" and "paired_vs" not in both[0]
+    gain = both[1]["success_rate"] - both[0]["success_rate"]
+    assert paired["is_success"]["mean"] == pytest.approx(gain) and paired["is_success"]["n"] == 3
     with pytest.raises(SystemExit):
         main([*argv, "--seed-base", "-1"])

@@ -50,6 +50,7 @@ __all__ = [
     "evaluate",
     "eval_seeds",
     "load_model",
+    "paired_difference",
     "resolve_checkpoint",
     "summarise",
 ]
@@ -153,6 +154,36 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float
         values = [float(r[key]) for r in records]
         out[metric] = proportion_interval(values) if metric == "success_rate" else confidence_interval(values)
     return out
+
+
+def paired_difference(
+    baseline: Sequence[Mapping[str, Any]], other: Sequence[Mapping[str, Any]], key: str = "is_success"
+) -> dict[str, float]:
+    """Mean difference ``other - baseline`` of one per-episode quantity over the same episodes.
+
+    Two policies played on the same seeds meet the same worlds, so the per-seed difference removes
+    the worlds' share of the variance: the interval is usually much narrower than the two
+    unpaired intervals suggest (and can be wider, if the policies fail on different worlds). For
+    0/1 outcomes the t-interval is a large-sample approximation: it has zero width when every
+    difference is the same, so read it with a hundred episodes or more.
+
+    :param baseline: per-episode records of :func:`evaluate` (``result["records"]``).
+    :param other: the other policy's records, on the same seeds in the same order.
+    :param key: the record field, e.g. ``is_success``, ``completion_time_s``, ``collisions``.
+    :return: :func:`confidence_interval` of the differences (Student t, 95 %).
+    :raises ValueError: if the seeds differ or a record lacks ``key``.
+    """
+    seeds_a, seeds_b = [r["seed"] for r in baseline], [r["seed"] for r in other]
+    if seeds_a != seeds_b:
+        raise ValueError(
+            f"paired_difference needs the same seeds in the same order; got {len(seeds_a)} episodes "
+            f"from seed {seeds_a[:1]} and {len(seeds_b)} from seed {seeds_b[:1]}"
+        )
+    if any(key not in r for r in (*baseline, *other)):
+        raise ValueError(
+            f"paired_difference: a record has no {key!r}; fields: {sorted(baseline[0]) if baseline else []}"
+        )
+    return confidence_interval([float(b[key]) - float(a[key]) for a, b in zip(baseline, other, strict=True)])
 
 
 # ---------------------------------------------------------------------------------- loading
