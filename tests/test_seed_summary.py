@@ -1,0 +1,66 @@
+"""benchmarks/seed_summary.py: mean +- CI over training seeds from heuristic_oracle JSON files."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import runpy
+
+import pytest
+
+SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "seed_summary.py"
+MOD = runpy.run_path(str(SCRIPT), run_name="bench_seed_summary")
+
+
+def _rec(method: str, success: float, base: int, episodes: int = 100, scenario: str = "12v6", failures: int = 0):
+    return {
+        "method": method,
+        "scenario": scenario,
+        "failures": failures,
+        "episodes": episodes,
+        "eval_seeds": [base, base + episodes - 1],
+        "success_rate": success,
+    }
+
+
+def test_seeds_are_averaged_over_their_blocks_then_summarised():
+    records = [
+        _rec("s0", 0.40, 10000),
+        _rec("s0", 0.50, 30000),
+        _rec("s0", 0.50, 30000),  # the same block in a second file counts once
+        _rec("s1", 0.30, 10000),
+        _rec("s2", 0.60, 10000, episodes=50),
+        _rec("heuristic", 0.80, 10000),
+        _rec("s0", 0.10, 10000, failures=6),
+    ]
+    rows = MOD["summarise_seeds"](records, ["success_rate"], exclude=["heuristic"])
+    nominal, failing = rows
+    assert (nominal["failures"], failing["failures"]) == (0, 6)
+    assert nominal["policies"] == ["s0", "s1", "s2"] and nominal["episodes"] == [200, 100, 50]
+    stats = nominal["success_rate"]
+    assert stats["per_seed"] == pytest.approx([0.45, 0.30, 0.60])
+    assert stats["mean"] == pytest.approx(0.45)
+    assert stats["ci95_half_width"] == pytest.approx(4.303 * 0.15 / math.sqrt(3), rel=1e-3)
+    assert failing["success_rate"]["n"] == 1 and math.isnan(failing["success_rate"]["ci95_half_width"])
+    table = MOD["markdown"](rows, ["success_rate"])
+    assert "0.45 +- 0.37 (0.45 / 0.30 / 0.60)" in table and "n/a" in table
+    with pytest.raises(ValueError, match="no metric 'collisions'"):
+        MOD["summarise_seeds"](records, ["collisions"])
+    with pytest.raises(ValueError, match="no policy left"):
+        MOD["summarise_seeds"](records[-2:-1], ["success_rate"], exclude=["heuristic"])
+
+
+def test_command_line_reads_files_and_refuses_bad_ones(tmp_path, capsys):
+    good = tmp_path / "a.json"
+    good.write_text(json.dumps({"records": [_rec("s0", 0.4, 10000), _rec("s1", 0.6, 10000)]}))
+    out = tmp_path / "rows.json"
+    rows = MOD["main"]([str(good), "--metrics", "success_rate", "--out", str(out)])
+    assert rows[0]["success_rate"]["mean"] == pytest.approx(0.5)
+    assert json.loads(out.read_text())["rows"][0]["policies"] == ["s0", "s1"]
+    assert "| 12v6 | 0 | 2 | 100 |" in capsys.readouterr().out
+    bad = tmp_path / "b.json"
+    bad.write_text("{not json")
+    for argv in ([str(bad)], [str(tmp_path / "missing.json")]):
+        with pytest.raises(SystemExit):
+            MOD["main"](argv)
