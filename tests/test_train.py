@@ -366,6 +366,42 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path):
     assert model.policy.centralised_critic is False
 
 
+class WeightsAtStart(BaseCallback):
+    """Copies the policy's tensors when training starts."""
+
+    def _on_training_start(self) -> None:
+        self.weights = {k: v.detach().clone() for k, v in self.model.policy.state_dict().items()}
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, verbose=0)
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", **common)
+    source.save(tmp_path / "source.zip")
+    expected = source.policy.state_dict()
+    # Fine-tuning with failures on, from the saved model (a pretrain section would be skipped).
+    start = WeightsAtStart()
+    hp = {**TINY, "pretrain": {"steps": 4, "dagger_rounds": 0, "epochs": 1}}
+    model, run_dir = train(
+        "dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", callback=start, init_from=tmp_path / "source.zip",
+        env_kwargs={**SHORT, "max_failures": 2}, hyperparams=hp, verbose=0,
+    )  # fmt: skip
+    assert set(start.weights) == set(expected)
+    assert all(th.equal(start.weights[k], expected[k]) for k in expected)
+    assert not (run_dir / "pretrained.zip").exists() and model.num_timesteps == 96
+    record = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert record["init_from"] == str(tmp_path / "source.zip") and record["hunt_config"]["max_failures"] == 2
+
+    wider = {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], "lstm_hidden_size": 24}}
+    with pytest.raises(ValueError, match="init_from: the network of .* does not fit"):
+        train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "c", init_from=tmp_path / "source.zip",
+              env_kwargs=SHORT, hyperparams=wider, verbose=0)  # fmt: skip
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "d", init_from=tmp_path / "nope.zip", **common)
+
+
 def test_cli(tmp_path, capsys):
     argv = [
         "--algo", "dpomh", "--env", "usv_hunt-3v1", "-n", "40", "--seed", "3", "--log-folder", str(tmp_path),

@@ -5,7 +5,7 @@ Command line::
     python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 \\
         [--conf zoo_configs/dpomh.yml] [--n-timesteps N] [--seed S] [--log-folder logs] \\
         [--tensorboard-log DIR] [--eval-freq N] [--eval-episodes K] [--save-freq N] \\
-        [--keep-checkpoints K] [--resume] [--progress | --no-progress] [--num-threads 1] \\
+        [--keep-checkpoints K] [--resume] [--init-from PATH] [--progress | --no-progress] [--num-threads 1] \\
         [--device cpu] [--verbose 1] [--env-kwargs t_max=200 max_failures=2] \\
         [--hyperparams n_steps=64 learning_rate=lin_1e-3 policy_kwargs.lstm_hidden_size=64]
 
@@ -37,6 +37,10 @@ run, the curriculum and the best evaluation score continue. The saved ``config.y
 authoritative; options given again must agree with it, except ``--n-timesteps``, which may grow.
 An interrupted warm start resumes too, after its last epoch (``pretrain_state/``). Without a
 checkpoint or a warm start, ``--resume`` starts a fresh run.
+
+``--init-from`` starts a new run from saved weights (a model, a run directory, or ``pretrained``
+for the shipped policy) instead of a fresh network and its warm start: fine-tuning, e.g. with
+failures on (``--env-kwargs max_failures=6``).
 
 Algorithms are entries of :data:`ALGOS` (name -> class and policy_kwargs overrides);
 :func:`register_algo` adds more (the encoder baselines do).
@@ -404,6 +408,7 @@ def train(
     num_threads: int | None = None,
     callback: BaseCallback | Sequence[BaseCallback] | None = None,
     command: str | None = None,
+    init_from: str | Path | None = None,
 ) -> tuple[BaseAlgorithm, Path]:
     """Train an algorithm of :data:`ALGOS` on a hunting scenario; see the module docstring.
 
@@ -431,13 +436,20 @@ def train(
         these small networks 1 thread is often fastest, and far faster on a loaded machine.
     :param callback: extra SB3 callback(s), run after the built-in ones.
     :param command: command line recorded in ``config.yml`` (the CLI passes its own).
+    :param init_from: start a new run from these weights (a saved model, a run directory, or
+        ``"pretrained"`` for the shipped policy) instead of a fresh network: fine-tuning, e.g. with
+        other ``env_kwargs``. The network must have the same architecture (the YAML's
+        ``policy_kwargs``); the ``pretrain`` warm start is skipped, the optimiser starts afresh. A
+        resumed run continues from its checkpoint and ignores it.
     :return: ``(model, run_dir)``.
     :raises ValueError: on an unknown algo or bad hyperparameters.
     :raises FileExistsError: if the run directory holds a run and ``resume`` is False.
+    :raises FileNotFoundError: if ``init_from`` names no checkpoint.
     :raises TrainingInterrupted: on Ctrl-C, after saving a checkpoint.
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; registered: {sorted(ALGOS)}")
+    init_path = None if init_from is None else _init_path(init_from)
     spec = ALGOS[algo]
     if num_threads is not None and num_threads > 0:
         th.set_num_threads(int(num_threads))
@@ -469,6 +481,7 @@ def train(
         "conf": None if conf is None else str(conf),
         "version": __version__,
         "command": command,
+        "init_from": None if init_path is None else str(init_path),
         "hyperparams": hp,
         "hunt_config": hunt_config.to_dict(),
     }
@@ -484,7 +497,9 @@ def train(
         venv = make_vec_env(hunt_config, n_envs=n_envs, seed=seed)
         model = spec.cls(env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp))
         state: dict[str, Any] = {}
-        if hp.get("pretrain") is not None:
+        if init_path is not None:
+            _init_weights(model, init_path, verbose)
+        elif hp.get("pretrain") is not None:
             _pretrain(model, hunt_config, venv, hp["pretrain"], run_dir, seed, progress, verbose)
     else:
         zip_path, state = last
@@ -608,6 +623,32 @@ def _pretrain(
         )
 
 
+def _init_path(init_from: str | Path) -> Path:
+    """The checkpoint ``init_from`` names (``"pretrained"``: the shipped policy)."""
+    from .evaluation import resolve_checkpoint
+    from .pretrained import pretrained_path
+
+    return pretrained_path() if str(init_from) == "pretrained" else resolve_checkpoint(init_from)
+
+
+def _init_weights(model: BaseAlgorithm, path: Path, verbose: int) -> None:
+    """Load a saved policy's weights (and its log-std and running statistics) into a new model."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    try:
+        # The policy's tensors only, all of them: the new run's optimiser starts afresh (an exported
+        # policy, usvhunt_sb3.pretrained, has no optimiser state anyway).
+        _, params, _ = load_from_zip_file(str(path), device=model.device)
+        model.policy.load_state_dict(params["policy"])
+    except (RuntimeError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"init_from: the network of {str(path)!r} does not fit this run's (same algo and "
+            f"policy_kwargs needed): {str(err).splitlines()[0]}"
+        ) from err
+    if verbose >= 1:
+        print(f"init_from: weights of {path} (no warm start)")
+
+
 def _close_logger(model: BaseAlgorithm) -> None:
     """Flush and close the TensorBoard writer (a later ``learn()`` configures a new logger)."""
     logger = getattr(model, "_logger", None)
@@ -633,6 +674,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--save-freq", type=int, default=None, help="timesteps between checkpoints (default: 10%%)")
     p.add_argument("--keep-checkpoints", type=int, default=3, help="checkpoints kept (default: 3)")
     p.add_argument("--resume", action="store_true", help="continue from the run directory's last checkpoint")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="PATH",
+        help="start from these weights (a saved model, a run dir, or 'pretrained') instead of a fresh network",
+    )
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
     p.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY=VALUE", help="HuntConfig overrides")
     p.add_argument(
@@ -689,6 +736,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             device=args.device,
             num_threads=args.num_threads,
             command=shlex.join(["python", "-m", "usvhunt_sb3.train", *argv_list]),
+            init_from=args.init_from,
         )
     except TrainingInterrupted as stop:
         where = "during the warm start" if stop.warm_start else f"at {stop.num_timesteps} timesteps"
