@@ -378,7 +378,7 @@ class WeightsAtStart(BaseCallback):
 
 def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
     common = dict(env_kwargs=SHORT, hyperparams=TINY, verbose=0)
-    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", **common)
+    source, source_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", **common)
     source.save(tmp_path / "source.zip")
     expected = source.policy.state_dict()
     # Fine-tuning with failures on, from the saved model (a pretrain section would be skipped).
@@ -393,6 +393,21 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
     assert not (run_dir / "pretrained.zip").exists() and model.num_timesteps == 96
     record = yaml.safe_load((run_dir / "config.yml").read_text())
     assert record["init_from"] == str(tmp_path / "source.zip") and record["hunt_config"]["max_failures"] == 2
+
+    # Stopped before its first checkpoint, --resume starts again from the recorded weights.
+    def no_checkpoint() -> None:
+        for stale in [*(run_dir / "checkpoints").glob("*"), run_dir / "model.zip"]:
+            stale.unlink()
+
+    no_checkpoint()
+    again = WeightsAtStart()
+    train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", callback=again, resume=True,
+          env_kwargs={**SHORT, "max_failures": 2}, hyperparams=hp, verbose=0)  # fmt: skip
+    assert all(th.equal(again.weights[k], expected[k]) for k in expected)
+    no_checkpoint()
+    with pytest.raises(ValueError, match="started from --init-from"):
+        train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", resume=True, init_from=source_dir,
+              env_kwargs={**SHORT, "max_failures": 2}, hyperparams=hp, verbose=0)  # fmt: skip
 
     wider = {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], "lstm_hidden_size": 24}}
     with pytest.raises(ValueError, match="init_from: the network of .* does not fit"):

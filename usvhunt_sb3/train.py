@@ -471,6 +471,13 @@ def train(
         saved = yaml.safe_load(config_path.read_text())["hyperparams"]
     elif resume and verbose >= 1:
         print(f"--resume: no checkpoint in {run_dir}, starting a fresh run")
+    if resume and last is None and config_path.is_file():
+        # Stopped before its first checkpoint: start again from the same weights.
+        recorded = (yaml.safe_load(config_path.read_text()) or {}).get("init_from")
+        if init_path is None and recorded:
+            init_path = _init_path(recorded)
+        elif init_path is not None and recorded and Path(recorded) != init_path:
+            raise ValueError(f"--resume: the run started from --init-from {recorded}, not {init_path}")
     hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
     hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
     run_dir.mkdir(parents=True, exist_ok=True)
