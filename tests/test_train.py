@@ -404,6 +404,10 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
     train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", callback=again, resume=True,
           env_kwargs={**SHORT, "max_failures": 2}, hyperparams=hp, verbose=0)  # fmt: skip
     assert all(th.equal(again.weights[k], expected[k]) for k in expected)
+    # A resume from a checkpoint keeps the record of where the weights started.
+    train("dpomh", "6v3", n_timesteps=192, log_folder=tmp_path / "b", resume=True,
+          env_kwargs={**SHORT, "max_failures": 2}, hyperparams=hp, verbose=0)  # fmt: skip
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["init_from"] == str(tmp_path / "source.zip")
     no_checkpoint()
     with pytest.raises(ValueError, match="started from --init-from"):
         train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", resume=True, init_from=source_dir,

@@ -471,12 +471,16 @@ def train(
         saved = yaml.safe_load(config_path.read_text())["hyperparams"]
     elif resume and verbose >= 1:
         print(f"--resume: no checkpoint in {run_dir}, starting a fresh run")
-    if resume and last is None and config_path.is_file():
-        # Stopped before its first checkpoint: start again from the same weights.
+    recorded = None
+    if resume and config_path.is_file():
         recorded = (yaml.safe_load(config_path.read_text()) or {}).get("init_from")
-        if init_path is None and recorded:
+    if last is not None:
+        init_path = None  # the checkpoint holds the weights; the record keeps where they started from
+    elif recorded:
+        # Stopped before its first checkpoint: start again from the same weights.
+        if init_path is None:
             init_path = _init_path(recorded)
-        elif init_path is not None and recorded and Path(recorded) != init_path:
+        elif Path(recorded) != init_path:
             raise ValueError(f"--resume: the run started from --init-from {recorded}, not {init_path}")
     hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
     hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
@@ -488,7 +492,7 @@ def train(
         "conf": None if conf is None else str(conf),
         "version": __version__,
         "command": command,
-        "init_from": None if init_path is None else str(init_path),
+        "init_from": recorded if init_path is None else str(init_path),
         "hyperparams": hp,
         "hunt_config": hunt_config.to_dict(),
     }
