@@ -252,6 +252,10 @@ def test_pretrain_resumed_between_fits_plays_fresh_worlds(tmp_path, monkeypatch)
             pretrain(model, config, venv, state_dir=tmp_path, **settings)
     assert not (tmp_path / "recording_1.npz").exists()
     model, venv = _model(config)
+    (tmp_path / "recording_0.npz").rename(tmp_path / "kept.npz")
+    with pytest.raises(ValueError, match="lacks recording_0.npz"):
+        pretrain(model, config, venv, state_dir=tmp_path, **settings)
+    (tmp_path / "kept.npz").rename(tmp_path / "recording_0.npz")
     result = pretrain(model, config, venv, state_dir=tmp_path, **settings)
     assert result["resumed"] == 1 and len(result["fits"]) == 2
     assert result["env_steps"] == (20 + 10) * 6

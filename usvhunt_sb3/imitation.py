@@ -475,6 +475,8 @@ def pretrain(
     if store is not None and first_stage < n_stages:
         for stage in range(first_stage):
             part = store.recording(stage)
+            if part is None:
+                raise ValueError(f"pretrain: {store.path} lacks recording_{stage}.npz; delete the folder to start over")
             demo = part if demo is None else _append(demo, part)
     fresh_worlds = resumed > 0
 
