@@ -13,7 +13,8 @@ for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and wri
 checkpoint paths; a model trained at one fleet size is loaded for each scenario's. With two or
 more policies, each after the first is also compared with the first on the same seeds (paired
 difference of success, completion time and collisions, 95 % t-interval); the JSON keeps every
-episode (``episode_records``) for other comparisons (``usvhunt_sb3.evaluation.paired_difference``). ``--seed-base``
+episode (``episode_records``) for other comparisons (``usvhunt_sb3.evaluation.paired_difference``).
+``--seed-base``
 moves the episodes to other seeds, e.g. to choose between candidate models on seeds that the
 final evaluation (10000 + k) does not use::
 
@@ -101,8 +102,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 paired = {key: paired_difference(first[1], result["records"], key) for key, _ in PAIRED}
                 rec["paired_vs"] = {"policy": first[0], **paired}
                 diffs = ", ".join(
-                    f"{label} {d['mean']:+.2f} [{d['ci95_low']:+.2f}, {d['ci95_high']:+.2f}]"
-                    for (key, label), d in ((kl, paired[kl[0]]) for kl in PAIRED)
+                    f"{label} {paired[key]['mean']:+.2f} [{paired[key]['ci95_low']:+.2f}, "
+                    f"{paired[key]['ci95_high']:+.2f}]"
+                    for key, label in PAIRED
                 )
                 print(f"{'':>6} {'':>9} minus {first[0]}, same seeds: {diffs}")
             rec["episode_records"] = result["records"]

@@ -58,10 +58,10 @@ def summarise_seeds(
         row: dict[str, Any] = {"scenario": scenario, "failures": failures, "policies": list(policies)}
         row["episodes"] = [sum(int(r["episodes"]) for r in per.values()) for per in policies.values()]
         for metric in metrics:
-            values = []
-            for per in policies.values():
-                n = sum(int(r["episodes"]) for r in per.values())
-                values.append(sum(float(r[metric]) * int(r["episodes"]) for r in per.values()) / n)
+            values = [
+                sum(float(r[metric]) * int(r["episodes"]) for r in per.values()) / n
+                for per, n in zip(policies.values(), row["episodes"], strict=True)
+            ]
             row[metric] = {"per_seed": values, **confidence_interval(values)}
         rows.append(row)
     return rows
