@@ -1,0 +1,121 @@
+"""Paired differences between policies evaluated in separate runs of ``heuristic_oracle.py``.
+
+``heuristic_oracle.py`` prints paired differences for the policies of one run; a model trained
+later is evaluated in a run of its own. As long as both runs used the same seeds, the episodes
+can still be paired: this script reads any number of its JSON files and, for every block of
+episodes (scenario, failures, seeds) that holds the baseline, prints each other policy minus the
+baseline, episode by episode (95 % t-interval, ``usvhunt_sb3.evaluation.paired_difference``)::
+
+    python benchmarks/heuristic_oracle.py --policies pretrained --seed-base 20000 --out results/a.json
+    python benchmarks/heuristic_oracle.py --policies logs/new/model.zip --seed-base 20000 --out results/b.json
+    python benchmarks/paired_diff.py results/a.json results/b.json --baseline pretrained
+
+``--baseline`` is a record's ``method`` (``pretrained``, ``heuristic`` or a checkpoint path as it
+was given); a unique substring of it also works. Files written before the JSON kept every episode
+(no ``episode_records``) cannot be paired and are named in the error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from usvhunt_sb3.evaluation import paired_difference
+
+#: Per-episode fields compared (record field, label).
+FIELDS = (("is_success", "success"), ("completion_time_s", "completion (s)"), ("collisions", "collisions"))
+
+
+def _block(rec: Mapping[str, Any]) -> tuple[str, int, tuple[int, ...]]:
+    return str(rec["scenario"]), int(rec.get("failures", 0)), tuple(r["seed"] for r in rec["episode_records"])
+
+
+def paired_rows(records: Sequence[Mapping[str, Any]], baseline: str) -> list[dict[str, Any]]:
+    """Pair every policy with the baseline on each block of episodes they share.
+
+    :param records: ``records`` of heuristic_oracle JSON files, with ``episode_records``.
+    :param baseline: the baseline's ``method``, or a substring matching exactly one method.
+    :return: one row per (block, other policy): ``scenario``, ``failures``, ``eval_seeds``,
+        ``baseline``, ``method``, ``episodes`` and per field ``confidence_interval`` of the differences.
+    :raises ValueError: if a record has no per-episode records, the baseline matches no method or
+        several, or no other policy shares a block with it.
+    """
+    for rec in records:
+        if "episode_records" not in rec:
+            raise ValueError(
+                f"record of {rec.get('method')!r} ({rec.get('scenario')}) has no episode_records: "
+                "rerun heuristic_oracle.py to pair it"
+            )
+    methods = sorted({str(r["method"]) for r in records})
+    matches = [m for m in methods if m == baseline] or [m for m in methods if baseline in m]
+    if len(matches) != 1:
+        raise ValueError(f"--baseline {baseline!r} matches {len(matches)} of the policies {methods}; need exactly one")
+    base = matches[0]
+    by_block: dict[tuple, dict[str, Mapping[str, Any]]] = {}
+    for rec in records:
+        by_block.setdefault(_block(rec), {})[str(rec["method"])] = rec  # a repeated block counts once
+    rows = []
+    for block, policies in by_block.items():
+        if base not in policies:
+            continue
+        for method, rec in policies.items():
+            if method == base:
+                continue
+            row: dict[str, Any] = {
+                "scenario": block[0],
+                "failures": block[1],
+                "eval_seeds": [block[2][0], block[2][-1]] if block[2] else [],
+                "baseline": base,
+                "method": method,
+                "episodes": len(block[2]),
+            }
+            for field, _ in FIELDS:
+                row[field] = paired_difference(policies[base]["episode_records"], rec["episode_records"], field)
+            rows.append(row)
+    if not rows:
+        raise ValueError(f"no other policy was evaluated on the same seeds as {base!r}")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    """Print the paired differences (and write JSON with ``--out``); return the rows.
+
+    :param argv: command-line arguments (default: ``sys.argv[1:]``).
+    """
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("files", nargs="+", help="JSON files written by heuristic_oracle.py")
+    parser.add_argument("--baseline", required=True, help="the policy the others are compared with")
+    parser.add_argument("--out", default=None, help="also write the rows as JSON here")
+    args = parser.parse_args(argv)
+    records: list[Mapping[str, Any]] = []
+    for name in args.files:
+        path = Path(name)
+        if not path.is_file():
+            parser.error(f"{name!r}: no such file")
+        try:
+            records += json.loads(path.read_text())["records"]
+        except (json.JSONDecodeError, KeyError) as err:
+            parser.error(f"{name!r}: not a heuristic_oracle.py JSON ({err})")
+    try:
+        rows = paired_rows(records, args.baseline)
+    except ValueError as err:
+        parser.error(str(err))
+    for row in rows:
+        seeds = "-".join(str(s) for s in row["eval_seeds"])
+        print(f"{row['scenario']} failures {row['failures']} seeds {seeds} ({row['episodes']} episodes)")
+        print(f"  {row['method']} minus {row['baseline']}:")
+        for field, label in FIELDS:
+            d = row[field]
+            print(f"    {label:15s} {d['mean']:+.2f} [{d['ci95_low']:+.2f}, {d['ci95_high']:+.2f}]")
+    if args.out:
+        from usvhunt_sb3.provenance import write_results
+
+        write_results(args.out, rows=rows, inputs=[str(f) for f in args.files])
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""benchmarks/paired_diff.py: paired differences across separate heuristic_oracle runs."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import runpy
+
+import pytest
+
+SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "paired_diff.py"
+MOD = runpy.run_path(str(SCRIPT), run_name="bench_paired_diff")
+
+
+def _rec(method: str, wins: list[bool], base: int = 20000, failures: int = 0, scenario: str = "12v6"):
+    episodes = [
+        {"seed": base + k, "is_success": w, "completion_time_s": 200.0 if w else 400.0, "collisions": k % 2}
+        for k, w in enumerate(wins)
+    ]
+    return {"method": method, "scenario": scenario, "failures": failures, "episode_records": episodes}
+
+
+def test_policies_are_paired_per_block_of_seeds():
+    records = [
+        _rec("pretrained", [True, False, False, True]),
+        _rec("logs/new/model.zip", [True, True, False, True]),
+        _rec("logs/new/model.zip", [True, True, True, True], base=30000),  # no baseline on these seeds
+        _rec("pretrained", [False, False, False, False], failures=6),
+        _rec("logs/new/model.zip", [True, False, True, False], failures=6),
+    ]
+    rows = MOD["paired_rows"](records, "pretrained")
+    assert [(r["failures"], r["eval_seeds"]) for r in rows] == [(0, [20000, 20003]), (6, [20000, 20003])]
+    nominal, failing = rows
+    assert nominal["method"] == "logs/new/model.zip" and nominal["episodes"] == 4
+    assert nominal["is_success"]["mean"] == pytest.approx(0.25)
+    assert nominal["completion_time_s"]["mean"] == pytest.approx(-50.0)
+    assert nominal["collisions"]["mean"] == 0.0
+    assert failing["is_success"]["mean"] == pytest.approx(0.5)
+    # a unique substring names the baseline too; then the shipped policy is "the other"
+    assert MOD["paired_rows"](records, "new/model")[0]["method"] == "pretrained"
+
+
+def test_bad_inputs_fail_by_name(tmp_path, capsys):
+    records = [_rec("pretrained", [True]), _rec("a/model.zip", [False]), _rec("b/model.zip", [True])]
+    with pytest.raises(ValueError, match="matches 2 of the policies"):
+        MOD["paired_rows"](records, "model.zip")
+    with pytest.raises(ValueError, match="matches 0"):
+        MOD["paired_rows"](records, "heuristic")
+    with pytest.raises(ValueError, match="no other policy was evaluated on the same seeds"):
+        MOD["paired_rows"]([_rec("pretrained", [True]), _rec("a", [True], base=1)], "pretrained")
+    old = {"method": "pretrained", "scenario": "12v6", "success_rate": 0.5}
+    with pytest.raises(ValueError, match="no episode_records"):
+        MOD["paired_rows"]([old], "pretrained")
+    good = tmp_path / "a.json"
+    good.write_text(json.dumps({"records": records}))
+    out = tmp_path / "rows.json"
+    rows = MOD["main"]([str(good), "--baseline", "pretrained", "--out", str(out)])
+    assert len(rows) == 2 and len(json.loads(out.read_text())["rows"]) == 2
+    assert "a/model.zip minus pretrained" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        MOD["main"]([str(tmp_path / "missing.json"), "--baseline", "pretrained"])
+    assert "no such file" in capsys.readouterr().err
