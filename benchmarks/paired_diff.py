@@ -103,9 +103,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         rows = paired_rows(records, args.baseline)
     except ValueError as err:
         parser.error(str(err))
+    header = None
     for row in rows:
         seeds = "-".join(str(s) for s in row["eval_seeds"])
-        print(f"{row['scenario']} failures {row['failures']} seeds {seeds} ({row['episodes']} episodes)")
+        block = f"{row['scenario']} failures {row['failures']} seeds {seeds} ({row['episodes']} episodes)"
+        if block != header:
+            print(block)
+            header = block
         print(f"  {row['method']} minus {row['baseline']}:")
         for field, label in FIELDS:
             d = row[field]
