@@ -14,11 +14,15 @@
 #   kept and raised success. No curriculum: the warm start already plays the full task.
 # - dropout 0.1 on the FEB row embeddings (the paper's FEB has it; dpomh.yml does not): the same
 #   recipe without it (the first shipped policy) scored 0.47 / 0.25 / 0.36 success on three blocks
-#   of 100 fresh 12v6 seeds, with it 0.48 / 0.43 / 0.46 (docs/results.md, section 9).
+#   of 100 fresh 12v6 seeds, with it 0.48 / 0.43 / 0.46 (docs/results.md, section 9);
+# - the training seed (0.47 / 0.62 / 0.565 for seeds 0 / 1 / 2 over 200 episodes, section 11);
+# - 1 M more PPO steps (`--init-from` the final model, `-n 1000000`): seed 1 0.53 -> 0.60 on the
+#   selection seeds; that model is the shipped policy (section 12). n_timesteps stays 2e6 until
+#   3 M steps are measured over three seeds.
 # The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
 
 default:
-  n_timesteps: !!float 2e6   # PPO timesteps after the warm start (the shipped policy: 2,002,944)
+  n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944, then 1,001,472 more)
   policy: DPOMHPolicy
   n_envs: 4
   n_steps: 128
