@@ -17,8 +17,8 @@
 #   of 100 fresh 12v6 seeds, with it 0.48 / 0.43 / 0.46 (docs/results.md, section 9);
 # - the training seed (0.47 / 0.62 / 0.565 for seeds 0 / 1 / 2 over 200 episodes, section 11);
 # - 1 M more PPO steps (`--init-from` the final model, `-n 1000000`): seed 1 0.53 -> 0.60 on the
-#   selection seeds; that model is the shipped policy (section 12). n_timesteps stays 2e6 until
-#   3 M steps are measured over three seeds.
+#   selection seeds (that model is the shipped policy), seed 2 0.54 -> 0.42 (section 12): no
+#   gain of the recipe, so n_timesteps stays 2e6.
 # The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
 
 default:
