@@ -18,12 +18,11 @@ was given); a unique substring of it also works. Files written before the JSON k
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 from usvhunt_sb3.evaluation import paired_difference
+from usvhunt_sb3.provenance import read_records
 
 #: Per-episode fields compared (record field, label).
 FIELDS = (("is_success", "success"), ("completion_time_s", "completion (s)"), ("collisions", "collisions"))
@@ -90,15 +89,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--baseline", required=True, help="the policy the others are compared with")
     parser.add_argument("--out", default=None, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
-    records: list[Mapping[str, Any]] = []
-    for name in args.files:
-        path = Path(name)
-        if not path.is_file():
-            parser.error(f"{name!r}: no such file")
-        try:
-            records += json.loads(path.read_text())["records"]
-        except (json.JSONDecodeError, KeyError) as err:
-            parser.error(f"{name!r}: not a heuristic_oracle.py JSON ({err})")
+    try:
+        records = read_records(args.files)
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
     try:
         rows = paired_rows(records, args.baseline)
     except ValueError as err:

@@ -18,12 +18,11 @@ scripted policies (``heuristic``, ``random``) are not training seeds and are lef
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 from usvhunt_sb3.evaluation import confidence_interval
+from usvhunt_sb3.provenance import read_records
 
 DEFAULT_METRICS = ("success_rate", "completion_time_s", "collisions_per_episode", "reward_per_step")
 
@@ -96,15 +95,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--exclude", default="heuristic,random", help="comma-separated policies to leave out")
     parser.add_argument("--out", default=None, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
-    records = []
-    for name in args.files:
-        path = Path(name)
-        if not path.is_file():
-            parser.error(f"{name!r}: no such file")
-        try:
-            records += json.loads(path.read_text())["records"]
-        except (json.JSONDecodeError, KeyError) as err:
-            parser.error(f"{name!r}: not a heuristic_oracle.py JSON ({err})")
+    try:
+        records = read_records(args.files)
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
     exclude = [p.strip() for p in args.exclude.split(",") if p.strip()]
     try:

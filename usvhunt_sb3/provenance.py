@@ -79,3 +79,25 @@ def write_results(path: str | Path, **payload: Any) -> Path:
     path.write_text(json.dumps({**run_metadata(), **payload}, indent=2))
     print(f"wrote {path}")
     return path
+
+
+def read_records(paths: list[str | Path]) -> list[dict[str, Any]]:
+    """The ``records`` of results JSON files written by :func:`write_results`, concatenated.
+
+    :param paths: the files, in order.
+    :return: every file's records, in file order.
+    :raises FileNotFoundError: if a file does not exist.
+    :raises ValueError: naming the file, if it is not JSON or has no ``records``.
+    """
+    import json
+
+    records: list[dict[str, Any]] = []
+    for name in paths:
+        path = Path(name)
+        if not path.is_file():
+            raise FileNotFoundError(f"{str(name)!r}: no such file")
+        try:
+            records += json.loads(path.read_text())["records"]
+        except (json.JSONDecodeError, KeyError, TypeError) as err:
+            raise ValueError(f"{str(name)!r}: not a results JSON with 'records' ({err!r})") from err
+    return records
