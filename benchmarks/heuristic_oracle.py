@@ -28,13 +28,18 @@ import time
 from pathlib import Path
 
 from usvhunt_sb3.config import HuntConfig
-from usvhunt_sb3.evaluation import EVAL_SEED_BASE, eval_seeds, evaluate, load_model, paired_difference
+from usvhunt_sb3.evaluation import (
+    EVAL_SEED_BASE,
+    PAIRED_FIELDS,
+    eval_seeds,
+    evaluate,
+    load_model,
+    paired_difference,
+)
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
-#: Per-episode fields compared with the first policy (record field, label).
-PAIRED = (("is_success", "success"), ("completion_time_s", "completion (s)"), ("collisions", "collisions"))
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -99,12 +104,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
             if first is None:
                 first = (name, result["records"])
             else:
-                paired = {key: paired_difference(first[1], result["records"], key) for key, _ in PAIRED}
+                paired = {key: paired_difference(first[1], result["records"], key) for key, _ in PAIRED_FIELDS}
                 rec["paired_vs"] = {"policy": first[0], **paired}
                 diffs = ", ".join(
                     f"{label} {paired[key]['mean']:+.2f} [{paired[key]['ci95_low']:+.2f}, "
                     f"{paired[key]['ci95_high']:+.2f}]"
-                    for key, label in PAIRED
+                    for key, label in PAIRED_FIELDS
                 )
                 print(f"{'':>6} {'':>9} minus {first[0]}, same seeds: {diffs}")
             rec["episode_records"] = result["records"]

@@ -21,11 +21,8 @@ import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usvhunt_sb3.evaluation import paired_difference
-from usvhunt_sb3.provenance import read_records
-
-#: Per-episode fields compared (record field, label).
-FIELDS = (("is_success", "success"), ("completion_time_s", "completion (s)"), ("collisions", "collisions"))
+from usvhunt_sb3.evaluation import PAIRED_FIELDS, paired_difference
+from usvhunt_sb3.provenance import read_records, write_results
 
 
 def _block(rec: Mapping[str, Any]) -> tuple[str, int, tuple[int, ...]]:
@@ -71,7 +68,7 @@ def paired_rows(records: Sequence[Mapping[str, Any]], baseline: str) -> list[dic
                 "method": method,
                 "episodes": len(block[2]),
             }
-            for field, _ in FIELDS:
+            for field, _ in PAIRED_FIELDS:
                 row[field] = paired_difference(policies[base]["episode_records"], rec["episode_records"], field)
             rows.append(row)
     if not rows:
@@ -105,12 +102,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             print(block)
             header = block
         print(f"  {row['method']} minus {row['baseline']}:")
-        for field, label in FIELDS:
+        for field, label in PAIRED_FIELDS:
             d = row[field]
             print(f"    {label:15s} {d['mean']:+.2f} [{d['ci95_low']:+.2f}, {d['ci95_high']:+.2f}]")
     if args.out:
-        from usvhunt_sb3.provenance import write_results
-
         write_results(args.out, rows=rows, inputs=[str(f) for f in args.files])
     return rows
 

@@ -44,6 +44,7 @@ from .policies.scripted import SCRIPTED_POLICIES, HeuristicPolicy, RandomPolicy,
 __all__ = [
     "EVAL_SEED_BASE",
     "METRICS",
+    "PAIRED_FIELDS",
     "HuntEvalCallback",
     "confidence_interval",
     "proportion_interval",
@@ -66,6 +67,13 @@ METRICS: dict[str, str] = {
     "collisions_per_episode": "collisions",
     "captures_per_episode": "captures",
 }
+
+#: Per-episode record keys worth pairing between two policies, with their display labels.
+PAIRED_FIELDS: tuple[tuple[str, str], ...] = (
+    ("is_success", "success"),
+    ("completion_time_s", "completion (s)"),
+    ("collisions", "collisions"),
+)
 
 # Two-sided 95 % quantiles t_{0.975, df} for df = 1..30; larger df use a Cornish-Fisher expansion.
 _T975 = (
