@@ -13,10 +13,9 @@ for every method (``usvhunt_sb3.evaluation.eval_seeds``), prints a table and wri
 checkpoint paths; a model trained at one fleet size is loaded for each scenario's. With two or
 more policies, each after the first is also compared with the first on the same seeds (paired
 difference of success, completion time and collisions, 95 % t-interval); the JSON keeps every
-episode (``episode_records``) for other comparisons (``usvhunt_sb3.evaluation.paired_difference``).
-``--seed-base``
-moves the episodes to other seeds, e.g. to choose between candidate models on seeds that the
-final evaluation (10000 + k) does not use::
+episode (``episode_records``), so that ``benchmarks/paired_diff.py`` can pair policies evaluated in
+separate runs. ``--seed-base`` moves the episodes to other seeds, e.g. to choose between candidate
+models on seeds that the final evaluation (10000 + k) does not use::
 
     python benchmarks/heuristic_oracle.py --policies logs/a/model.zip,logs/b/model.zip --seed-base 20000
 """
