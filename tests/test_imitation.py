@@ -367,37 +367,41 @@ def test_bc_coef_zero_is_plain_recurrent_ppo():
 
 
 def test_bc_term_pulls_the_policy_to_the_teacher():
-    """With only the teacher term (PPO terms weighted ~0) PPO updates imitate the heuristic."""
+    """With only the teacher term (PPO terms weighted ~0) PPO updates imitate the heuristic; the same
+    updates without it do not."""
     config = HuntConfig(**SMALL)
-    model = DPOMHPPO(
-        env=make_vec_env(config, n_envs=2, seed=0),
-        n_steps=32,
-        batch_size=48,
-        n_epochs=10,
-        learning_rate=3e-3,
-        vf_coef=0.0,
-        bc_coef=100.0,
-        max_grad_norm=10.0,
-        seed=0,
-        policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
-    )
-    model.set_teacher(HeuristicPolicy(config))
     venv = make_vec_env(config, n_envs=2, seed=11)
     demo = collect(venv, HeuristicPolicy(config), steps=20)
 
-    def gap() -> float:
-        obs = {k: th.as_tensor(v[0]) for k, v in demo.obs.items()}
-        with th.no_grad():
-            action, _ = model.predict(
-                {k: v.numpy() for k, v in obs.items()}, episode_start=np.ones(6), deterministic=True
-            )
-        return float(np.mean((action - demo.actions[0]) ** 2))
+    def run(bc_coef: float) -> tuple[float, float, DPOMHPPO]:
+        model = DPOMHPPO(
+            env=make_vec_env(config, n_envs=2, seed=0),
+            n_steps=32,
+            batch_size=48,
+            n_epochs=10,
+            learning_rate=3e-3,
+            vf_coef=0.0,
+            bc_coef=bc_coef,
+            max_grad_norm=10.0,
+            seed=0,
+            policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+        )
+        model.set_teacher(HeuristicPolicy(config))
 
-    before = gap()
-    model.learn(4 * 32 * 6)
+        def gap() -> float:
+            obs = {k: v[0] for k, v in demo.obs.items()}
+            action, _ = model.predict(obs, episode_start=np.ones(6), deterministic=True)
+            return float(np.mean((action - demo.actions[0]) ** 2))
+
+        before = gap()
+        model.learn(4 * 32 * 6)
+        return before, gap(), model
+
+    before, after, model = run(100.0)
     assert model.rollout_buffer.labelled
     assert model.logger.name_to_value.get("train/bc_loss", 0.0) >= 0.0
-    assert gap() < 0.5 * before
+    _, control, _ = run(0.0)
+    assert after < 0.7 * before and after < 0.7 * control
 
 
 def test_bc_coef_is_validated_and_not_saved_with_teacher(tmp_path):
@@ -473,3 +477,45 @@ def test_set_teacher_rejects_a_non_callable():
     model, _ = _model(HuntConfig(**SMALL))
     with pytest.raises(TypeError, match="teacher must be callable"):
         model.set_teacher(42)
+
+
+def test_teacher_kwargs_are_validated():
+    assert validate_hyperparams({"teacher_kwargs": {"group_radius": "2.5"}})["teacher_kwargs"] == {"group_radius": 2.5}
+    assert validate_hyperparams({})["teacher_kwargs"] == {}
+    with pytest.raises(
+        ValueError, match=r"teacher_kwargs: unknown key\(s\) \['radius'\]; valid keys: \['ring_fraction'"
+    ):
+        validate_hyperparams({"teacher_kwargs": {"radius": 1.0}})
+    with pytest.raises(ValueError, match=r"teacher_kwargs: HeuristicPolicy group_radius=-1.0 is out of range"):
+        validate_hyperparams({"teacher_kwargs": {"group_radius": -1}})
+    with pytest.raises(ValueError, match=r"teacher_kwargs.gain must be a number, got 'fast'"):
+        validate_hyperparams({"teacher_kwargs": {"gain": "fast"}})
+    with pytest.raises(ValueError, match="teacher_kwargs must be a mapping"):
+        validate_hyperparams({"teacher_kwargs": 2.5})
+
+
+def test_train_gives_teacher_kwargs_to_the_warm_start_and_the_bc_term(tmp_path):
+    from usvhunt_sb3.train import train
+
+    hp = {
+        **TINY_TRAIN,
+        "bc_coef": 1.0,
+        "teacher_kwargs": {"group_radius": 2.5},
+        "pretrain": {"steps": 8, "dagger_rounds": 0, "epochs": 1},
+    }
+    model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
+    assert json.loads((run_dir / "pretrain.json").read_text())["teacher_kwargs"] == {"group_radius": 2.5}
+    assert model.teacher.group_radius == 2.5
+
+
+def test_pretrain_state_of_another_teacher_is_refused(tmp_path, monkeypatch):
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    with pytest.raises(ValueError, match=r"differs in \['settings'"):
+        pretrain(
+            model, config, venv, state_dir=tmp_path, teacher_kwargs={"gain": 0.05}, steps=20, dagger_rounds=0, epochs=2
+        )

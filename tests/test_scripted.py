@@ -95,3 +95,34 @@ def test_heuristic_oracle_script_takes_other_seeds(tmp_path):
     assert paired["is_success"]["mean"] == pytest.approx(gain) and paired["is_success"]["n"] == 3
     with pytest.raises(SystemExit):
         main([*argv, "--seed-base", "-1"])
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"group_radius": 0.0}, r"group_radius=0.0 is out of range: allowed \(0, inf\)"),
+        ({"ring_fraction": 1.5}, r"ring_fraction=1.5 is out of range: allowed \(0, 1\]"),
+        ({"gain": float("nan")}, r"gain=nan is out of range"),
+        ({"separation": -1.0}, r"separation=-1.0 is out of range: allowed \[0, inf\)"),
+    ],
+)
+def test_heuristic_parameters_are_validated(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        HeuristicPolicy(HuntConfig(), **kwargs)
+    HeuristicPolicy(HuntConfig(), memory_s=float("inf"))  # never forget: allowed
+
+
+def test_group_radius_changes_the_hunt():
+    # Mid-hunt on 12v6, friends between 1.5 and 2.5 d_cap of an evader count as its hunters for one
+    # radius and not for the other: some USV must choose another target or slot.
+    cfg = HuntConfig.from_scenario("12v6")
+    env = USVHuntEnv(cfg)
+    pol = HeuristicPolicy(cfg)
+    obs, _ = env.reset(seed=0)
+    for _ in range(60):
+        act = pol({k: v for k, v in _batch(env, obs).items() if not is_critic_key(k)})
+        obs, *_ = env.step({a: act[i] for i, a in enumerate(env.possible_agents)})
+    batch = {k: v for k, v in _batch(env, obs).items() if not is_critic_key(k)}
+    wide = HeuristicPolicy(cfg, group_radius=2.5)(batch)
+    narrow = HeuristicPolicy(cfg, group_radius=1.5)(batch)
+    assert np.abs(wide - narrow).max() > 0.05

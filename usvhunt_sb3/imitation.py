@@ -410,6 +410,7 @@ def pretrain(
     progress: bool = False,
     verbose: int = 0,
     state_dir: str | Path | None = None,
+    teacher_kwargs: Mapping[str, float] | None = None,
     **settings: Any,
 ) -> dict[str, Any]:
     """Warm-start ``model``'s policy: BC on teacher play, then DAgger rounds on the learner's play.
@@ -429,6 +430,8 @@ def pretrain(
         epoch, and the next DAgger round plays fresh worlds (seeds from ``2**30``). The folder is left
         in place, complete, for the caller to delete once the model is saved (it holds every
         recording: about 1.4 kB per transition at 12v6). None: nothing is saved.
+    :param teacher_kwargs: keyword arguments of the teacher,
+        :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (the zoo's ``teacher_kwargs``).
     :param settings: keys of :data:`PRETRAIN_DEFAULTS` (the zoo's ``pretrain`` section), checked
         by :func:`validate_pretrain`: ``teacher`` (``"heuristic"``), ``steps`` (VecEnv steps of
         teacher play), ``dagger_rounds`` (rounds after the first fit), ``dagger_steps`` (VecEnv
@@ -443,9 +446,12 @@ def pretrain(
     :raises ValueError: on a bad setting, naming it, or a ``state_dir`` of other settings or seed.
     """
     settings = validate_pretrain(settings)
+    teacher_kwargs = dict(teacher_kwargs or {})
     start = time.perf_counter()
     policy = model.policy
-    expert = HeuristicPolicy(config)
+    expert = HeuristicPolicy(config, **teacher_kwargs)
+    # Another teacher is another warm start: an interrupted one resumes only with the same teacher.
+    key_settings = {**settings, "teacher_kwargs": teacher_kwargs} if teacher_kwargs else settings
     fit_kw = dict(
         epochs=settings["epochs"],
         batch_episodes=settings["batch_episodes"],
@@ -456,7 +462,7 @@ def pretrain(
         bucket=settings["bucket"],
     )
     n_stages = settings["dagger_rounds"] + 1  # stage 0: teacher play and BC; stage k: DAgger round k
-    store = None if state_dir is None else _WarmStartState(Path(state_dir), settings, seed)
+    store = None if state_dir is None else _WarmStartState(Path(state_dir), key_settings, seed)
     saved = None if store is None else store.load()
     fits: list[dict[str, float]] = []
     env_steps, first_stage, fit_state, resumed, earlier_s, recorded = 0, 0, None, 0, 0.0, False
@@ -519,7 +525,8 @@ def pretrain(
     with th.no_grad():
         policy.log_std.fill_(settings["log_std"])
     wall = earlier_s + time.perf_counter() - start
-    return {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
+    out = {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
+    return {**out, "teacher_kwargs": teacher_kwargs}
 
 
 class _WarmStartState:

@@ -511,7 +511,7 @@ def train(
         if init_path is not None:
             _init_weights(model, init_path, verbose)
         elif hp.get("pretrain") is not None:
-            _pretrain(model, hunt_config, venv, hp["pretrain"], run_dir, seed, progress, verbose)
+            _pretrain(model, hunt_config, venv, hp, run_dir, seed, progress, verbose)
     else:
         zip_path, state = last
         steps = int(state["num_timesteps"])
@@ -528,7 +528,7 @@ def train(
         # The teacher is not saved with the model: a resumed run gets a fresh one.
         from .policies.scripted import HeuristicPolicy
 
-        model.set_teacher(HeuristicPolicy(hunt_config))
+        model.set_teacher(HeuristicPolicy(hunt_config, **hp.get("teacher_kwargs", {})))
     curriculum = None
     if hp.get("curriculum") is not None:
         curriculum = CurriculumCallback(**{"verbose": verbose, **hp["curriculum"]})
@@ -600,14 +600,14 @@ def _pretrain(
     model: BaseAlgorithm,
     hunt_config: HuntConfig,
     venv: Any,
-    settings: Mapping[str, Any],
+    hp: Mapping[str, Any],
     run_dir: Path,
     seed: int,
     progress: bool,
     verbose: int,
 ) -> None:
-    """Warm start (``pretrain`` section): reuse ``pretrained.zip`` of an interrupted run, else clone
-    (resuming an interrupted clone from ``pretrain_state/``)."""
+    """Warm start (``pretrain`` section, teacher ``teacher_kwargs``): reuse ``pretrained.zip`` of an
+    interrupted run, else clone (resuming an interrupted clone from ``pretrain_state/``)."""
     from .imitation import pretrain
 
     saved, report, state_dir = run_dir / "pretrained.zip", run_dir / "pretrain.json", run_dir / _PRETRAIN_STATE
@@ -620,7 +620,15 @@ def _pretrain(
         return
     try:
         result = pretrain(
-            model, hunt_config, venv, seed=seed, progress=progress, verbose=verbose, state_dir=state_dir, **settings
+            model,
+            hunt_config,
+            venv,
+            seed=seed,
+            progress=progress,
+            verbose=verbose,
+            state_dir=state_dir,
+            teacher_kwargs=hp.get("teacher_kwargs"),
+            **hp["pretrain"],
         )
     except KeyboardInterrupt:
         raise TrainingInterrupted(run_dir, state_dir, 0, warm_start=True) from None

@@ -42,6 +42,9 @@ Keys (all optional in a section; the merged result is validated):
 ``bc_coef``             >= 0 or ``lin_<value>``: weight of the behaviour-cloning term towards the
                         heuristic in PPO's loss (:class:`~usvhunt_sb3.algos.DPOMHPPO`; 0 = plain
                         PPO; ``lin_`` fades it linearly to 0 over the run)
+``teacher_kwargs``      keyword arguments of the teacher of ``bc_coef`` and ``pretrain``,
+                        :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (numbers;
+                        ``{}``: its defaults)
 ``env_kwargs``          :class:`~usvhunt_sb3.config.HuntConfig` overrides (not ``n_usvs`` /
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
@@ -119,16 +122,19 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "max_grad_norm",
     "target_kl",
     "bc_coef",
+    "teacher_kwargs",
     "env_kwargs",
     "curriculum",
     "pretrain",
 )
-_MAPPING_KEYS = ("policy_kwargs", "env_kwargs", "curriculum", "pretrain")
+_MAPPING_KEYS = ("policy_kwargs", "teacher_kwargs", "env_kwargs", "curriculum", "pretrain")
 #: Mapping keys that may be null (the feature is off).
 _OPTIONAL_MAPPINGS = ("curriculum", "pretrain")
 #: Keys passed to the algorithm's constructor (the rest drive the run itself).
 _ALGO_KEYS = tuple(
-    k for k in HYPERPARAM_KEYS if k not in ("n_timesteps", "n_envs", "env_kwargs", "curriculum", "pretrain")
+    k
+    for k in HYPERPARAM_KEYS
+    if k not in ("n_timesteps", "n_envs", "teacher_kwargs", "env_kwargs", "curriculum", "pretrain")
 )
 
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)+$")
@@ -353,6 +359,8 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
             out[key] = dict(value)
     if "policy_kwargs" in out:
         _check_policy_kwargs(out.get("policy", "DPOMHPolicy"), out["policy_kwargs"])
+    if out.get("teacher_kwargs"):
+        out["teacher_kwargs"] = _check_teacher_kwargs(out["teacher_kwargs"])
     if out.get("curriculum") is not None:
         _check_curriculum(out["curriculum"])
     if out.get("pretrain") is not None:
@@ -561,11 +569,27 @@ def _check_curriculum(curriculum: Mapping[str, Any]) -> None:
         raise ValueError(f"curriculum: {err}") from None
 
 
+def _check_teacher_kwargs(kwargs: Mapping[str, Any]) -> dict[str, float]:
+    from .policies.scripted import HeuristicPolicy
+
+    valid = [p for p in inspect.signature(HeuristicPolicy).parameters if p != "config"]
+    unknown = sorted(set(kwargs) - set(valid))
+    if unknown:
+        raise ValueError(f"teacher_kwargs: unknown key(s) {unknown}; valid keys: {valid}")
+    out = {k: float(_number(f"teacher_kwargs.{k}", v, "a number")) for k, v in kwargs.items()}
+    try:
+        HeuristicPolicy(HuntConfig(), **out)
+    except ValueError as err:
+        raise ValueError(f"teacher_kwargs: {err}") from None
+    return out
+
+
 # ---------------------------------------------------------------------------------- use
 def algo_kwargs(hp: Mapping[str, Any]) -> dict[str, Any]:
     """Constructor keyword arguments of the algorithm from validated hyperparameters.
 
-    Drops the run-level keys (``n_timesteps``, ``n_envs``, ``env_kwargs``, ``curriculum``, ``pretrain``), turns
+    Drops the run-level keys (``n_timesteps``, ``n_envs``, ``teacher_kwargs``, ``env_kwargs``, ``curriculum``,
+    ``pretrain``), turns
     ``lin_`` strings into schedules and imports the dotted names of ``policy_kwargs``.
 
     :param hp: output of :func:`load_hyperparams` (possibly with further overrides).

@@ -59,7 +59,9 @@ class HeuristicPolicy:
     :param ring_fraction: ring radius over d_cap.
     :param demand_weight: metres of distance one unit of kappa is worth.
     :param join_weight: metres of distance each friend already around an evader is worth.
-    :param group_radius: friends within this many d_cap of an evader count as its hunters.
+    :param group_radius: friends within this many d_cap of an evader count as its hunters, and I
+        stay with an evader this close. 1.5 since 2026-12-14 (was 2.5): on 200 fresh 12v6 seeds
+        success 0.825 -> 0.935 and completion 267 -> 223 s (docs/results.md, section 14).
     :param gain: proportional gain (1/s) on the slot position error.
     :param separation: distance (m) below which friends repel.
     :param forget_fraction: a remembered spot closer than this many d_obs is forgotten (I would
@@ -67,7 +69,22 @@ class HeuristicPolicy:
     :param memory_s: a remembered spot is forgotten after this many seconds.
     :param chase_speed: a distant friend faster than this (m/s) is taken to be on a hunt.
     :param herd_arc: width (rad) of the arc that herding hunters spread over on the far side.
+    :raises ValueError: on a parameter out of its range, naming it.
     """
+
+    #: Allowed range of each parameter: (low, high, low end open).
+    RANGES: dict[str, tuple[float, float, bool]] = {
+        "ring_fraction": (0.0, 1.0, True),
+        "demand_weight": (0.0, float("inf"), False),
+        "join_weight": (0.0, float("inf"), False),
+        "group_radius": (0.0, float("inf"), True),
+        "gain": (0.0, float("inf"), True),
+        "separation": (0.0, float("inf"), False),
+        "forget_fraction": (0.0, 1.0, True),
+        "memory_s": (0.0, float("inf"), True),
+        "chase_speed": (0.0, float("inf"), False),
+        "herd_arc": (0.0, 2 * np.pi, False),
+    }
 
     def __init__(
         self,
@@ -75,7 +92,7 @@ class HeuristicPolicy:
         ring_fraction: float = 0.6,
         demand_weight: float = 100.0,
         join_weight: float = 150.0,
-        group_radius: float = 2.5,
+        group_radius: float = 1.5,
         gain: float = 0.08,
         separation: float = 40.0,
         forget_fraction: float = 0.9,
@@ -83,6 +100,16 @@ class HeuristicPolicy:
         chase_speed: float = 3.0,
         herd_arc: float = 2.0,
     ) -> None:
+        values = dict(locals())
+        for name, (low, high, low_open) in self.RANGES.items():
+            v = float(values[name])
+            high_closed = np.isfinite(high) or name == "memory_s"  # memory_s=inf: never forget
+            ok = (v > low if low_open else v >= low) and (v <= high if high_closed else v < high)
+            if not ok:  # NaN fails both comparisons
+                left, right = "(" if low_open else "[", "]" if high_closed else ")"
+                raise ValueError(
+                    f"HeuristicPolicy {name}={values[name]!r} is out of range: allowed {left}{low:g}, {high:g}{right}"
+                )
         self.config = config
         self.ring = ring_fraction * config.d_cap
         self.demand_weight = demand_weight
@@ -136,7 +163,7 @@ class HeuristicPolicy:
         ev_vel = own_v[:, None, :] + ev[..., 4:6] * 2 * vmax
         fr_xy = fr[..., 1:3] * cfg.d_comm
 
-        # Target: count the friends already around each evader I see (within 2.5 d_cap, not only
+        # Target: count the friends already around each evader I see (within group_radius d_cap, not only
         # d_cap as kappa does, so that hunters on their way count). Join groups that still need
         # hunters, skip full ones, and stay with an evader whose ring I belong to.
         n_req = cfg.n_required
