@@ -143,7 +143,7 @@ def test_evaluate_bc_measures_the_fit_without_training():
     th.manual_seed(0)
     config = HuntConfig(**SMALL)
     model, venv = _model(config)
-    demo = collect(venv, HeuristicPolicy(config), steps=40)
+    demo = collect(venv, HeuristicPolicy(config), steps=80)  # 40 steps generalise too little to measure
     held_out = collect(make_vec_env(config, n_envs=2, seed=5), HeuristicPolicy(config), steps=40)
     before = evaluate_bc(model.policy, held_out)
     weights = [p.detach().clone() for p in model.policy.parameters()]
