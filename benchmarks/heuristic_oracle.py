@@ -18,11 +18,18 @@ separate runs. ``--seed-base`` moves the episodes to other seeds, e.g. to choose
 models on seeds that the final evaluation (10000 + k) does not use::
 
     python benchmarks/heuristic_oracle.py --policies logs/a/model.zip,logs/b/model.zip --seed-base 20000
+
+``heuristic:NAME=VALUE:...`` is the heuristic with other parameters (``HeuristicPolicy``'s), e.g.
+against its earlier default on the same seeds::
+
+    python benchmarks/heuristic_oracle.py --policies heuristic:group_radius=2.5,heuristic \
+        --seed-base 70000 --episodes 200
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import time
 from pathlib import Path
 
@@ -35,10 +42,37 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
+from usvhunt_sb3.policies.scripted import HeuristicPolicy
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
+
+
+def parse_heuristic(spec: str) -> dict[str, float] | None:
+    """The keyword arguments of a ``heuristic:NAME=VALUE:...`` policy spec; None if it names no heuristic.
+
+    :param spec: a ``--policies`` item.
+    :raises ValueError: on a malformed item, an unknown parameter or a value out of range.
+    """
+    name, _, rest = spec.partition(":")
+    if name != "heuristic":
+        return None
+    kwargs: dict[str, float] = {}
+    for item in filter(None, rest.split(":")):
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            kwargs[key.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"{spec!r}: {item!r} must be NAME=NUMBER, e.g. heuristic:group_radius=2.5") from None
+    try:
+        HeuristicPolicy(HuntConfig(), **kwargs)
+    except TypeError:
+        valid = [p for p in inspect.signature(HeuristicPolicy).parameters if p != "config"]
+        raise ValueError(f"{spec!r}: unknown heuristic parameter in {sorted(kwargs)}; valid: {valid}") from None
+    return kwargs
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -66,9 +100,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--seed-base={args.seed_base} must be >= 0")
     seeds = eval_seeds(args.episodes, base=args.seed_base)
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    heuristics = {}
     for p in policies:
-        if p not in ("heuristic", "random", "pretrained") and not Path(p).exists():
-            parser.error(f"unknown policy {p!r}; choose from heuristic, random, pretrained or a checkpoint path")
+        try:
+            heuristics[p] = parse_heuristic(p)
+        except ValueError as err:
+            parser.error(str(err))
+        if heuristics[p] is None and p not in ("random", "pretrained") and not Path(p).exists():
+            parser.error(
+                f"unknown policy {p!r}; choose from heuristic, heuristic:NAME=VALUE, random, pretrained "
+                "or a checkpoint path"
+            )
 
     records = []
     for scenario in args.scenarios.split(","):
@@ -77,9 +119,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for name in policies:
             start = time.perf_counter()
             policy = name
-            if name == "pretrained":
+            if heuristics[name] is not None:
+                policy = HeuristicPolicy(config, **heuristics[name])
+            elif name == "pretrained":
                 policy = load_model(pretrained_path(), config)
-            elif name not in ("heuristic", "random"):
+            elif name != "random":
                 policy = load_model(name, config)
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {

@@ -97,13 +97,38 @@ def test_heuristic_oracle_script_takes_other_seeds(tmp_path):
         main([*argv, "--seed-base", "-1"])
 
 
+def test_heuristic_oracle_script_takes_heuristic_parameters(tmp_path, capsys):
+    import pathlib
+    import runpy
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    namespace = runpy.run_path(str(script), run_name="bench_oracle")
+    main, parse = namespace["main"], namespace["parse_heuristic"]
+    assert parse("heuristic") == {} and parse("random") is None
+    assert parse("heuristic:group_radius=2.5:gain=0.05") == {"group_radius": 2.5, "gain": 0.05}
+    out = tmp_path / "o.json"
+    argv = ["--scenarios", "6v3", "--episodes", "2", "--out", str(out)]
+    recs = main(["--policies", "heuristic:separation=5,heuristic", *argv])
+    assert recs[0]["method"] == "heuristic:separation=5" and recs[1]["paired_vs"]["policy"] == recs[0]["method"]
+    rewards = [[r["reward_per_step"] for r in rec["episode_records"]] for rec in recs]
+    assert rewards[0] != rewards[1]  # the same worlds, played by another heuristic
+    for bad, message in (
+        ("heuristic:radius=1", "unknown heuristic parameter in ['radius']"),
+        ("heuristic:group_radius", "'group_radius' must be NAME=NUMBER"),
+        ("heuristic:group_radius=-1", "group_radius=-1.0 is out of range"),
+    ):
+        with pytest.raises(SystemExit):
+            main(["--policies", bad, *argv])
+        assert message in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [
         ({"group_radius": 0.0}, r"group_radius=0.0 is out of range: allowed \(0, inf\)"),
         ({"ring_fraction": 1.5}, r"ring_fraction=1.5 is out of range: allowed \(0, 1\]"),
         ({"gain": float("nan")}, r"gain=nan is out of range"),
-        ({"separation": -1.0}, r"separation=-1.0 is out of range: allowed \[0, inf\)"),
+        ({"separation": 0.0}, r"separation=0.0 is out of range: allowed \(0, inf\)"),
     ],
 )
 def test_heuristic_parameters_are_validated(kwargs, message):

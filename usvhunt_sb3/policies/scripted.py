@@ -79,7 +79,7 @@ class HeuristicPolicy:
         "join_weight": (0.0, float("inf"), False),
         "group_radius": (0.0, float("inf"), True),
         "gain": (0.0, float("inf"), True),
-        "separation": (0.0, float("inf"), False),
+        "separation": (0.0, float("inf"), True),
         "forget_fraction": (0.0, 1.0, True),
         "memory_s": (0.0, float("inf"), True),
         "chase_speed": (0.0, float("inf"), False),
