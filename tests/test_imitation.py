@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch as th
+import yaml
 
 from usvhunt_sb3 import DPOMHPPO, HeuristicPolicy, HuntConfig, make_vec_env
 from usvhunt_sb3.imitation import (
@@ -504,8 +505,12 @@ def test_train_gives_teacher_kwargs_to_the_warm_start_and_the_bc_term(tmp_path):
         "pretrain": {"steps": 8, "dagger_rounds": 0, "epochs": 1},
     }
     model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
-    assert json.loads((run_dir / "pretrain.json").read_text())["teacher_kwargs"] == {"group_radius": 2.5}
+    report = json.loads((run_dir / "pretrain.json").read_text())
+    assert report["teacher_kwargs"] == {"group_radius": 2.5} and report["teacher_params"]["group_radius"] == 2.5
     assert model.teacher.group_radius == 2.5
+    record = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert record["teacher_params"] == HeuristicPolicy(HuntConfig(), group_radius=2.5).params
+    assert set(record["teacher_params"]) == set(HeuristicPolicy.RANGES)
 
 
 def test_pretrain_state_of_another_teacher_is_refused(tmp_path, monkeypatch):

@@ -442,7 +442,8 @@ def pretrain(
         plays the DAgger rounds), ``bucket`` (minibatches of similar episode lengths, see :func:`fit`).
     :return: ``env_steps`` (transitions played, all slots, interrupted plays not counted twice),
         ``wall_time_s`` (summed over the interrupted parts), ``resumed`` (how many times it was
-        resumed), per fit the losses (``fits``), and the settings used.
+        resumed), per fit the losses (``fits``), the settings used, ``teacher_kwargs`` and
+        ``teacher_params`` (every parameter of the teacher, its defaults included).
     :raises ValueError: on a bad setting, naming it, or a ``state_dir`` of other settings or seed.
     """
     settings = validate_pretrain(settings)
@@ -526,7 +527,7 @@ def pretrain(
         policy.log_std.fill_(settings["log_std"])
     wall = earlier_s + time.perf_counter() - start
     out = {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
-    return {**out, "teacher_kwargs": teacher_kwargs}
+    return {**out, "teacher_kwargs": teacher_kwargs, "teacher_params": expert.params}
 
 
 class _WarmStartState:

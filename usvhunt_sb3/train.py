@@ -15,7 +15,8 @@ Run directory ``<log-folder>/<algo>/<env_id>_<seed>/``:
 
 ====================================  ==========================================================
 ``config.yml``                        algo, env id, seed, resolved hyperparameters, HuntConfig,
-                                      version, command line
+                                      version, command line; with a teacher, every parameter of
+                                      it (``teacher_params``)
 ``checkpoints/rl_model_<n>_steps.*``  ``.zip`` (the model) + ``.json`` (step counter, curriculum
                                       and best-evaluation state); the last few are kept
 ``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``)
@@ -496,6 +497,11 @@ def train(
         "hyperparams": hp,
         "hunt_config": hunt_config.to_dict(),
     }
+    if uses_teacher(hp) or hp.get("pretrain") is not None:
+        from .policies.scripted import HeuristicPolicy
+
+        # Every parameter of the teacher, defaults included: a later default does not rewrite the record.
+        record["teacher_params"] = HeuristicPolicy(hunt_config, **hp.get("teacher_kwargs", {})).params
     config_path.write_text(yaml.safe_dump(to_plain(record), sort_keys=False))
 
     tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)

@@ -61,7 +61,7 @@ class HeuristicPolicy:
     :param join_weight: metres of distance each friend already around an evader is worth.
     :param group_radius: friends within this many d_cap of an evader count as its hunters, and I
         stay with an evader this close. 1.5 since 2026-12-14 (was 2.5): on 200 fresh 12v6 seeds
-        success 0.825 -> 0.935 and completion 267 -> 223 s (docs/results.md, section 14).
+        success 0.825 -> 0.935 and completion 267 -> 223 s (docs/results.md, section 13).
     :param gain: proportional gain (1/s) on the slot position error.
     :param separation: distance (m) below which friends repel.
     :param forget_fraction: a remembered spot closer than this many d_obs is forgotten (I would
@@ -110,6 +110,7 @@ class HeuristicPolicy:
                 raise ValueError(
                     f"HeuristicPolicy {name}={values[name]!r} is out of range: allowed {left}{low:g}, {high:g}{right}"
                 )
+        self.params: dict[str, float] = {name: float(values[name]) for name in self.RANGES}
         self.config = config
         self.ring = ring_fraction * config.d_cap
         self.demand_weight = demand_weight
