@@ -20,6 +20,10 @@
 #   selection seeds (that model is the shipped policy), seed 2 0.54 -> 0.42 (section 12): no
 #   gain of the recipe, so n_timesteps stays 2e6.
 # The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
+# The teacher: the shipped policy was trained with the heuristic of before 2026-12-14
+# (group_radius 2.5); to rerun it as it was, add `--hyperparams teacher_kwargs.group_radius=2.5`.
+# With today's heuristic (group_radius 1.5, 0.93 success at 12v6 against 0.82) as the teacher of
+# 1 M more steps from the shipped policy, success did not change (docs/results.md, section 13).
 
 default:
   n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944, then 1,001,472 more)
@@ -36,6 +40,7 @@ default:
   vf_coef: 0.5
   max_grad_norm: 0.5
   bc_coef: 1.0
+  teacher_kwargs: {}       # HeuristicPolicy's defaults (see above for the shipped policy's)
   policy_kwargs:
     rnn_type: gru
     centralised_critic: true
