@@ -1,4 +1,4 @@
-"""Yardsticks: how well do the scripted (and any saved) policies hunt?
+r"""Yardsticks: how well do the scripted (and any saved) policies hunt?
 
 The heuristic uses only what a USV observes; with the default parameters it must capture
 every evader in at least 80 % of 12v6 episodes before T_max, and random must almost never do
@@ -29,7 +29,6 @@ against its earlier default on the same seeds::
 from __future__ import annotations
 
 import argparse
-import inspect
 import time
 from pathlib import Path
 
@@ -43,36 +42,11 @@ from usvhunt_sb3.evaluation import (
     paired_difference,
 )
 from usvhunt_sb3.policies.scripted import HeuristicPolicy
+from usvhunt_sb3.policies.scripted import parse_heuristic_spec as parse_heuristic
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
-
-
-def parse_heuristic(spec: str) -> dict[str, float] | None:
-    """The keyword arguments of a ``heuristic:NAME=VALUE:...`` policy spec; None if it names no heuristic.
-
-    :param spec: a ``--policies`` item.
-    :raises ValueError: on a malformed item, an unknown parameter or a value out of range.
-    """
-    name, _, rest = spec.partition(":")
-    if name != "heuristic":
-        return None
-    kwargs: dict[str, float] = {}
-    for item in filter(None, rest.split(":")):
-        key, sep, value = item.partition("=")
-        try:
-            if not sep:
-                raise ValueError
-            kwargs[key.strip()] = float(value)
-        except ValueError:
-            raise ValueError(f"{spec!r}: {item!r} must be NAME=NUMBER, e.g. heuristic:group_radius=2.5") from None
-    try:
-        HeuristicPolicy(HuntConfig(), **kwargs)
-    except TypeError:
-        valid = [p for p in inspect.signature(HeuristicPolicy).parameters if p != "config"]
-        raise ValueError(f"{spec!r}: unknown heuristic parameter in {sorted(kwargs)}; valid: {valid}") from None
-    return kwargs
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -214,7 +214,7 @@ def test_imitation_capacity_benchmark_quick(tmp_path):
     argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "30", "--held-out-steps", "20", "--epochs", "2"]
     argv += ["--every", "1", "--extractors", "feb,relational"]
     data = _run_benchmark("imitation_capacity", [*argv, "--out", str(tmp_path / "cap.json")])
-    assert data["transitions"] == {"train": 30 * 2 * 3, "held_out": 20 * 2 * 3}
+    assert data["transitions"] == {"heuristic": {"train": 30 * 2 * 3, "held_out": 20 * 2 * 3}}
     assert [(r["extractor"], r["epochs"]) for r in data["records"]] == [
         ("feb", 1),
         ("feb", 2),
@@ -222,6 +222,18 @@ def test_imitation_capacity_benchmark_quick(tmp_path):
         ("relational", 2),
     ]
     assert all(r["held_out_bc_loss"] > 0 for r in data["records"])
+
+
+def test_imitation_capacity_benchmark_compares_teachers(tmp_path):
+    argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "30", "--held-out-steps", "20", "--epochs", "1"]
+    argv += ["--extractors", "feb", "--teachers", "heuristic,heuristic:group_radius=2.5"]
+    data = _run_benchmark("imitation_capacity", [*argv, "--out", str(tmp_path / "cap.json")])
+    assert data["teachers"] == {"heuristic": {}, "heuristic:group_radius=2.5": {"group_radius": 2.5}}
+    losses = {r["teacher"]: r["held_out_bc_loss"] for r in data["records"]}
+    assert set(losses) == set(data["teachers"]) and losses["heuristic"] != losses["heuristic:group_radius=2.5"]
+    for bad in ("random", "heuristic:radius=1"):
+        with pytest.raises(SystemExit):
+            _run_benchmark("imitation_capacity", [*argv[:-1], bad, "--out", str(tmp_path / "bad.json")])
 
 
 def _same_info(ours: dict, theirs: dict) -> bool:

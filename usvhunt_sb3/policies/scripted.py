@@ -7,6 +7,7 @@ over agents: ``policy(obs) -> actions`` with ``obs[key]`` of shape ``(B, ...)`` 
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 
 import numpy as np
@@ -14,7 +15,7 @@ import numpy as np
 from ..config import HuntConfig
 from ..envs.geometry import wrap_angle
 
-__all__ = ["RandomPolicy", "HeuristicPolicy", "stack_observations", "SCRIPTED_POLICIES"]
+__all__ = ["RandomPolicy", "HeuristicPolicy", "parse_heuristic_spec", "stack_observations", "SCRIPTED_POLICIES"]
 
 
 def stack_observations(observations: Mapping[str, Mapping[str, np.ndarray]], agents: list[str]) -> dict:
@@ -260,3 +261,32 @@ class HeuristicPolicy:
 
 
 SCRIPTED_POLICIES = {"random": RandomPolicy, "heuristic": HeuristicPolicy}
+
+
+def parse_heuristic_spec(spec: str) -> dict[str, float] | None:
+    """The keyword arguments of a ``heuristic:NAME=VALUE:...`` spec; None if it names no heuristic.
+
+    ``heuristic`` alone is the default heuristic (``{}``); ``heuristic:group_radius=2.5`` the one of
+    before 2026-12-14. Used by the benchmark scripts' ``--policies`` and ``--teachers``.
+
+    :param spec: e.g. ``"heuristic:group_radius=2.5:gain=0.05"``.
+    :raises ValueError: on a malformed item, an unknown parameter or a value out of range.
+    """
+    name, _, rest = spec.strip().partition(":")
+    if name != "heuristic":
+        return None
+    kwargs: dict[str, float] = {}
+    for item in filter(None, rest.split(":")):
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            kwargs[key.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"{spec!r}: {item!r} must be NAME=NUMBER, e.g. heuristic:group_radius=2.5") from None
+    valid = [p for p in inspect.signature(HeuristicPolicy).parameters if p != "config"]
+    unknown = sorted(set(kwargs) - set(valid))
+    if unknown:
+        raise ValueError(f"{spec!r}: unknown heuristic parameter in {unknown}; valid: {valid}")
+    HeuristicPolicy(HuntConfig(), **kwargs)  # range checks, with the field and its allowed range
+    return kwargs
