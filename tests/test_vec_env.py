@@ -321,3 +321,16 @@ def test_make_vec_env_matches_stock_supersuit_stack():
         obs_s, rew_s, done_s, _ = stock.step(acts)
         np.testing.assert_array_equal(rew_o, rew_s)
         np.testing.assert_array_equal(done_o, done_s.astype(bool))
+
+
+def test_teacher_disagreement_benchmark_quick(tmp_path):
+    argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "15", "--players", "heuristic,pretrained"]
+    data = _run_benchmark("teacher_disagreement", [*argv, "--out", str(tmp_path / "td.json")])
+    heur, model = data["records"]
+    assert heur["teachers"] == ["heuristic", "heuristic:group_radius=2.5"] and heur["transitions"] == 15 * 2 * 3
+    # The acting heuristic is its own teacher: labels and actions agree exactly, memory included.
+    assert heur["player_sq"][0] == 0.0 and heur["player_sq"][1] == pytest.approx(heur["pair_sq"])
+    assert heur["pair_sq"] > 0 and min(model["player_sq"]) > 0
+    for bad in (["--teachers", "pretrained"], ["--players", "nowhere.zip"], ["--steps", "0"]):
+        with pytest.raises(SystemExit):
+            _run_benchmark("teacher_disagreement", [*argv, *bad, "--out", str(tmp_path / "bad.json")])
