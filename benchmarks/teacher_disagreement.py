@@ -6,7 +6,8 @@ checkpoint or ``pretrained``) and, at every observation of every USV, asks each 
 heuristic for its action. It reports, per player, the mean squared difference between the first
 two teachers' actions (summed over the two action components, as the BC loss of
 :func:`usvhunt_sb3.imitation.fit` is) and, for a learned player, its own mean action's squared
-error against each teacher (the BC loss of the deterministic player on its own states)::
+error against each teacher (its deterministic action, clipped to [-1, 1] as the world applies
+it: the BC loss of the player on its own states)::
 
     python benchmarks/teacher_disagreement.py                       # 12v6; players: both heuristics, pretrained
     python benchmarks/teacher_disagreement.py --players pretrained,logs/run/model.zip --steps 500
