@@ -151,3 +151,17 @@ def test_group_radius_changes_the_hunt():
     wide = HeuristicPolicy(cfg, group_radius=2.5)(batch)
     narrow = HeuristicPolicy(cfg, group_radius=1.5)(batch)
     assert np.abs(wide - narrow).max() > 0.05
+
+
+def test_parse_heuristic_spec():
+    from usvhunt_sb3.policies import parse_heuristic_spec
+
+    assert parse_heuristic_spec(" heuristic ") == {} and parse_heuristic_spec("pretrained") is None
+    assert parse_heuristic_spec("heuristic:group_radius=2.5::gain=0.05") == {"group_radius": 2.5, "gain": 0.05}
+    for bad, message in (
+        ("heuristic:radius=1", r"unknown heuristic parameter in \['radius'\]"),
+        ("heuristic:gain=fast", "'gain=fast' must be NAME=NUMBER"),
+        ("heuristic:ring_fraction=2", r"ring_fraction=2.0 is out of range: allowed \(0, 1\]"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            parse_heuristic_spec(bad)

@@ -23,7 +23,9 @@
 # The teacher: the shipped policy was trained with the heuristic of before 2026-12-14
 # (group_radius 2.5); to rerun it as it was, add `--hyperparams teacher_kwargs.group_radius=2.5`.
 # With today's heuristic (group_radius 1.5, 0.93 success at 12v6 against 0.82) as the teacher of
-# 1 M more steps from the shipped policy, success did not change (docs/results.md, section 13).
+# 1 M more steps from the shipped policy, success did not change; as the teacher of the whole
+# recipe (seed 1, teacher_kwargs: {}), 0.49 after the warm start and 0.51 after 2 M PPO steps on
+# seeds 20000+, against 0.53 with the old teacher and 0.60 for the shipped policy (section 13).
 
 default:
   n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944, then 1,001,472 more)
