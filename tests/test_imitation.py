@@ -268,7 +268,7 @@ def test_pretrain_resumed_between_fits_plays_fresh_worlds(tmp_path, monkeypatch)
         assert learner["actions"].shape == (10, 6, 2)
 
 
-def test_pretrain_state_of_other_settings_is_refused(tmp_path, monkeypatch):
+def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, monkeypatch):
     config = HuntConfig(**SMALL)
     model, venv = _model(config)
     with monkeypatch.context() as patch:
@@ -279,6 +279,10 @@ def test_pretrain_state_of_other_settings_is_refused(tmp_path, monkeypatch):
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=3)
     with pytest.raises(ValueError, match=r"differs in \['seed'\]"):
         pretrain(model, config, venv, seed=1, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    with pytest.raises(ValueError, match=r"differs in \['settings'"):  # another teacher: another warm start
+        pretrain(
+            model, config, venv, state_dir=tmp_path, teacher_kwargs={"gain": 0.05}, steps=20, dagger_rounds=0, epochs=2
+        )
     (tmp_path / "state.pt").write_bytes(b"truncated")
     with pytest.raises(ValueError, match="cannot read the saved warm start"):
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
@@ -511,16 +515,3 @@ def test_train_gives_teacher_kwargs_to_the_warm_start_and_the_bc_term(tmp_path):
     record = yaml.safe_load((run_dir / "config.yml").read_text())
     assert record["teacher_params"] == HeuristicPolicy(HuntConfig(), group_radius=2.5).params
     assert set(record["teacher_params"]) == set(HeuristicPolicy.RANGES)
-
-
-def test_pretrain_state_of_another_teacher_is_refused(tmp_path, monkeypatch):
-    config = HuntConfig(**SMALL)
-    model, venv = _model(config)
-    with monkeypatch.context() as patch:
-        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
-        with pytest.raises(KeyboardInterrupt):
-            pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
-    with pytest.raises(ValueError, match=r"differs in \['settings'"):
-        pretrain(
-            model, config, venv, state_dir=tmp_path, teacher_kwargs={"gain": 0.05}, steps=20, dagger_rounds=0, epochs=2
-        )

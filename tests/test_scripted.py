@@ -113,7 +113,7 @@ def test_heuristic_oracle_script_takes_heuristic_parameters(tmp_path, capsys):
     rewards = [[r["reward_per_step"] for r in rec["episode_records"]] for rec in recs]
     assert rewards[0] != rewards[1]  # the same worlds, played by another heuristic
     for bad, message in (
-        ("heuristic:radius=1", "unknown heuristic parameter in ['radius']"),
+        ("heuristic:radius=1", "unknown key(s) ['radius']; valid keys: ['ring_fraction'"),
         ("heuristic:group_radius", "'group_radius' must be NAME=NUMBER"),
         ("heuristic:group_radius=-1", "group_radius=-1.0 is out of range"),
     ):
@@ -135,6 +135,9 @@ def test_heuristic_parameters_are_validated(kwargs, message):
     with pytest.raises(ValueError, match=message):
         HeuristicPolicy(HuntConfig(), **kwargs)
     HeuristicPolicy(HuntConfig(), memory_s=float("inf"))  # never forget: allowed
+    assert HeuristicPolicy.check_params({"gain": 1}) == {"gain": 1.0}
+    with pytest.raises(ValueError, match=message):
+        HeuristicPolicy.check_params(kwargs)
 
 
 def test_group_radius_changes_the_hunt():
@@ -159,7 +162,7 @@ def test_parse_heuristic_spec():
     assert parse_heuristic_spec(" heuristic ") == {} and parse_heuristic_spec("pretrained") is None
     assert parse_heuristic_spec("heuristic:group_radius=2.5::gain=0.05") == {"group_radius": 2.5, "gain": 0.05}
     for bad, message in (
-        ("heuristic:radius=1", r"unknown heuristic parameter in \['radius'\]"),
+        ("heuristic:radius=1", r"unknown key\(s\) \['radius'\]; valid keys: \['ring_fraction'"),
         ("heuristic:gain=fast", "'gain=fast' must be NAME=NUMBER"),
         ("heuristic:ring_fraction=2", r"ring_fraction=2.0 is out of range: allowed \(0, 1\]"),
     ):

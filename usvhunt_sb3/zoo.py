@@ -572,16 +572,11 @@ def _check_curriculum(curriculum: Mapping[str, Any]) -> None:
 def _check_teacher_kwargs(kwargs: Mapping[str, Any]) -> dict[str, float]:
     from .policies.scripted import HeuristicPolicy
 
-    valid = [p for p in inspect.signature(HeuristicPolicy).parameters if p != "config"]
-    unknown = sorted(set(kwargs) - set(valid))
-    if unknown:
-        raise ValueError(f"teacher_kwargs: unknown key(s) {unknown}; valid keys: {valid}")
-    out = {k: float(_number(f"teacher_kwargs.{k}", v, "a number")) for k, v in kwargs.items()}
+    numbers = {k: _number(f"teacher_kwargs.{k}", v, "a number") for k, v in kwargs.items()}
     try:
-        HeuristicPolicy(HuntConfig(), **out)
+        return HeuristicPolicy.check_params(numbers)
     except ValueError as err:
         raise ValueError(f"teacher_kwargs: {err}") from None
-    return out
 
 
 # ---------------------------------------------------------------------------------- use

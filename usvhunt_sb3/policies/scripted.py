@@ -7,7 +7,6 @@ over agents: ``policy(obs) -> actions`` with ``obs[key]`` of shape ``(B, ...)`` 
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping
 
 import numpy as np
@@ -102,16 +101,7 @@ class HeuristicPolicy:
         herd_arc: float = 2.0,
     ) -> None:
         values = dict(locals())
-        for name, (low, high, low_open) in self.RANGES.items():
-            v = float(values[name])
-            high_closed = np.isfinite(high) or name == "memory_s"  # memory_s=inf: never forget
-            ok = (v > low if low_open else v >= low) and (v <= high if high_closed else v < high)
-            if not ok:  # NaN fails both comparisons
-                left, right = "(" if low_open else "[", "]" if high_closed else ")"
-                raise ValueError(
-                    f"HeuristicPolicy {name}={values[name]!r} is out of range: allowed {left}{low:g}, {high:g}{right}"
-                )
-        self.params: dict[str, float] = {name: float(values[name]) for name in self.RANGES}
+        self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
         self.config = config
         self.ring = ring_fraction * config.d_cap
         self.demand_weight = demand_weight
@@ -124,6 +114,30 @@ class HeuristicPolicy:
         self.chase_speed = chase_speed
         self.herd_arc = herd_arc
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def check_params(cls, params: Mapping[str, float]) -> dict[str, float]:
+        """Check heuristic parameters (a subset is fine) against :attr:`RANGES`.
+
+        :param params: parameter names and values, e.g. ``{"group_radius": 2.5}``.
+        :return: the same as floats.
+        :raises ValueError: on an unknown name (listing the valid ones) or a value out of its range,
+            naming the parameter and the range.
+        """
+        unknown = sorted(set(params) - set(cls.RANGES))
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown}; valid keys: {list(cls.RANGES)}")
+        for name, value in params.items():
+            low, high, low_open = cls.RANGES[name]
+            v = float(value)
+            high_closed = np.isfinite(high) or name == "memory_s"  # memory_s=inf: never forget
+            ok = (v > low if low_open else v >= low) and (v <= high if high_closed else v < high)
+            if not ok:  # NaN fails both comparisons
+                left, right = "(" if low_open else "[", "]" if high_closed else ")"
+                raise ValueError(
+                    f"HeuristicPolicy {name}={v!r} is out of range: allowed {left}{low:g}, {high:g}{right}"
+                )
+        return {name: float(value) for name, value in params.items()}
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget the remembered evader positions (all, or the rows where ``mask`` is True).
@@ -284,9 +298,7 @@ def parse_heuristic_spec(spec: str) -> dict[str, float] | None:
             kwargs[key.strip()] = float(value)
         except ValueError:
             raise ValueError(f"{spec!r}: {item!r} must be NAME=NUMBER, e.g. heuristic:group_radius=2.5") from None
-    valid = [p for p in inspect.signature(HeuristicPolicy).parameters if p != "config"]
-    unknown = sorted(set(kwargs) - set(valid))
-    if unknown:
-        raise ValueError(f"{spec!r}: unknown heuristic parameter in {unknown}; valid: {valid}")
-    HeuristicPolicy(HuntConfig(), **kwargs)  # range checks, with the field and its allowed range
-    return kwargs
+    try:
+        return HeuristicPolicy.check_params(kwargs)
+    except ValueError as err:
+        raise ValueError(f"{spec!r}: {err}") from None
