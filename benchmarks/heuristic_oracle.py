@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import (
@@ -41,8 +40,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.scripted import HeuristicPolicy
-from usvhunt_sb3.policies.scripted import parse_heuristic_spec as parse_heuristic
+from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
@@ -73,18 +71,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.seed_base < 0:
         parser.error(f"--seed-base={args.seed_base} must be >= 0")
     seeds = eval_seeds(args.episodes, base=args.seed_base)
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    heuristics = {}
-    for p in policies:
-        try:
-            heuristics[p] = parse_heuristic(p)
-        except ValueError as err:
-            parser.error(str(err))
-        if heuristics[p] is None and p not in ("random", "pretrained") and not Path(p).exists():
-            parser.error(
-                f"unknown policy {p!r}; choose from heuristic, heuristic:NAME=VALUE, random, pretrained "
-                "or a checkpoint path"
-            )
+    try:
+        heuristics = parse_policy_specs(args.policies, names=("random", "pretrained"), paths=True)
+    except ValueError as err:
+        parser.error(str(err))
+    policies = list(heuristics)
 
     records = []
     for scenario in args.scenarios.split(","):

@@ -65,19 +65,12 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not 0.0 <= args.dropout < 1.0:
         parser.error(f"--dropout must be in [0, 1), got {args.dropout}")
-    from usvhunt_sb3.policies.scripted import parse_heuristic_spec
+    from usvhunt_sb3.policies.scripted import parse_policy_specs
 
-    teachers: dict[str, dict[str, float]] = {}
-    for spec in filter(None, (t.strip() for t in args.teachers.split(","))):
-        try:
-            kwargs = parse_heuristic_spec(spec)
-        except ValueError as err:
-            parser.error(f"--teachers: {err}")
-        if kwargs is None:
-            parser.error(f"--teachers: {spec!r} is not a heuristic spec (heuristic or heuristic:NAME=VALUE:...)")
-        teachers[spec] = kwargs
-    if not teachers:
-        parser.error("--teachers: give at least one, e.g. heuristic")
+    try:
+        teachers = parse_policy_specs(args.teachers)  # heuristics only: every value is a kwargs dict
+    except ValueError as err:
+        parser.error(f"--teachers: {err}")
 
     import torch as th
 

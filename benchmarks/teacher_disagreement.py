@@ -20,7 +20,6 @@ Results: a table on stdout and a JSON record (``--out``, default
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -76,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     :param argv: command-line arguments (default: ``sys.argv``).
     :return: exit status.
     """
-    from usvhunt_sb3.policies.scripted import parse_heuristic_spec
+    from usvhunt_sb3.policies.scripted import parse_policy_specs
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="12v6", help="NvM (default: 12v6)")
@@ -101,22 +100,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed}")
 
-    def specs(text: str, flag: str, allow_models: bool) -> dict[str, dict[str, float] | None]:
-        out: dict[str, dict[str, float] | None] = {}
-        for spec in filter(None, (s.strip() for s in text.split(","))):
-            try:
-                out[spec] = parse_heuristic_spec(spec)
-            except ValueError as err:
-                parser.error(f"{flag}: {err}")
-            if out[spec] is None and not (allow_models and (spec == "pretrained" or Path(spec).exists())):
-                kinds = "a heuristic spec, pretrained or a checkpoint path" if allow_models else "a heuristic spec"
-                parser.error(f"{flag}: {spec!r} is not {kinds}")
-        if not out:
-            parser.error(f"{flag}: give at least one")
-        return out
-
-    teachers = specs(args.teachers, "--teachers", allow_models=False)
-    players = specs(args.players, "--players", allow_models=True)
+    try:
+        teachers = parse_policy_specs(args.teachers)
+    except ValueError as err:
+        parser.error(f"--teachers: {err}")
+    try:
+        players = parse_policy_specs(args.players, names=("pretrained",), paths=True)
+    except ValueError as err:
+        parser.error(f"--players: {err}")
 
     from usvhunt_sb3.config import HuntConfig
     from usvhunt_sb3.evaluation import load_model

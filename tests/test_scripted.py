@@ -103,7 +103,9 @@ def test_heuristic_oracle_script_takes_heuristic_parameters(tmp_path, capsys):
 
     script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
     namespace = runpy.run_path(str(script), run_name="bench_oracle")
-    main, parse = namespace["main"], namespace["parse_heuristic"]
+    main = namespace["main"]
+    from usvhunt_sb3.policies import parse_heuristic_spec as parse
+
     assert parse("heuristic") == {} and parse("random") is None
     assert parse("heuristic:group_radius=2.5:gain=0.05") == {"group_radius": 2.5, "gain": 0.05}
     out = tmp_path / "o.json"
@@ -168,3 +170,20 @@ def test_parse_heuristic_spec():
     ):
         with pytest.raises(ValueError, match=message):
             parse_heuristic_spec(bad)
+
+
+def test_parse_policy_specs(tmp_path):
+    from usvhunt_sb3.policies import parse_policy_specs
+
+    ckpt = tmp_path / "model.zip"
+    ckpt.write_bytes(b"")
+    specs = parse_policy_specs(f" heuristic,random,heuristic:gain=0.05,{ckpt},heuristic", ("random",), paths=True)
+    assert specs == {"heuristic": {}, "random": None, "heuristic:gain=0.05": {"gain": 0.05}, str(ckpt): None}
+    with pytest.raises(ValueError, match=r"unknown policy 'random'; choose from heuristic, heuristic:NAME=VALUE$"):
+        parse_policy_specs("heuristic,random")
+    with pytest.raises(ValueError, match="unknown policy .*model.zip'; choose from .*, pretrained or a checkpoint"):
+        parse_policy_specs(str(tmp_path / "missing" / "model.zip"), ("pretrained",), paths=True)
+    with pytest.raises(ValueError, match="no policy given"):
+        parse_policy_specs(" , ")
+    with pytest.raises(ValueError, match=r"'heuristic:gain=-1': HeuristicPolicy gain=-1.0 is out of range"):
+        parse_policy_specs("heuristic:gain=-1")

@@ -7,14 +7,22 @@ over agents: ``policy(obs) -> actions`` with ``obs[key]`` of shape ``(B, ...)`` 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
+from pathlib import Path
 
 import numpy as np
 
 from ..config import HuntConfig
 from ..envs.geometry import wrap_angle
 
-__all__ = ["RandomPolicy", "HeuristicPolicy", "parse_heuristic_spec", "stack_observations", "SCRIPTED_POLICIES"]
+__all__ = [
+    "RandomPolicy",
+    "HeuristicPolicy",
+    "parse_heuristic_spec",
+    "parse_policy_specs",
+    "stack_observations",
+    "SCRIPTED_POLICIES",
+]
 
 
 def stack_observations(observations: Mapping[str, Mapping[str, np.ndarray]], agents: list[str]) -> dict:
@@ -302,3 +310,28 @@ def parse_heuristic_spec(spec: str) -> dict[str, float] | None:
         return HeuristicPolicy.check_params(kwargs)
     except ValueError as err:
         raise ValueError(f"{spec!r}: {err}") from None
+
+
+def parse_policy_specs(
+    text: str, names: Collection[str] = (), paths: bool = False
+) -> dict[str, dict[str, float] | None]:
+    """A comma-separated list of policies, as the benchmark scripts' ``--policies`` take it.
+
+    :param text: e.g. ``"heuristic,heuristic:group_radius=2.5,pretrained"``.
+    :param names: other names allowed (e.g. ``("random", "pretrained")``).
+    :param paths: allow paths of existing files (checkpoints).
+    :return: each item (in order, once) with its heuristic keyword arguments, None if it is not a
+        heuristic.
+    :raises ValueError: on an empty list, a bad heuristic spec (see :func:`parse_heuristic_spec`) or
+        an item that is none of the allowed kinds, naming them.
+    """
+    out: dict[str, dict[str, float] | None] = {}
+    for spec in filter(None, (s.strip() for s in text.split(","))):
+        out[spec] = parse_heuristic_spec(spec)
+        if out[spec] is None and spec not in names and not (paths and Path(spec).exists()):
+            kinds = ", ".join(["heuristic", "heuristic:NAME=VALUE", *names])
+            kinds += " or a checkpoint path" if paths else ""
+            raise ValueError(f"unknown policy {spec!r}; choose from {kinds}")
+    if not out:
+        raise ValueError("no policy given; e.g. heuristic")
+    return out
