@@ -53,8 +53,13 @@ def test_validate_pretrain_defaults_and_errors():
     assert validate_pretrain({"steps": 10.0})["steps"] == 10
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['stepz'\]"):
         validate_pretrain({"stepz": 3})
-    with pytest.raises(ValueError, match=r"pretrain\.steps=0 is out of range: must be an integer >= 1"):
-        validate_pretrain({"steps": 0})
+    with pytest.raises(ValueError, match=r"pretrain\.steps=-1 is out of range: must be an integer >= 0"):
+        validate_pretrain({"steps": -1})
+    with pytest.raises(ValueError, match=r"pretrain\.steps=0 \(no teacher play\) needs dagger_rounds >= 1"):
+        validate_pretrain({"steps": 0, "dagger_rounds": 0})
+    assert validate_pretrain({"steps": 0, "dagger_rounds": 1})["steps"] == 0
+    with pytest.raises(ValueError, match=r"pretrain\.on_init must be true or false, got 'yes'"):
+        validate_pretrain({"on_init": "yes"})
     with pytest.raises(ValueError, match=r"pretrain\.dagger_rounds=1\.5 is out of range: must be an integer >= 0"):
         validate_pretrain({"dagger_rounds": 1.5})
     with pytest.raises(ValueError, match=r"pretrain\.learning_rate=nan is out of range: allowed \[0, inf\]"):
@@ -181,6 +186,31 @@ def test_pretrain_runs_dagger_and_sets_log_std():
     assert result["bucket"] is False
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['stepz'\]"):
         pretrain(model, config, venv, stepz=3)
+
+
+def test_pretrain_without_teacher_play_runs_dagger_rounds_only(tmp_path):
+    """``steps=0``: the learner plays from the first round, every recording is its own play."""
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    result = pretrain(model, config, venv, state_dir=tmp_path, steps=0, dagger_rounds=2, dagger_steps=10, epochs=1)
+    assert result["env_steps"] == 2 * 10 * 6 and len(result["fits"]) == 2
+    assert not (tmp_path / "recording_0.npz").exists() and (tmp_path / "recording_2.npz").is_file()
+    after = model.policy.state_dict()
+    assert any(not th.equal(before[k], after[k]) for k in before if "features_extractor" in k)
+
+
+def test_pretrain_without_teacher_play_resumes_after_its_first_round(tmp_path, monkeypatch):
+    config = HuntConfig(**SMALL)
+    settings = dict(steps=0, dagger_rounds=2, dagger_steps=10, epochs=1)
+    model, venv = _model(config)
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: stage == 2 and fit_state is None)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path, **settings)
+    model, venv = _model(config)
+    result = pretrain(model, config, venv, state_dir=tmp_path, **settings)
+    assert result["resumed"] == 1 and len(result["fits"]) == 2 and result["env_steps"] == 2 * 10 * 6
 
 
 def _interrupt_after(monkeypatch, when):

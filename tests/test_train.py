@@ -421,6 +421,25 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
         train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "d", init_from=tmp_path / "nope.zip", **common)
 
 
+def test_init_from_with_on_init_fine_tunes_by_dagger(tmp_path):
+    """``pretrain.on_init``: the warm start runs on the loaded weights (here DAgger only, steps 0)."""
+    common = dict(env_kwargs=SHORT, verbose=0)
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", hyperparams=TINY, **common)
+    source.save(tmp_path / "source.zip")
+    expected = source.policy.state_dict()
+    start = WeightsAtStart()
+    hp = {**TINY, "pretrain": {"steps": 0, "dagger_rounds": 1, "dagger_steps": 4, "epochs": 1, "on_init": True}}
+    model, run_dir = train(
+        "dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", callback=start, init_from=tmp_path / "source.zip",
+        hyperparams=hp, **common,
+    )  # fmt: skip
+    report = json.loads((run_dir / "pretrain.json").read_text())
+    assert report["env_steps"] == 4 * 6 and len(report["fits"]) == 1 and report["on_init"] is True
+    # PPO started from the fine-tuned weights, not the loaded ones (and not a fresh clone's).
+    changed = [k for k in expected if not th.equal(start.weights[k], expected[k])]
+    assert changed and any("features_extractor" in k for k in changed)
+
+
 def test_cli(tmp_path, capsys):
     argv = [
         "--algo", "dpomh", "--env", "usv_hunt-3v1", "-n", "40", "--seed", "3", "--log-folder", str(tmp_path),

@@ -57,6 +57,7 @@ PRETRAIN_DEFAULTS: dict[str, Any] = {
     "log_std": -2.0,  # of the Gaussian actions handed to PPO
     "dagger_log_std": -1.2,  # of the learner while it plays the DAgger rounds (wider: more varied states)
     "bucket": False,  # minibatches of episodes of similar length (less padding; see fit)
+    "on_init": False,  # with train's init_from: DAgger fine-tuning of the loaded weights (else skipped)
 }
 
 #: Base of the world seeds of the first learner play after a resume (fresh episodes rather than a
@@ -81,14 +82,17 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
         raise ValueError(f"pretrain.teacher must be 'heuristic', got {out['teacher']!r}")
     from .zoo import _as_float, _as_int  # the zoo's number checks, so the messages read alike
 
-    for key, low in (("steps", 1), ("dagger_rounds", 0), ("dagger_steps", 1), ("epochs", 1), ("batch_episodes", 1)):
+    for key, low in (("steps", 0), ("dagger_rounds", 0), ("dagger_steps", 1), ("epochs", 1), ("batch_episodes", 1)):
         out[key] = _as_int(f"pretrain.{key}", out[key], low)
     for key in ("learning_rate", "vf_coef"):
         out[key] = _as_float(f"pretrain.{key}", out[key], 0.0)
     for key in ("log_std", "dagger_log_std"):
         out[key] = _as_float(f"pretrain.{key}", out[key], -5.0, 1.0)
-    if not isinstance(out["bucket"], bool):
-        raise ValueError(f"pretrain.bucket must be true or false, got {out['bucket']!r}")
+    for key in ("bucket", "on_init"):
+        if not isinstance(out[key], bool):
+            raise ValueError(f"pretrain.{key} must be true or false, got {out[key]!r}")
+    if out["steps"] == 0 and out["dagger_rounds"] == 0:
+        raise ValueError("pretrain.steps=0 (no teacher play) needs dagger_rounds >= 1: there is nothing to fit")
     return out
 
 
@@ -439,7 +443,10 @@ def pretrain(
         ``batch_episodes``, ``learning_rate`` and ``vf_coef`` (of the fits), ``log_std`` (given to
         the Gaussian actions afterwards: the clone is close to a deterministic teacher, and a small
         std keeps PPO's first rollouts on its track), ``dagger_log_std`` (of the learner while it
-        plays the DAgger rounds), ``bucket`` (minibatches of similar episode lengths, see :func:`fit`).
+        plays the DAgger rounds), ``bucket`` (minibatches of similar episode lengths, see :func:`fit`),
+        ``on_init`` (read by :func:`usvhunt_sb3.train.train`: run this warm start on ``init_from``'s
+        weights too). ``steps=0`` skips the teacher's play: DAgger rounds only, from the policy as it
+        is (the DAgger fine-tuning of a trained policy on its own states).
     :return: ``env_steps`` (transitions played, all slots, interrupted plays not counted twice),
         ``wall_time_s`` (summed over the interrupted parts), ``resumed`` (how many times it was
         resumed), per fit the losses (``fits``), the settings used, ``teacher_kwargs`` and
@@ -479,8 +486,9 @@ def pretrain(
             where = f"epoch {fit_state['epoch']} of " if fit_state is not None else ""
             print(f"pretrain: resuming {store.path} at {where}stage {first_stage} of {n_stages}")
     demo: Demonstrations | None = None
+    skip_teacher = settings["steps"] == 0  # stage 0 records and fits nothing
     if store is not None and first_stage < n_stages:
-        for stage in range(first_stage):
+        for stage in range(int(skip_teacher), first_stage):
             part = store.recording(stage)
             if part is None:
                 raise ValueError(f"pretrain: {store.path} lacks recording_{stage}.npz; delete the folder to start over")
@@ -492,7 +500,7 @@ def pretrain(
             wall = earlier_s + time.perf_counter() - start
             store.save(policy, stage, stage_recorded, fit_now, fits, env_steps, resumed, wall)
 
-    for stage in range(first_stage, n_stages):
+    for stage in range(max(first_stage, int(skip_teacher)), n_stages):
         # Only a recording the state counts (an interruption between the two writes re-plays it).
         extra = store.recording(stage) if store is not None and recorded and stage == first_stage else None
         if extra is None:

@@ -41,7 +41,9 @@ checkpoint or a warm start, ``--resume`` starts a fresh run.
 
 ``--init-from`` starts a new run from saved weights (a model, a run directory, or ``pretrained``
 for the shipped policy) instead of a fresh network and its warm start: fine-tuning, e.g. with
-failures on (``--env-kwargs max_failures=6``).
+failures on (``--env-kwargs max_failures=6``). With ``pretrain.on_init=true`` the warm start runs
+on those weights too; ``pretrain.steps=0`` makes it DAgger rounds only, the loaded policy playing
+and the teacher labelling its states.
 
 Algorithms are entries of :data:`ALGOS` (name -> class and policy_kwargs overrides);
 :func:`register_algo` adds more (the encoder baselines do).
@@ -440,8 +442,9 @@ def train(
     :param init_from: start a new run from these weights (a saved model, a run directory, or
         ``"pretrained"`` for the shipped policy) instead of a fresh network: fine-tuning, e.g. with
         other ``env_kwargs``. The network must have the same architecture (the YAML's
-        ``policy_kwargs``); the ``pretrain`` warm start is skipped, the optimiser starts afresh. A
-        resumed run continues from its checkpoint and ignores it.
+        ``policy_kwargs``); the ``pretrain`` warm start is skipped unless it sets ``on_init: true``
+        (then it runs on these weights: with ``steps: 0``, DAgger rounds on the loaded policy's own
+        play); the optimiser starts afresh. A resumed run continues from its checkpoint and ignores it.
     :return: ``(model, run_dir)``.
     :raises ValueError: on an unknown algo or bad hyperparameters.
     :raises FileExistsError: if the run directory holds a run and ``resume`` is False.
@@ -514,9 +517,11 @@ def train(
         venv = make_vec_env(hunt_config, n_envs=n_envs, seed=seed)
         model = spec.cls(env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp))
         state: dict[str, Any] = {}
+        pretrain_section = hp.get("pretrain")
+        on_init = pretrain_section is not None and bool(pretrain_section.get("on_init", False))
         if init_path is not None:
-            _init_weights(model, init_path, verbose)
-        elif hp.get("pretrain") is not None:
+            _init_weights(model, init_path, verbose, warm_start=on_init)
+        if pretrain_section is not None and (init_path is None or on_init):
             _pretrain(model, hunt_config, venv, hp, run_dir, seed, progress, verbose)
     else:
         zip_path, state = last
@@ -656,7 +661,7 @@ def _init_path(init_from: str | Path) -> Path:
     return pretrained_path() if str(init_from) == "pretrained" else resolve_checkpoint(init_from)
 
 
-def _init_weights(model: BaseAlgorithm, path: Path, verbose: int) -> None:
+def _init_weights(model: BaseAlgorithm, path: Path, verbose: int, warm_start: bool = False) -> None:
     """Load a saved policy's weights (and its log-std and running statistics) into a new model."""
     from stable_baselines3.common.save_util import load_from_zip_file
 
@@ -671,7 +676,7 @@ def _init_weights(model: BaseAlgorithm, path: Path, verbose: int) -> None:
             f"policy_kwargs needed): {str(err).splitlines()[0]}"
         ) from err
     if verbose >= 1:
-        print(f"init_from: weights of {path} (no warm start)")
+        print(f"init_from: weights of {path} ({'then the warm start' if warm_start else 'no warm start'})")
 
 
 def _close_logger(model: BaseAlgorithm) -> None:
