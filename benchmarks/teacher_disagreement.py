@@ -7,7 +7,10 @@ heuristic for its action. It reports, per player, the mean squared difference be
 two teachers' actions (summed over the two action components, as the BC loss of
 :func:`usvhunt_sb3.imitation.fit` is) and, for a learned player, its own mean action's squared
 error against each teacher (its deterministic action, clipped to [-1, 1] as the world applies
-it: the BC loss of the player on its own states)::
+it: the BC loss of the player on its own states). It also reports what the world makes of the
+actions: the commanded speed ``min(1, |a|)`` (as a share of v_max) of the player and of each
+teacher on the same states, and the cosine between the player's and each teacher's heading (a
+student that is unsure of the heading averages it, and its speed command shrinks)::
 
     python benchmarks/teacher_disagreement.py                       # 12v6; players: both heuristics, pretrained
     python benchmarks/teacher_disagreement.py --players pretrained,logs/run/model.zip --steps 500
@@ -36,8 +39,10 @@ def disagreement(venv: Any, player: Any, teachers: list[Any], steps: int, model:
     :param steps: VecEnv steps.
     :param model: a recurrent SB3 model that acts (deterministic) instead of ``player``.
     :return: ``pair_sq`` (mean squared difference of teachers 0 and 1, None with one teacher),
-        ``player_sq`` (per teacher, the acting policy's squared error against it) and
-        ``transitions``.
+        ``player_sq`` (per teacher, the acting policy's squared error against it), ``player_speed``
+        and ``teacher_speed`` (mean commanded speed ``min(1, |a|)``, the latter per teacher),
+        ``player_cos`` (per teacher, the mean cosine between the two headings; 1 for a zero
+        action) and ``transitions``.
     """
     from usvhunt_sb3.contract import is_critic_key
 
@@ -48,6 +53,7 @@ def disagreement(venv: Any, player: Any, teachers: list[Any], steps: int, model:
     start = np.ones(venv.num_envs, dtype=bool)
     state = None
     pair, own = [], [[] for _ in teachers]
+    speed, teacher_speed, cos = [], [[] for _ in teachers], [[] for _ in teachers]
     for _ in range(steps):
         actor = {k: v for k, v in obs.items() if not is_critic_key(k)}
         labels = [np.asarray(t(actor, episode_start=start)) for t in teachers]
@@ -58,13 +64,23 @@ def disagreement(venv: Any, player: Any, teachers: list[Any], steps: int, model:
             act = np.clip(np.asarray(act), -1.0, 1.0)  # the env clips too
         if len(labels) > 1:
             pair.append(((labels[0] - labels[1]) ** 2).sum(-1))
+        norm = np.linalg.norm(act, axis=-1)
+        speed.append(np.minimum(norm, 1.0))
         for k, label in enumerate(labels):
             own[k].append(((act - label) ** 2).sum(-1))
+            label_norm = np.linalg.norm(label, axis=-1)
+            teacher_speed[k].append(np.minimum(label_norm, 1.0))
+            both = norm * label_norm
+            # A zero action has no heading: count it as agreeing rather than dividing by zero.
+            cos[k].append(np.where(both > 1e-9, (act * label).sum(-1) / np.maximum(both, 1e-9), 1.0))
         obs, _, done, _ = venv.step(act)
         start = np.asarray(done, dtype=bool)
     return {
         "pair_sq": float(np.mean(pair)) if pair else None,
         "player_sq": [float(np.mean(o)) for o in own],
+        "player_speed": float(np.mean(speed)),
+        "teacher_speed": [float(np.mean(v)) for v in teacher_speed],
+        "player_cos": [float(np.mean(c)) for c in cos],
         "transitions": steps * venv.num_envs,
     }
 
@@ -130,7 +146,10 @@ def main(argv: list[str] | None = None) -> int:
         records.append({"player": name, **result, "teachers": names})
         own = ", ".join(f"vs {t} {v:.4f}" for t, v in zip(names, result["player_sq"], strict=True))
         pair = "" if result["pair_sq"] is None else f"teachers {names[0]} vs {names[1]} {result['pair_sq']:.4f}; "
+        speeds = ", ".join(f"{t} {v:.3f}" for t, v in zip(names, result["teacher_speed"], strict=True))
+        cos = ", ".join(f"{t} {v:.3f}" for t, v in zip(names, result["player_cos"], strict=True))
         print(f"{name}: {pair}player {own} ({result['transitions']} transitions)", flush=True)
+        print(f"  speed command: player {result['player_speed']:.3f}, {speeds}; heading cosine: {cos}", flush=True)
     write_results(args.out, settings=vars(args), records=records)
     return 0
 
