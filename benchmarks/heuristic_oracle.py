@@ -24,12 +24,22 @@ against its earlier default on the same seeds::
 
     python benchmarks/heuristic_oracle.py --policies heuristic:group_radius=2.5,heuristic \
         --seed-base 70000 --episodes 200
+
+``--action-gain G`` is a diagnostic, not a policy: every learned model's deterministic action is
+multiplied by G before the world clips it (the heading is unchanged, the commanded speed
+``min(1, |a|)`` grows), to ask whether a student that commands less speed than its teacher would
+hunt better faster; its records are named ``NAME*G``::
+
+    python benchmarks/heuristic_oracle.py --policies pretrained --action-gain 1.5 --seed-base 20000
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
+
+import numpy as np
 
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import (
@@ -45,6 +55,23 @@ from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
+
+
+def scale_actions(model: Any, gain: float) -> Any:
+    """Make ``model.predict`` return its actions times ``gain`` (the diagnostic ``--action-gain``).
+
+    :param model: an SB3 model; changed in place (its ``predict`` only).
+    :param gain: the factor, > 0.
+    :return: the same model.
+    """
+    original = model.predict
+
+    def predict(*args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
+        actions, state = original(*args, **kwargs)
+        return np.asarray(actions) * gain, state
+
+    model.predict = predict
+    return model
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -64,8 +91,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument(
         "--seed-base", type=int, default=EVAL_SEED_BASE, help=f"episode k uses seed base + k (default {EVAL_SEED_BASE})"
     )
+    parser.add_argument(
+        "--action-gain", type=float, default=1.0, help="multiply learned models' actions (a diagnostic; default 1)"
+    )
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
     args = parser.parse_args(argv)
+    if not (np.isfinite(args.action_gain) and args.action_gain > 0):
+        parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
     if args.episodes < 1:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:
@@ -90,9 +122,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 policy = load_model(pretrained_path(), config)
             elif name != "random":
                 policy = load_model(name, config)
+            method = name
+            if args.action_gain != 1.0 and heuristics[name] is None and name != "random":
+                policy, method = scale_actions(policy, args.action_gain), f"{name}*{args.action_gain:g}"
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
-                "method": name,
+                "method": method,
                 "scenario": config.scenario,
                 "seed": None,
                 "timesteps": 0,
@@ -105,12 +140,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 rec[key] = result["metrics"][key]["mean"]
                 rec[key + "_ci95"] = result["metrics"][key]["ci95_half_width"]
             print(
-                f"{config.scenario:>6} {name:>9} (failures {args.failures}): success {rec['success_rate']:.2f} "
+                f"{config.scenario:>6} {method:>9} (failures {args.failures}): success {rec['success_rate']:.2f} "
                 f"+- {rec['success_rate_ci95']:.2f}, completion {rec['completion_time_s']:.0f} s, "
                 f"reward/step {rec['reward_per_step']:.4f}, collisions {rec['collisions_per_episode']:.2f}"
             )
             if first is None:
-                first = (name, result["records"])
+                first = (method, result["records"])
             else:
                 paired = {key: paired_difference(first[1], result["records"], key) for key, _ in PAIRED_FIELDS}
                 rec["paired_vs"] = {"policy": first[0], **paired}

@@ -124,6 +124,35 @@ def test_heuristic_oracle_script_takes_heuristic_parameters(tmp_path, capsys):
         assert message in capsys.readouterr().err
 
 
+def test_heuristic_oracle_action_gain_scales_learned_models_only(tmp_path, capsys):
+    import pathlib
+    import runpy
+
+    import numpy as np
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    namespace = runpy.run_path(str(script), run_name="bench_oracle")
+    main, scale_actions = namespace["main"], namespace["scale_actions"]
+
+    class Fixed:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.full((2, 2), 0.4), "state"
+
+    actions, state = scale_actions(Fixed(), 2.0).predict({})
+    assert np.allclose(actions, 0.8) and state == "state"
+    argv = ["--scenarios", "3v1", "--episodes", "2", "--out", str(tmp_path / "o.json")]
+    plain = main(["--policies", "pretrained,heuristic", *argv])
+    recs = main(["--policies", "pretrained,heuristic", "--action-gain", "3", *argv])
+    assert [r["method"] for r in recs] == ["pretrained*3", "heuristic"] and recs[1]["paired_vs"]["policy"] == "pretrained*3"
+    # The heuristic is not scaled: the same episodes as without the gain; the model's are other ones.
+    assert recs[1]["episode_records"] == plain[1]["episode_records"]
+    assert recs[0]["episode_records"] != plain[0]["episode_records"]
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit):
+            main(["--policies", "pretrained", "--action-gain", bad, *argv])
+        assert "--action-gain" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [
