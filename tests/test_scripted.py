@@ -143,7 +143,8 @@ def test_heuristic_oracle_action_gain_scales_learned_models_only(tmp_path, capsy
     argv = ["--scenarios", "3v1", "--episodes", "2", "--out", str(tmp_path / "o.json")]
     plain = main(["--policies", "pretrained,heuristic", *argv])
     recs = main(["--policies", "pretrained,heuristic", "--action-gain", "3", *argv])
-    assert [r["method"] for r in recs] == ["pretrained*3", "heuristic"] and recs[1]["paired_vs"]["policy"] == "pretrained*3"
+    assert [r["method"] for r in recs] == ["pretrained*3", "heuristic"]
+    assert recs[1]["paired_vs"]["policy"] == "pretrained*3"
     # The heuristic is not scaled: the same episodes as without the gain; the model's are other ones.
     assert recs[1]["episode_records"] == plain[1]["episode_records"]
     assert recs[0]["episode_records"] != plain[0]["episode_records"]
