@@ -94,8 +94,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument(
         "--action-gain", type=float, default=1.0, help="multiply learned models' actions (a diagnostic; default 1)"
     )
+    parser.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch.set_num_threads (default: %(default)s; more threads do not speed up these small networks)",
+    )
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
     args = parser.parse_args(argv)
+    if args.torch_threads < 1:
+        parser.error(f"--torch-threads={args.torch_threads} must be >= 1")
     if not (np.isfinite(args.action_gain) and args.action_gain > 0):
         parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
     if args.episodes < 1:
@@ -103,6 +111,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.seed_base < 0:
         parser.error(f"--seed-base={args.seed_base} must be >= 0")
     seeds = eval_seeds(args.episodes, base=args.seed_base)
+    import torch
+
+    # One thread: as fast alone on 2 cores, and two evaluations side by side do not thrash.
+    torch.set_num_threads(args.torch_threads)
     try:
         heuristics = parse_policy_specs(args.policies, names=("random", "pretrained"), paths=True)
     except ValueError as err:

@@ -108,9 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-envs", type=int, default=4, help="world copies (default: 4)")
     parser.add_argument("--steps", type=int, default=1000, help="VecEnv steps per player (default: 1000)")
     parser.add_argument("--seed", type=int, default=20000, help="seed of the worlds (default: 20000)")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: %(default)s)")
     parser.add_argument("--out", default="results/teacher_disagreement.json", help="JSON output")
     args = parser.parse_args(argv)
-    for name in ("n_envs", "steps"):
+    for name in ("n_envs", "steps", "torch_threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.seed < 0:
@@ -125,8 +126,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(f"--players: {err}")
 
+    import torch
+
     from usvhunt_sb3.config import HuntConfig
     from usvhunt_sb3.evaluation import load_model
+
+    torch.set_num_threads(args.torch_threads)
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
     from usvhunt_sb3.pretrained import pretrained_path
     from usvhunt_sb3.vec_env import make_vec_env

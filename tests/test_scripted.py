@@ -95,6 +95,10 @@ def test_heuristic_oracle_script_takes_other_seeds(tmp_path):
     assert paired["is_success"]["mean"] == pytest.approx(gain) and paired["is_success"]["n"] == 3
     with pytest.raises(SystemExit):
         main([*argv, "--seed-base", "-1"])
+    with pytest.raises(SystemExit):
+        main([*argv, "--torch-threads", "0"])
+    main([*argv, "--torch-threads", "2"])
+    assert json.loads(out.read_text())["torch_threads"] == 2  # the conftest fixture sets 1 for every test
 
 
 def test_heuristic_oracle_script_takes_heuristic_parameters(tmp_path, capsys):

@@ -333,6 +333,6 @@ def test_teacher_disagreement_benchmark_quick(tmp_path):
     assert heur["pair_sq"] > 0 and min(model["player_sq"]) > 0
     assert heur["player_speed"] == pytest.approx(heur["teacher_speed"][0]) and heur["player_cos"][0] == pytest.approx(1)
     assert 0 < model["player_speed"] <= 1 and all(-1 <= c < 1 for c in model["player_cos"])
-    for bad in (["--teachers", "pretrained"], ["--players", "nowhere.zip"], ["--steps", "0"]):
+    for bad in (["--teachers", "pretrained"], ["--players", "nowhere.zip"], ["--steps", "0"], ["--torch-threads", "0"]):
         with pytest.raises(SystemExit):
             _run_benchmark("teacher_disagreement", [*argv, *bad, "--out", str(tmp_path / "bad.json")])
