@@ -408,7 +408,7 @@ def test_bc_term_pulls_the_policy_to_the_teacher():
     venv = make_vec_env(config, n_envs=2, seed=11)
     demo = collect(venv, HeuristicPolicy(config), steps=20)
 
-    def run(bc_coef: float) -> tuple[float, float, DPOMHPPO]:
+    def run(bc_coef: float, bc_metric: str = "mse") -> tuple[float, float, DPOMHPPO]:
         model = DPOMHPPO(
             env=make_vec_env(config, n_envs=2, seed=0),
             n_steps=32,
@@ -417,6 +417,7 @@ def test_bc_term_pulls_the_policy_to_the_teacher():
             learning_rate=3e-3,
             vf_coef=0.0,
             bc_coef=bc_coef,
+            bc_metric=bc_metric,
             max_grad_norm=10.0,
             seed=0,
             policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
@@ -437,6 +438,35 @@ def test_bc_term_pulls_the_policy_to_the_teacher():
     assert model.logger.name_to_value.get("train/bc_loss", 0.0) >= 0.0
     _, control, _ = run(0.0)
     assert after < 0.7 * before and after < 0.7 * control
+    _, polar, _ = run(100.0, "heading_speed")
+    assert polar < 0.7 * before and polar < 0.7 * control
+
+
+def test_bc_error_heading_speed_does_not_pay_for_shrinking():
+    from usvhunt_sb3.algos.dpomh.dpomh import bc_error
+
+    c = 0.5**0.5
+    targets = th.tensor([[c, c], [c, -c]])  # the teacher goes one of two ways, at full speed
+
+    def loss(norm: float, metric: str) -> float:
+        return float(bc_error(th.tensor([[norm, 0.0]] * 2), targets, metric).mean())
+
+    # The squared error is lowest for the averaged, shrunk vector; heading_speed for full speed.
+    assert loss(c, "mse") < loss(1.0, "mse")
+    assert loss(1.0, "heading_speed") < loss(c, "heading_speed")
+    m, t = th.tensor([[0.3, -0.4], [0.0, 0.9]]), th.tensor([[0.5, 0.0], [0.9, 0.0]])
+    assert th.allclose(bc_error(m, t, "heading_speed"), bc_error(m, t, "mse"), atol=1e-6)  # |m| = |t| <= 1
+    assert float(bc_error(t, t, "heading_speed").abs().max()) < 1e-6
+    zero = th.zeros(1, 2, requires_grad=True)
+    bc_error(zero, th.tensor([[1.0, 0.0]]), "heading_speed").sum().backward()
+    assert th.isfinite(zero.grad).all()
+    with pytest.raises(ValueError, match=r"bc_metric='l1' is invalid: allowed \['mse', 'heading_speed'\]"):
+        bc_error(m, t, "l1")
+    with pytest.raises(ValueError, match=r"bc_metric='l1' is invalid"):
+        DPOMHPPO(env=make_vec_env(HuntConfig(**SMALL), n_envs=1), bc_metric="l1")
+    with pytest.raises(ValueError, match=r"bc_metric='l1' is invalid"):
+        validate_hyperparams({"bc_metric": "l1"})
+    assert validate_hyperparams({"bc_metric": "heading_speed"})["bc_metric"] == "heading_speed"
 
 
 def test_bc_coef_is_validated_and_not_saved_with_teacher(tmp_path):

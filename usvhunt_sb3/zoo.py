@@ -42,6 +42,8 @@ Keys (all optional in a section; the merged result is validated):
 ``bc_coef``             >= 0 or ``lin_<value>``: weight of the behaviour-cloning term towards the
                         heuristic in PPO's loss (:class:`~usvhunt_sb3.algos.DPOMHPPO`; 0 = plain
                         PPO; ``lin_`` fades it linearly to 0 over the run)
+``bc_metric``           ``mse`` (default) or ``heading_speed``: the error of that term
+                        (:func:`~usvhunt_sb3.algos.dpomh.dpomh.bc_error`)
 ``teacher_kwargs``      keyword arguments of the teacher of ``bc_coef`` and ``pretrain``,
                         :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (numbers;
                         ``{}``: its defaults)
@@ -122,6 +124,7 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "max_grad_norm",
     "target_kl",
     "bc_coef",
+    "bc_metric",
     "teacher_kwargs",
     "env_kwargs",
     "curriculum",
@@ -335,6 +338,11 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
                 raise ValueError(
                     f"bc_coef={out['bc_coef']!r} is invalid: allowed a number >= 0 or 'lin_<number > 0>'"
                 ) from None
+    if "bc_metric" in out:
+        from .algos.dpomh.dpomh import BC_METRICS
+
+        if out["bc_metric"] not in BC_METRICS:
+            raise ValueError(f"bc_metric={out['bc_metric']!r} is invalid: allowed {list(BC_METRICS)}")
     if "max_grad_norm" in out:
         out["max_grad_norm"] = _as_float("max_grad_norm", out["max_grad_norm"], 0.0, low_open=True)
     if out.get("target_kl") is not None:

@@ -77,6 +77,38 @@ def check_capacity_compatible(saved_space: spaces.Space, new_space: spaces.Space
     return capacity_changed
 
 
+#: Error measures of the behaviour-cloning term (``bc_metric``); see :func:`bc_error`.
+BC_METRICS = ("mse", "heading_speed")
+
+
+def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tensor:
+    """Per-sample error of mean actions against teacher actions, both ``(..., 2)``.
+
+    ``"mse"``: ``|m - t|^2``, which is ``(|m| - |t|)^2 + 2 |m| |t| (1 - cos)``: where the heading is
+    uncertain a shorter ``m`` lowers it, so the fitted mean shrinks, and the world (speed
+    ``v_max * min(1, |a|)``) slows the USV down. ``"heading_speed"``: ``(|m| - s)^2 + 2 s^2 (1 - cos)``
+    with ``s = min(1, |t|)`` the teacher's commanded speed: the same as ``"mse"`` where ``|m| = |t| <= 1``,
+    but the heading term no longer pays the student to shrink (its best norm is the teacher's speed,
+    whatever the heading's spread).
+
+    :param mean: the policy's mean actions.
+    :param target: the teacher's actions.
+    :param metric: one of :data:`BC_METRICS`.
+    :return: the errors, shape ``mean.shape[:-1]``.
+    :raises ValueError: on an unknown metric.
+    """
+    if metric == "mse":
+        return ((mean - target) ** 2).sum(dim=-1)
+    if metric == "heading_speed":
+        norm = th.linalg.vector_norm(mean, dim=-1)
+        target_norm = th.linalg.vector_norm(target, dim=-1)
+        speed = target_norm.clamp(max=1.0)
+        # A zero vector has no heading: its cosine term is 0 (the speed term still pulls it out).
+        cos = (mean * target).sum(dim=-1) / (norm * target_norm).clamp(min=1e-6)
+        return (norm - speed) ** 2 + 2.0 * speed**2 * (1.0 - cos)
+    raise ValueError(f"bc_metric={metric!r} is invalid: allowed {list(BC_METRICS)}")
+
+
 def _check_bc_coef(value: Any, name: str) -> float:
     if isinstance(value, bool) or not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
         raise ValueError(f"{name}={value!r} is out of range: must be a finite number >= 0")
@@ -120,6 +152,8 @@ class DPOMHPPO(RecurrentPPO):
         remaining progress (1 -> 0) like ``learning_rate``'s, to fade the teacher out. Needs a
         teacher, given with :meth:`set_teacher`; the training CLI uses the heuristic when the zoo
         config sets it.
+    :param bc_metric: the error of that term, one of :data:`BC_METRICS` (see :func:`bc_error`):
+        ``"mse"`` (default) or ``"heading_speed"``.
     :param _init_setup_model: build the networks now.
     """
 
@@ -154,8 +188,12 @@ class DPOMHPPO(RecurrentPPO):
         seed: int | None = None,
         device: th.device | str = "auto",
         bc_coef: float | Schedule = 0.0,
+        bc_metric: str = "mse",
         _init_setup_model: bool = True,
     ) -> None:
+        if bc_metric not in BC_METRICS:
+            raise ValueError(f"bc_metric={bc_metric!r} is invalid: allowed {list(BC_METRICS)}")
+        self.bc_metric = bc_metric
         if callable(bc_coef):
             _check_bc_coef(bc_coef(1.0), "bc_coef(1.0)")
             self.bc_coef: float | Schedule = bc_coef
@@ -305,7 +343,7 @@ class DPOMHPPO(RecurrentPPO):
                 value_losses.append(value_loss.item())
                 entropy_loss = -th.mean(-log_prob[mask]) if entropy is None else -th.mean(entropy[mask])
                 entropy_losses.append(entropy_loss.item())
-                bc_loss = th.mean(((mean - teacher_actions) ** 2).sum(dim=-1)[mask])
+                bc_loss = th.mean(bc_error(mean, teacher_actions, self.bc_metric)[mask])
                 bc_losses.append(bc_loss.item())
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + bc_coef * bc_loss
                 with th.no_grad():
