@@ -28,7 +28,9 @@
 # seeds 20000+, against 0.53 with the old teacher and 0.60 for the shipped policy (section 13).
 # From the shipped policy, neither a larger BC weight (bc_coef 3 for 1 M steps: 0.57) nor DAgger
 # fine-tuning on its own play (pretrain.on_init, 4 rounds: 0.51; then 0.5 M PPO steps: 0.54) beat
-# its 0.60 on seeds 20000+ (section 14).
+# its 0.60 on seeds 20000+, nor did 4 M more PPO steps (0.68 against 0.68 on fresh seeds). The
+# BC error bc_metric: heading_speed (1 M more steps, bc_coef 3) made the fleet faster, but on the
+# blocks that did not pick it success stayed at 0.69 against 0.68, with more collisions (section 14).
 
 default:
   n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944, then 1,001,472 more)
