@@ -339,10 +339,9 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
                     f"bc_coef={out['bc_coef']!r} is invalid: allowed a number >= 0 or 'lin_<number > 0>'"
                 ) from None
     if "bc_metric" in out:
-        from .algos.dpomh.dpomh import BC_METRICS
+        from .algos.dpomh.dpomh import check_bc_metric
 
-        if out["bc_metric"] not in BC_METRICS:
-            raise ValueError(f"bc_metric={out['bc_metric']!r} is invalid: allowed {list(BC_METRICS)}")
+        check_bc_metric(out["bc_metric"])
     if "max_grad_norm" in out:
         out["max_grad_norm"] = _as_float("max_grad_norm", out["max_grad_norm"], 0.0, low_open=True)
     if out.get("target_kl") is not None:

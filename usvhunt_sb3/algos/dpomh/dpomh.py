@@ -81,6 +81,18 @@ def check_capacity_compatible(saved_space: spaces.Space, new_space: spaces.Space
 BC_METRICS = ("mse", "heading_speed")
 
 
+def check_bc_metric(metric: Any) -> str:
+    """Return ``metric`` if it is one of :data:`BC_METRICS`.
+
+    :param metric: the ``bc_metric`` setting.
+    :return: the same name.
+    :raises ValueError: naming the setting and the allowed values.
+    """
+    if metric not in BC_METRICS:
+        raise ValueError(f"bc_metric={metric!r} is invalid: allowed {list(BC_METRICS)}")
+    return metric
+
+
 def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tensor:
     """Per-sample error of mean actions against teacher actions, both ``(..., 2)``.
 
@@ -97,16 +109,14 @@ def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tens
     :return: the errors, shape ``mean.shape[:-1]``.
     :raises ValueError: on an unknown metric.
     """
-    if metric == "mse":
+    if check_bc_metric(metric) == "mse":
         return ((mean - target) ** 2).sum(dim=-1)
-    if metric == "heading_speed":
-        norm = th.linalg.vector_norm(mean, dim=-1)
-        target_norm = th.linalg.vector_norm(target, dim=-1)
-        speed = target_norm.clamp(max=1.0)
-        # A zero vector has no heading: its cosine term is 0 (the speed term still pulls it out).
-        cos = (mean * target).sum(dim=-1) / (norm * target_norm).clamp(min=1e-6)
-        return (norm - speed) ** 2 + 2.0 * speed**2 * (1.0 - cos)
-    raise ValueError(f"bc_metric={metric!r} is invalid: allowed {list(BC_METRICS)}")
+    norm = th.linalg.vector_norm(mean, dim=-1)
+    target_norm = th.linalg.vector_norm(target, dim=-1)
+    speed = target_norm.clamp(max=1.0)
+    # A zero vector has no heading: its cosine term is 0 (the speed term still pulls it out).
+    cos = (mean * target).sum(dim=-1) / (norm * target_norm).clamp(min=1e-6)
+    return (norm - speed) ** 2 + 2.0 * speed**2 * (1.0 - cos)
 
 
 def _check_bc_coef(value: Any, name: str) -> float:
@@ -191,9 +201,7 @@ class DPOMHPPO(RecurrentPPO):
         bc_metric: str = "mse",
         _init_setup_model: bool = True,
     ) -> None:
-        if bc_metric not in BC_METRICS:
-            raise ValueError(f"bc_metric={bc_metric!r} is invalid: allowed {list(BC_METRICS)}")
-        self.bc_metric = bc_metric
+        self.bc_metric = check_bc_metric(bc_metric)
         if callable(bc_coef):
             _check_bc_coef(bc_coef(1.0), "bc_coef(1.0)")
             self.bc_coef: float | Schedule = bc_coef
