@@ -77,6 +77,7 @@ class HuntConfig:
     ``evader_speed_range``       (0.4, 1.0) evader speed factor at d = 0 and d = 1
     ``d_cap_range``              (2.0, 1.0) d_cap factor at d = 0 and d = 1
     ``evader_strategy``          "apf"      name of a registered evader strategy
+    ``evader_memory``            False      add each USV's memory of evaders out of sight [extension, below]
     ===========================  =========  ==========================================================
 
     Start state: the USVs stand line-abreast, at rest, sharing one random heading; the
@@ -93,6 +94,16 @@ class HuntConfig:
     contact with free friends beyond 800 m, so no third hunter ever came. With
     ``d_threat = 300`` (< ``d_obs``) and ``d_comm = 1200`` the heuristic succeeds in 82 % of
     the same 100 episodes (``python benchmarks/heuristic_oracle.py --episodes 100``).
+
+    Evader memory (an extension, not the paper's observation): with ``evader_memory`` each USV
+    keeps the last sighting (position, velocity, time) of every evader it has seen and observes
+    the ones now out of its sight, dead-reckoned with their last seen velocity, as the extra set
+    ``evader_memory`` (see ``usvhunt_sb3.envs.usv_hunt``). It uses nothing a USV has not seen itself
+    (a tracker that keeps evader identities while they are in view, and its own position); a
+    memory is forgotten when its dead-reckoned spot comes within 0.9 d_obs of the USV without the
+    evader in view. Why: the trained policies lose evaders that leave their view (docs/results.md,
+    section 16), while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60
+    success when its memory is cut to 60 s (section 13).
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """
@@ -138,6 +149,7 @@ class HuntConfig:
     evader_speed_range: tuple[float, float] = (0.4, 1.0)
     d_cap_range: tuple[float, float] = (2.0, 1.0)
     evader_strategy: str = "apf"
+    evader_memory: bool = False
     _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -180,6 +192,9 @@ class HuntConfig:
                 raise ValueError(f"{name} must be a pair (value at d=0, value at d=1), got {value!r}")
             for i, v in enumerate(value):
                 _check_float(f"{name}[{i}]", v, low=0.0, low_open=True)
+        for name in ("shared_reward", "evader_memory"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool (true or false), got {getattr(self, name)!r}")
         if not isinstance(self.evader_strategy, str) or not self.evader_strategy:
             raise ValueError(f"evader_strategy must be a non-empty strategy name, got {self.evader_strategy!r}")
 

@@ -77,18 +77,20 @@ def run_demo(
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
     config = HuntConfig.from_scenario(scenario, max_failures=failures)
-    env = USVHuntEnv(config)
     if isinstance(policy, str) and policy == "pretrained":
         from .pretrained import pretrained_path
 
         policy = pretrained_path("dpomh_12v6")
+    episode_policy = _EpisodePolicy(policy, config, seed)
+    config = episode_policy.actor.world_config(config)  # the evader memory, if the model observes it
+    env = USVHuntEnv(config)
     name = Path(str(policy)).stem if isinstance(policy, str | Path) else type(policy).__name__
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / (f"{name}_{config.scenario}_seed{seed}" + (f"_f{failures}" if failures else ""))
     return record_episode(
         env,
-        _EpisodePolicy(policy, config, seed),
+        episode_policy,
         seed=seed,
         path_video=f"{stem}.{video}",
         path_png=f"{stem}.png",

@@ -33,8 +33,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_zip_file
 
 from .config import HuntConfig
 from .contract import is_critic_key
@@ -239,6 +241,12 @@ def load_model(
     zip_path = resolve_checkpoint(path)
     cfg = _resolve_config(config, overrides)
     algo_class = algo_class or DPOMHPPO
+    # The world must give the observation the model was trained on: with or without the
+    # evader memory (HuntConfig.evader_memory), whatever config says.
+    data, _, _ = load_from_zip_file(zip_path, device="cpu", load_data=True)
+    saved_space = (data or {}).get("observation_space")
+    if isinstance(saved_space, spaces.Dict):
+        cfg = cfg.replace(evader_memory="evader_memory" in saved_space.spaces)
     env = USVHuntEnv(cfg)
     space = env.observation_space(env.possible_agents[0])
     env.close()
@@ -284,6 +292,14 @@ class _Actor:
                 f"name {sorted(SCRIPTED_POLICIES)} or a checkpoint path; got {type(policy).__name__}"
             )
         self.state: Any = None
+
+    def world_config(self, config: HuntConfig) -> HuntConfig:
+        """``config`` with the evader memory on if, and only if, the model observes it."""
+        if not self.is_model:
+            return config
+        space = self.policy.observation_space
+        memory = isinstance(space, spaces.Dict) and "evader_memory" in space.spaces
+        return config if memory == config.evader_memory else config.replace(evader_memory=memory)
 
     def check_space(self, env: USVHuntEnv) -> None:
         if not self.is_model:
@@ -358,6 +374,7 @@ def evaluate(
     if not seed_list:
         raise ValueError("evaluate needs at least one episode (episodes >= 1 or a non-empty seeds list)")
     actor = _Actor(policy, cfg, deterministic, seed=seed_list[0])
+    cfg = actor.world_config(cfg)
     env = USVHuntEnv(cfg)
     actor.check_space(env)
     agents = list(env.possible_agents)
@@ -384,6 +401,7 @@ def evaluate(
         "max_failures": cfg.max_failures,
         "failure_interval": cfg.failure_interval,
         "t_max": cfg.t_max,
+        "evader_memory": cfg.evader_memory,
         "wall_time_s": time.perf_counter() - start,
         "records": records,
         "metrics": stats,

@@ -27,6 +27,11 @@ key                shape        content (i-centred, world-aligned axes, scaled t
 ``global_evaders`` (M, 6)       critic only: every evader: dx, dy / d_comm, v_x, v_y / v_max,
                                 captured, kappa
 ``global_evaders_mask`` (M,)
+``evader_memory``  (M, 6)       only with ``HuntConfig.evader_memory`` (an extension): evaders seen
+                                before and now out of sight, at their last seen spot dead-reckoned
+                                with their last seen velocity: d, x, y / d_comm, velocity
+                                difference / (2 v_max), seconds since seen / t_max
+``evader_memory_mask`` (M,)
 ================== ============ ================================================================
 
 Rows are sorted by distance (nearest first); padding rows are zero. A failed USV gets an
@@ -67,12 +72,17 @@ __all__ = [
     "EVADER_FEATURES",
     "GLOBAL_USV_FEATURES",
     "GLOBAL_EVADER_FEATURES",
+    "MEMORY_FEATURES",
 ]
 
 FRIEND_FEATURES = ("d", "x", "y", "dv", "dv_x", "dv_y", "q_ij", "q_ji")
 EVADER_FEATURES = (*FRIEND_FEATURES, "kappa")
 GLOBAL_USV_FEATURES = ("dx", "dy", "v_x", "v_y", "active", "is_self", "enc_x", "enc_y", "a_x", "a_y")
 GLOBAL_EVADER_FEATURES = ("dx", "dy", "v_x", "v_y", "captured", "kappa")
+MEMORY_FEATURES = ("d", "x", "y", "dv_x", "dv_y", "age")
+#: A remembered spot this close (in d_obs) with the evader out of view is forgotten (I would see it
+#: there); the heuristic's ``forget_fraction`` default.
+MEMORY_FORGET_FRACTION = 0.9
 REWARD_TERMS = ("capture", "guide", "collision", "time")
 
 
@@ -123,8 +133,15 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._k_friends = max(n - 1, 1)  # a (0, F) Box breaks downstream stacking
         self._eye = np.eye(n, dtype=np.float32)
         self._not_self = ~np.eye(n, dtype=bool)
+        memory_spaces = {}
+        if config.evader_memory:
+            memory_spaces = {
+                "evader_memory": spaces.Box(-1.0, 1.0, (m, len(MEMORY_FEATURES)), np.float32),
+                "evader_memory_mask": spaces.Box(0.0, 1.0, (m,), np.float32),
+            }
         self._observation_space = spaces.Dict(
             {
+                **memory_spaces,
                 "friends": spaces.Box(-1.0, 1.0, (self._k_friends, len(FRIEND_FEATURES)), np.float32),
                 "friends_mask": spaces.Box(0.0, 1.0, (self._k_friends,), np.float32),
                 "evaders": spaces.Box(-1.0, 1.0, (m, len(EVADER_FEATURES)), np.float32),
@@ -225,6 +242,11 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.capture_time = np.full(m, np.nan)
         self.prev_action = np.zeros((n, 2))
         self._touching = np.zeros((n, n), dtype=bool)
+        # Evader memory (HuntConfig.evader_memory): each USV's last sighting of each evader.
+        self._mem_xy = np.zeros((n, m, 2))
+        self._mem_vel = np.zeros((n, m, 2))
+        self._mem_t = np.zeros((n, m))
+        self._mem_ok = np.zeros((n, m), dtype=bool)
         self._failures = 0
         self._t = 0
         self._stats = {"collisions": 0, "reward_sum": 0.0, "active_steps": 0}
@@ -805,6 +827,8 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
         e_feat.reshape(w_count * n, m, -1), ue_dist.reshape(w_count * n, m), e_ok.reshape(w_count * n, m), m
     )
 
+    memory = _remember(envs, e_ok, vel_e, vel_u) if cfg.evader_memory else {}
+
     own = np.empty((w_count, n, 4), f32)
     own[..., :2] = vel_u / vmax
     own[..., 2:] = prev
@@ -828,6 +852,7 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
     for arr in (friends, evaders, encircle, own):  # clip in place (np.clip's wrapper is slow)
         np.minimum(np.maximum(arr, -1.0, out=arr), 1.0, out=arr)
     batch = {
+        **memory,
         "friends": friends,
         "friends_mask": friends_mask.reshape(w_count, n, k),
         "evaders": evaders,
@@ -843,6 +868,52 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
         for value in batch.values():
             value[~act] = 0.0
     return batch
+
+
+def _remember(
+    envs: Sequence[USVHuntEnv], e_ok: np.ndarray, vel_e: np.ndarray, vel_u: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Update every USV's evader memory with what it sees now; the ``evader_memory`` set.
+
+    A sighting overwrites the memory of that evader; an evader out of sight stays at its last seen
+    spot moved on with its last seen velocity, and is forgotten once that spot is within
+    :data:`MEMORY_FORGET_FRACTION` d_obs (I would see it there). The update depends only on the
+    current time and state, so observing twice at one step gives the same memory.
+
+    :param envs: worlds of one configuration.
+    :param e_ok: (W, N, M) which USV sees which evader now.
+    :param vel_e: (W, M, 2) evader velocities.
+    :param vel_u: (W, N, 2) USV velocities.
+    :return: ``{"evader_memory": (W, N, M, 6), "evader_memory_mask": (W, N, M)}``.
+    """
+    cfg = envs[0].config
+    w_count, n, m = e_ok.shape
+    feats = np.zeros((w_count, n, m, len(MEMORY_FEATURES)), np.float32)
+    dist = np.zeros((w_count, n, m))
+    shown = np.zeros((w_count, n, m), dtype=bool)
+    for w, env in enumerate(envs):
+        t = env._t * cfg.dt
+        seen = e_ok[w]
+        env._mem_xy[seen] = np.broadcast_to(env.evader.xy[None], (n, m, 2))[seen]
+        env._mem_vel[seen] = np.broadcast_to(vel_e[w][None], (n, m, 2))[seen]
+        env._mem_t[seen] = t
+        age = t - env._mem_t
+        rel = env._mem_xy + env._mem_vel * age[..., None] - env.usv.xy[:, None, :]
+        d = np.hypot(rel[..., 0], rel[..., 1])
+        env._mem_ok |= seen
+        env._mem_ok &= seen | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
+        shown[w] = env._mem_ok & ~seen & env.usv_active[:, None]
+        dist[w] = d
+        feats[w, ..., 0] = d / cfg.d_comm
+        feats[w, ..., 1:3] = rel / cfg.d_comm
+        feats[w, ..., 3:5] = (env._mem_vel - vel_u[w][:, None, :]) / (2 * cfg.usv_v_max)
+        feats[w, ..., 5] = age / cfg.t_max
+    mem, mem_mask = _gather_sorted(
+        feats.reshape(w_count * n, m, -1), dist.reshape(w_count * n, m), shown.reshape(w_count * n, m), m
+    )
+    mem = mem.reshape(w_count, n, m, -1)
+    np.minimum(np.maximum(mem, -1.0, out=mem), 1.0, out=mem)
+    return {"evader_memory": mem, "evader_memory_mask": mem_mask.reshape(w_count, n, m)}
 
 
 def _stack(parts: list[np.ndarray]) -> np.ndarray:

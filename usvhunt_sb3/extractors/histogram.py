@@ -69,6 +69,7 @@ _HUNT = HuntConfig()
 HUNT_SET_GEOMETRY: dict[str, SetGeometry] = {
     "friends": SetGeometry(1, 2, float(_HUNT.d_comm)),
     "evaders": SetGeometry(1, 2, float(_HUNT.d_obs)),
+    "evader_memory": SetGeometry(1, 2, float(_HUNT.d_comm)),  # with HuntConfig.evader_memory
 }
 #: Column of the demand kappa in the hunting env's ``evaders`` rows (for ``cell_mean_columns``).
 HUNT_KAPPA_COLUMN = 8

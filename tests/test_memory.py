@@ -1,0 +1,165 @@
+"""Tests of the evader memory observation (HuntConfig.evader_memory, an extension)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from usvhunt_sb3.algos import DPOMHPPO
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.envs.usv_hunt import MEMORY_FEATURES, MEMORY_FORGET_FRACTION, USVHuntEnv
+from usvhunt_sb3.evaluation import evaluate, load_model
+from usvhunt_sb3.policies.scripted import HeuristicPolicy, stack_observations
+from usvhunt_sb3.vec_env import make_vec_env
+
+KEYS = ("evader_memory", "evader_memory_mask")
+SPOT = 380.0  # in view (d_obs 400) and beyond the forgetting distance (0.9 d_obs)
+
+
+def _observe(env: USVHuntEnv) -> dict[str, np.ndarray]:
+    env._update_geometry()
+    return env._observations()
+
+
+def _two_usvs_one_evader(evader_v: float = 0.0) -> USVHuntEnv:
+    """USV 0 at the origin sees an evader 380 m east; USV 1 is 2 km west and never sees it."""
+    env = USVHuntEnv(HuntConfig(n_usvs=2, n_evaders=1, evader_memory=True))
+    env.reset(
+        seed=0,
+        options={
+            "usv_xy": [[0.0, 0.0], [-2000.0, 0.0]],
+            "usv_v": [0.0, 0.0],
+            "evader_xy": [[SPOT, 0.0]],
+            "evader_psi": [0.0],
+            "evader_v": [evader_v],
+        },
+    )
+    return env
+
+
+def test_off_by_default_and_keys_when_on():
+    assert not set(KEYS) & set(USVHuntEnv().observation_space("usv_0").spaces)
+    env = USVHuntEnv(HuntConfig(n_usvs=4, n_evaders=2, evader_memory=True))
+    space = env.observation_space("usv_0")
+    assert space["evader_memory"].shape == (2, len(MEMORY_FEATURES)) and space["evader_memory_mask"].shape == (2,)
+    obs, _ = env.reset(seed=3)
+    assert all(space.contains(o) for o in obs.values())
+    assert all(o["evader_memory_mask"].sum() == 0 for o in obs.values())  # nothing remembered yet
+
+
+@pytest.mark.parametrize("value", [1, "yes", None])
+def test_bad_value_names_the_field(value):
+    with pytest.raises(ValueError, match="evader_memory must be a bool"):
+        HuntConfig(evader_memory=value)
+
+
+def test_last_sighting_is_shown_only_out_of_sight_and_only_to_who_saw_it():
+    env = _two_usvs_one_evader()
+    obs = _observe(env)
+    assert obs["evaders_mask"][0, 0] == 1 and obs["evader_memory_mask"].sum() == 0  # in view: not a memory
+    env.evader.xy[:] = [[900.0, 0.0]]  # it moves away unseen
+    env._t += 5
+    obs = _observe(env)
+    assert obs["evaders_mask"][0, 0] == 0
+    assert obs["evader_memory_mask"].tolist() == [[1.0], [0.0]]  # USV 1 never saw it
+    d_comm, t_max = env.config.d_comm, env.config.t_max
+    np.testing.assert_allclose(
+        obs["evader_memory"][0, 0], [SPOT / d_comm, SPOT / d_comm, 0, 0, 0, 5 / t_max], atol=1e-6
+    )
+    assert not obs["evader_memory"][1].any()  # padding rows are zero
+
+
+def test_memory_is_dead_reckoned_with_the_last_seen_velocity():
+    env = _two_usvs_one_evader(evader_v=2.0)  # heading east at 2 m/s when last seen
+    _observe(env)
+    env.evader.xy[:] = [[5000.0, 0.0]]
+    env.evader.v[:] = 0.0
+    env._t += 10
+    obs = _observe(env)
+    assert obs["evader_memory"][0, 0, 1] == pytest.approx((SPOT + 2.0 * 10) / env.config.d_comm, abs=1e-6)
+    assert obs["evader_memory"][0, 0, 3] == pytest.approx(2.0 / (2 * env.config.usv_v_max), abs=1e-6)
+
+
+def test_a_spot_found_empty_is_forgotten_for_good():
+    env = _two_usvs_one_evader()
+    _observe(env)
+    env.evader.xy[:] = [[3000.0, 0.0]]
+    env.usv.xy[0] = [SPOT - MEMORY_FORGET_FRACTION * env.config.d_obs - 5.0, 0.0]  # just too far to judge
+    assert _observe(env)["evader_memory_mask"][0, 0] == 1
+    env.usv.xy[0] = [100.0, 0.0]  # 280 m from the spot: I would see it there, and do not
+    assert _observe(env)["evader_memory_mask"][0, 0] == 0
+    env.usv.xy[0] = [-500.0, 0.0]  # far again: still forgotten
+    assert _observe(env)["evader_memory_mask"][0, 0] == 0
+    env.evader.xy[:] = [[-500.0 + SPOT, 0.0]]  # seen again: remembered afresh once out of view
+    _observe(env)
+    env.evader.xy[:] = [[3000.0, 0.0]]
+    assert _observe(env)["evader_memory_mask"][0, 0] == 1
+
+
+def _memory_trace(seed: int, steps: int = 60) -> list[np.ndarray]:
+    cfg = HuntConfig(n_usvs=6, n_evaders=3, evader_memory=True)
+    env, policy = USVHuntEnv(cfg), HeuristicPolicy(cfg)
+    obs, _ = env.reset(seed=seed)
+    trace = []
+    for _ in range(steps):
+        batch = stack_observations(obs, env.possible_agents)
+        trace.append(np.concatenate([batch["evader_memory"].ravel(), batch["evader_memory_mask"].ravel()]))
+        action = policy(batch)
+        obs, *_ = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
+    return trace
+
+
+def test_same_seed_same_memory_and_memory_is_used():
+    a, b = _memory_trace(4), _memory_trace(4)
+    np.testing.assert_array_equal(np.stack(a), np.stack(b))
+    assert max(t[-18:].sum() for t in a) > 0  # some USV remembered an evader out of sight
+
+
+def test_vec_env_matches_single_world():
+    """The batched observation of several worlds holds each world's own memory."""
+    venv = make_vec_env("6v3", n_envs=2, seed=5, evader_memory=True)
+    obs = venv.reset()
+    assert obs["evader_memory"].shape == (12, 3, len(MEMORY_FEATURES))
+    policy = HeuristicPolicy(HuntConfig(n_usvs=6, n_evaders=3))
+    seen = 0.0
+    for _ in range(40):
+        obs, *_ = venv.step(policy({k: v for k, v in obs.items() if not k.startswith("global_")}))
+        seen += obs["evader_memory_mask"].sum()
+    assert seen > 0
+    venv.close()
+
+
+def test_model_trained_with_memory_is_evaluated_with_it(tmp_path):
+    th.set_num_threads(1)
+    venv = make_vec_env("6v3", n_envs=1, seed=0, t_max=20.0, evader_memory=True)
+    model = DPOMHPPO(
+        env=venv,
+        n_steps=8,
+        batch_size=24,
+        n_epochs=1,
+        seed=0,
+        policy_kwargs={"lstm_hidden_size": 8, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
+    )
+    model.learn(48)
+    path = tmp_path / "memory.zip"
+    model.save(path)
+    loaded = load_model(path, "12v6")  # the config says nothing of the memory: the model decides
+    assert "evader_memory" in loaded.observation_space.spaces
+    result = evaluate(path, "6v3", episodes=1, t_max=20.0)
+    assert result["evader_memory"] is True
+    assert evaluate("heuristic", "6v3", episodes=1, t_max=20.0)["evader_memory"] is False
+
+
+def test_grid_baselines_place_the_memory_too():
+    """The histogram and minimap encoders know where the memory rows' positions are."""
+    from usvhunt_sb3.extractors import HistogramExtractor, MinimapExtractor
+
+    venv = make_vec_env("6v3", n_envs=1, seed=0, evader_memory=True)
+    obs = {k: th.as_tensor(v) for k, v in venv.reset().items()}
+    for cls in (HistogramExtractor, MinimapExtractor):
+        without = cls(make_vec_env("6v3", n_envs=1, seed=0).observation_space)
+        extractor = cls(venv.observation_space)
+        assert "evader_memory" in extractor.channels and extractor.n_channels == without.n_channels + 1
+        assert extractor(obs).shape == (6, extractor.features_dim)
+    venv.close()
