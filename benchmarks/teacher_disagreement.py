@@ -140,12 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     names = list(teachers)
     records = []
     for name, kwargs in players.items():
-        venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
         labelers = [HeuristicPolicy(config, **teachers[t]) for t in names]
         if kwargs is not None:
+            venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
             result = disagreement(venv, HeuristicPolicy(config, **kwargs), labelers, args.steps)
         else:
             model = load_model(pretrained_path() if name == "pretrained" else name, config)
+            memory = "evader_memory" in model.observation_space.spaces  # the world it was trained in
+            venv = make_vec_env(config.replace(evader_memory=memory), n_envs=args.n_envs, seed=args.seed)
             result = disagreement(venv, None, labelers, args.steps, model=model)
         venv.close()
         records.append({"player": name, **result, "teachers": names})

@@ -1,0 +1,59 @@
+"""benchmarks/failure_anatomy.py: lost evaders against rings that never close."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import runpy
+
+import numpy as np
+import pytest
+
+from usvhunt_sb3.config import HuntConfig
+
+SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "failure_anatomy.py"
+MOD = runpy.run_path(str(SCRIPT), run_name="bench_failure_anatomy")
+
+
+def _flee_east(obs):
+    """Every USV heads east at full speed: the fleet leaves every evader behind."""
+    return np.tile(np.array([1.0, 0.0], np.float32), (len(obs["self"]), 1))
+
+
+def test_a_fleet_that_runs_away_loses_every_evader():
+    config = HuntConfig(n_usvs=3, n_evaders=1, t_max=300.0)
+    result = MOD["anatomy"](_flee_east, config, seeds=[0, 1])
+    assert result["success_rate"] == 0.0 and result["failures"] == 2
+    assert result["free_per_failure"] == 1.0 and result["lost_share"] == 1.0
+    assert 0.0 < result["seen_share"] < 0.5  # seen at the start only
+    assert result["hunters_in_view"] is None  # no evader left in view
+    assert result["blind_speed"] == pytest.approx(1.0)
+    assert result["blind_share"] > 0.5
+    assert [e["seed"] for e in result["episodes"]] == [0, 1]
+
+
+def test_same_seeds_same_anatomy():
+    config = HuntConfig(n_usvs=3, n_evaders=1, t_max=60.0)
+    first = MOD["anatomy"]("heuristic", config, seeds=[5, 6])
+    assert first == MOD["anatomy"]("heuristic", config, seeds=[5, 6])
+    assert 0.0 <= first["success_rate"] <= 1.0
+
+
+def test_script_writes_a_record_per_policy(tmp_path, capsys):
+    out = tmp_path / "fa.json"
+    argv = ["--scenario", "3v1", "--episodes", "2", "--policies", "heuristic,heuristic:gain=0.05", "--out", str(out)]
+    assert MOD["main"](argv) == 0
+    data = json.loads(out.read_text())
+    assert [r["policy"] for r in data["records"]] == ["heuristic", "heuristic:gain=0.05"]
+    assert all(len(r["episodes"]) == 2 for r in data["records"])
+    assert "blind speed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [(["--episodes", "0"], "--episodes must be >= 1"), (["--policies", "nope"], "unknown policy 'nope'")],
+)
+def test_bad_arguments_are_named(bad, message, capsys):
+    with pytest.raises(SystemExit):
+        MOD["main"](["--scenario", "3v1", *bad])
+    assert message in capsys.readouterr().err
