@@ -102,7 +102,7 @@ class HuntConfig:
     (a tracker that keeps evader identities while they are in view, and its own position); a
     memory is forgotten when its dead-reckoned spot comes within 0.9 d_obs of the USV without the
     evader in view. Why: the trained policies lose evaders that leave their view (docs/results.md,
-    section 16), while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60
+    section 15), while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60
     success when its memory is cut to 60 s (section 13).
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.

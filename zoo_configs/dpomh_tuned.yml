@@ -1,7 +1,16 @@
 # DPOMH-PPO on 12v6: the recipe of the shipped policy (usvhunt_sb3/pretrained/dpomh_12v6.zip).
 #
 #   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
-#       --eval-freq 245760 --eval-episodes 20      # about 60 + 30 minutes on one shared CPU core
+#       --seed 2 --eval-freq 245760 --eval-episodes 20    # about 42 + 21 minutes on one shared CPU core
+#
+# The shipped policy is seed 2 of this recipe (docs/results.md, section 15). Since 2026-12-14 (third
+# change) the recipe observes the evader memory (env_kwargs.evader_memory, an extension of the paper's
+# observation: each USV's last sightings of evaders out of its view, dead-reckoned). Without it the
+# students lost evaders that left their view (68-78 % of the evaders left free by failed episodes);
+# with it, the same recipe and seed: 0.49 -> 0.78 success after the warm start and 0.51 -> 0.74 after
+# 2 M PPO steps on seeds 20000+; seed 2: 0.76 and 0.88; the shipped policy 0.89 at 12v6 on 10000+,
+# 0.78 at 24v12 and 0.88 at 48v24. To train without the memory (the paper's observation, as every
+# policy before): --env-kwargs evader_memory=false.
 #
 # TUNED, in the sense of "chosen from the runs recorded in docs/results.md", not by a sweep.
 # What mattered, measured on 12v6 (docs/results.md has the numbers and commands):
@@ -17,23 +26,24 @@
 #   of 100 fresh 12v6 seeds, with it 0.48 / 0.43 / 0.46 (docs/results.md, section 9);
 # - the training seed (0.47 / 0.62 / 0.565 for seeds 0 / 1 / 2 over 200 episodes, section 11);
 # - 1 M more PPO steps (`--init-from` the final model, `-n 1000000`): seed 1 0.53 -> 0.60 on the
-#   selection seeds (that model is the shipped policy), seed 2 0.54 -> 0.42 (section 12): no
-#   gain of the recipe, so n_timesteps stays 2e6.
+#   selection seeds (that model, S1C, was the shipped policy until the memory), seed 2 0.54 -> 0.42
+#   (section 12): no gain of the recipe, so n_timesteps stays 2e6.
 # The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
-# The teacher: the shipped policy was trained with the heuristic of before 2026-12-14
-# (group_radius 2.5); to rerun it as it was, add `--hyperparams teacher_kwargs.group_radius=2.5`.
+# The teacher: today's heuristic (group_radius 1.5; teacher_kwargs: {}). S1C, the policy shipped before,
+# was trained with the heuristic of before 2026-12-14 (group_radius 2.5) and without the memory; to
+# rerun it as it was, add `--hyperparams teacher_kwargs.group_radius=2.5 --env-kwargs evader_memory=false`.
 # With today's heuristic (group_radius 1.5, 0.93 success at 12v6 against 0.82) as the teacher of
-# 1 M more steps from the shipped policy, success did not change; as the teacher of the whole
+# 1 M more steps from S1C, success did not change; as the teacher of the whole
 # recipe (seed 1, teacher_kwargs: {}), 0.49 after the warm start and 0.51 after 2 M PPO steps on
-# seeds 20000+, against 0.53 with the old teacher and 0.60 for the shipped policy (section 13).
-# From the shipped policy, neither a larger BC weight (bc_coef 3 for 1 M steps: 0.57) nor DAgger
+# seeds 20000+, against 0.53 with the old teacher and 0.60 for S1C (section 13).
+# From S1C, neither a larger BC weight (bc_coef 3 for 1 M steps: 0.57) nor DAgger
 # fine-tuning on its own play (pretrain.on_init, 4 rounds: 0.51; then 0.5 M PPO steps: 0.54) beat
 # its 0.60 on seeds 20000+, nor did 4 M more PPO steps (0.68 against 0.68 on fresh seeds). The
 # BC error bc_metric: heading_speed (1 M more steps, bc_coef 3) made the fleet faster, but on the
 # blocks that did not pick it success stayed at 0.69 against 0.68, with more collisions (section 14).
 
 default:
-  n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944, then 1,001,472 more)
+  n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944)
   policy: DPOMHPolicy
   n_envs: 4
   n_steps: 128
@@ -58,7 +68,8 @@ default:
     features_extractor_kwargs:
       embed_dim: 32
       dropout: 0.1
-  env_kwargs: {}
+  env_kwargs:
+    evader_memory: true    # the extension above; false: the paper's observation
   curriculum: null
   pretrain:
     teacher: heuristic
