@@ -17,6 +17,10 @@ Usage::
     python benchmarks/env_throughput.py                        # 6v3 12v6 24v12 48v24, 500 steps each
     python benchmarks/env_throughput.py --quick                # smoke run
     python benchmarks/env_throughput.py --profile 12v6         # + cProfile of the raw 12v6 step
+    python benchmarks/env_throughput.py --evader-memory --trainer-steps 0   # + the VecEnv with the evader memory
+
+With ``--evader-memory`` every VecEnv layout is also timed with ``HuntConfig.evader_memory`` right
+after the plain one, and the CPU-time ratio (memory over plain) is printed per layout.
 
 Results: a table on stdout and JSON records (``--out``, default ``results/env_throughput.json``).
 """
@@ -100,18 +104,19 @@ def time_raw(scenario: str, steps: int, seed: int) -> dict[str, Any]:
     )
 
 
-def time_vec(scenario: str, steps: int, n_envs: int, seed: int) -> dict[str, Any]:
+def time_vec(scenario: str, steps: int, n_envs: int, seed: int, evader_memory: bool = False) -> dict[str, Any]:
     """Step the VecEnv of :func:`make_vec_env` ``steps`` times (each step moves ``n_envs`` worlds).
 
     :param scenario: e.g. ``"12v6"``.
     :param steps: VecEnv steps to time.
     :param n_envs: world copies.
     :param seed: seed of the layout and the actions.
+    :param evader_memory: worlds with ``HuntConfig.evader_memory`` (method ``vec_env_n<k>_memory``).
     :return: a result record.
     """
     from usvhunt_sb3.vec_env import make_vec_env
 
-    venv = make_vec_env(scenario, n_envs=n_envs, seed=seed)
+    venv = make_vec_env(scenario, n_envs=n_envs, seed=seed, evader_memory=evader_memory)
     rng = np.random.default_rng(seed)
     venv.reset()
     actions = rng.uniform(-1.0, 1.0, (steps, venv.num_envs, 2)).astype(np.float32)
@@ -128,7 +133,7 @@ def time_vec(scenario: str, steps: int, n_envs: int, seed: int) -> dict[str, Any
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     venv.close()
     return _record(
-        f"vec_env_n{n_envs}",
+        f"vec_env_n{n_envs}" + ("_memory" if evader_memory else ""),
         scenario,
         seed,
         steps * venv.num_envs,
@@ -272,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
         "--out", type=pathlib.Path, default=pathlib.Path("results/env_throughput.json"), help="JSON output path"
     )
     parser.add_argument("--quick", action="store_true", help="tiny smoke run (6v3, 10 steps, one 12v6 rollout)")
+    parser.add_argument(
+        "--evader-memory", action="store_true", help="also time each VecEnv with HuntConfig.evader_memory"
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.scenarios, args.steps, args.n_envs = ["6v3"], 10, [1, 2]
@@ -298,7 +306,23 @@ def main(argv: list[str] | None = None) -> int:
         records.append(time_raw(scenario, args.steps, args.seed))
         for n_envs in args.n_envs:
             records.append(time_vec(scenario, args.steps, n_envs, args.seed))
+            if args.evader_memory:
+                records.append(time_vec(scenario, args.steps, n_envs, args.seed, evader_memory=True))
     print_table(records)
+    memory_ratios = {}
+    if args.evader_memory:
+        by_method = {(r["scenario"], r["method"]): r for r in records}
+        for scenario in args.scenarios:
+            for n_envs in args.n_envs:
+                plain, mem = (
+                    by_method[(scenario, f"vec_env_n{n_envs}")],
+                    by_method[(scenario, f"vec_env_n{n_envs}_memory")],
+                )
+                ratio = mem["cpu_seconds"] / plain["cpu_seconds"]
+                memory_ratios[f"{scenario}_n{n_envs}"] = ratio
+                print(
+                    f"evader memory, {scenario}, {n_envs} world(s): CPU time per step x{ratio:.2f} of the plain VecEnv"
+                )
 
     summary: dict[str, Any] = {}
     if args.trainer_steps:
@@ -346,7 +370,9 @@ def main(argv: list[str] | None = None) -> int:
         profile_text = profile_raw(args.profile, args.steps, args.seed)
         print(profile_text)
 
-    write_results(args.out, records=records, env_over_trainer=summary, profile=profile_text)
+    write_results(
+        args.out, records=records, env_over_trainer=summary, evader_memory_ratio=memory_ratios, profile=profile_text
+    )
     return 0
 
 

@@ -195,6 +195,15 @@ def test_env_throughput_quick(tmp_path):
     assert ("12v6", "trainer_dpomh_ppo") in methods and data["env_over_trainer"]["env_over_trainer"] > 0
 
 
+def test_env_throughput_times_the_evader_memory_beside_the_plain_env(tmp_path):
+    argv = ["--quick", "--evader-memory", "--trainer-steps", "0", "--out", str(tmp_path / "env.json")]
+    data = _run_benchmark("env_throughput", argv)
+    methods = {(r["scenario"], r["method"]) for r in data["records"]}
+    assert {("6v3", "vec_env_n1_memory"), ("6v3", "vec_env_n2_memory"), ("6v3", "vec_env_n2")} <= methods
+    assert set(data["evader_memory_ratio"]) == {"6v3_n1", "6v3_n2"}
+    assert all(r > 0 for r in data["evader_memory_ratio"].values())
+
+
 def test_trainer_throughput_quick(tmp_path):
     data = _run_benchmark("trainer_throughput", ["--quick", "--out", str(tmp_path / "trainer.json")])
     assert [r["method"] for r in data["records"]] == ["recurrent_ppo", "dpomh_ppo_gru", "dpomh_ppo_lstm", "ppo"]
