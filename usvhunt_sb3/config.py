@@ -102,9 +102,11 @@ class HuntConfig:
     (a tracker that keeps evader identities while they are in view, and its own position); a
     memory is forgotten when its dead-reckoned spot comes within 0.9 d_obs of the USV without the
     evader in view (so an evader captured out of my view stays remembered, moving on, until I pass
-    its spot: I cannot see a capture I do not watch; the age feature lets a policy discount it). Why: the trained policies lose evaders that leave their view (docs/results.md,
-    section 15), while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60
-    success when its memory is cut to 60 s (section 13).
+    its spot: I cannot see a capture I do not watch; the age feature lets a policy discount it).
+    Why: the trained policies lost evaders that left their view (docs/results.md, section 15),
+    while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60 success when
+    its memory is cut to 60 s (section 13). With it, the tuned recipe's success at 12v6 rose from
+    0.49 to 0.78 after the warm start (same seed); the shipped policy observes it.
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """

@@ -8,7 +8,8 @@
 # observation: each USV's last sightings of evaders out of its view, dead-reckoned). Without it the
 # students lost evaders that left their view (68-78 % of the evaders left free by failed episodes);
 # with it, the same recipe and seed: 0.49 -> 0.78 success after the warm start and 0.51 -> 0.74 after
-# 2 M PPO steps on seeds 20000+; seed 2: 0.76 and 0.88; the shipped policy 0.89 at 12v6 on 10000+,
+# 2 M PPO steps on seeds 20000+; seed 2: 0.76 and 0.88 (seed 0: 0.73, 0.77; 3 seeds on 10000+: 0.87,
+# 0.89, 0.90 after PPO); the shipped policy (seed 2) 0.89 at 12v6 on 10000+,
 # 0.78 at 24v12 and 0.88 at 48v24. To train without the memory (the paper's observation, as every
 # policy before): --env-kwargs evader_memory=false.
 #
