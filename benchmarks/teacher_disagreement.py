@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from usvhunt_sb3.config import HuntConfig
-    from usvhunt_sb3.evaluation import load_model
+    from usvhunt_sb3.evaluation import load_model, observes_evader_memory
 
     torch.set_num_threads(args.torch_threads)
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             result = disagreement(venv, HeuristicPolicy(config, **kwargs), labelers, args.steps)
         else:
             model = load_model(pretrained_path() if name == "pretrained" else name, config)
-            memory = "evader_memory" in model.observation_space.spaces  # the world it was trained in
+            memory = observes_evader_memory(model.observation_space)  # the world it was trained in
             venv = make_vec_env(config.replace(evader_memory=memory), n_envs=args.n_envs, seed=args.seed)
             result = disagreement(venv, None, labelers, args.steps, model=model)
         venv.close()

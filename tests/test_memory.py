@@ -9,7 +9,7 @@ import torch as th
 from usvhunt_sb3.algos import DPOMHPPO
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.envs.usv_hunt import MEMORY_FEATURES, MEMORY_FORGET_FRACTION, USVHuntEnv
-from usvhunt_sb3.evaluation import evaluate, load_model
+from usvhunt_sb3.evaluation import evaluate, load_model, observes_evader_memory
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, stack_observations
 from usvhunt_sb3.vec_env import make_vec_env
 
@@ -145,7 +145,8 @@ def test_model_trained_with_memory_is_evaluated_with_it(tmp_path):
     path = tmp_path / "memory.zip"
     model.save(path)
     loaded = load_model(path, "12v6")  # the config says nothing of the memory: the model decides
-    assert "evader_memory" in loaded.observation_space.spaces
+    assert observes_evader_memory(loaded.observation_space)
+    assert not observes_evader_memory(USVHuntEnv().observation_space("usv_0"))
     result = evaluate(path, "6v3", episodes=1, t_max=20.0)
     assert result["evader_memory"] is True
     assert evaluate("heuristic", "6v3", episodes=1, t_max=20.0)["evader_memory"] is False

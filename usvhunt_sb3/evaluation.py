@@ -53,6 +53,7 @@ __all__ = [
     "evaluate",
     "eval_seeds",
     "load_model",
+    "observes_evader_memory",
     "paired_difference",
     "resolve_checkpoint",
     "summarise",
@@ -215,6 +216,14 @@ def resolve_checkpoint(path: str | Path) -> Path:
     )
 
 
+def observes_evader_memory(space: Any) -> bool:
+    """Whether an observation space holds the evader memory set (``HuntConfig.evader_memory``).
+
+    :param space: a model's (or env's) observation space.
+    """
+    return isinstance(space, spaces.Dict) and "evader_memory" in space.spaces
+
+
 def load_model(
     path: str | Path,
     config: HuntConfig | str | None = None,
@@ -246,7 +255,7 @@ def load_model(
     data, _, _ = load_from_zip_file(zip_path, device="cpu", load_data=True)
     saved_space = (data or {}).get("observation_space")
     if isinstance(saved_space, spaces.Dict):
-        cfg = cfg.replace(evader_memory="evader_memory" in saved_space.spaces)
+        cfg = cfg.replace(evader_memory=observes_evader_memory(saved_space))
     env = USVHuntEnv(cfg)
     space = env.observation_space(env.possible_agents[0])
     env.close()
@@ -297,8 +306,7 @@ class _Actor:
         """``config`` with the evader memory on if, and only if, the model observes it."""
         if not self.is_model:
             return config
-        space = self.policy.observation_space
-        memory = isinstance(space, spaces.Dict) and "evader_memory" in space.spaces
+        memory = observes_evader_memory(self.policy.observation_space)
         return config if memory == config.evader_memory else config.replace(evader_memory=memory)
 
     def check_space(self, env: USVHuntEnv) -> None:
