@@ -124,6 +124,11 @@ def test_more_timesteps_continue_training_and_other_hyperparams_are_refused(smok
     doc = results(out)
     assert (doc["stats"]["trained"], doc["stats"]["eval_skipped"]) == (1, 1)  # heuristic's evaluation is reused
     assert [r["timesteps"] for r in doc["records"] if r["method"] == "dpomh"] == [240]
+    # The continued run's training time includes the first invocation's, not only the last 48 timesteps'.
+    marker = json.loads((out / "runs" / "dpomh" / "usv_hunt-3v1_0" / "compare_train.json").read_text())
+    first = json.loads((smoke_out / "runs" / "dpomh" / "usv_hunt-3v1_0" / "compare_train.json").read_text())
+    assert marker["earlier_train_time_s"] == pytest.approx(first["train_time_s"])
+    assert marker["train_time_s"] > first["train_time_s"]
     # The run folder holds a run with other hyperparameters: reported, not silently reused or overwritten.
     assert main(smoke_args(out, "--hyperparams", "n_epochs=2", methods="dpomh")) == 1
     (failure,) = results(out)["failed"]
@@ -175,13 +180,21 @@ def test_generalization_and_robustness_reuse_the_models(smoke_out: Path, tmp_pat
 
 # ---------------------------------------------------------------------------------- settings
 def test_presets_and_plans() -> None:
-    assert set(PRESETS) == {"smoke", "quick", "warm", "paper"}
+    assert set(PRESETS) == {"smoke", "quick", "warm", "mid", "paper"}
     warm = build_settings("warm", methods="dpomh,il,hist,minimap", out="unused")
     assert warm.seeds == (0, 1, 2) and warm.episodes >= 50
     for algo in warm.methods:  # every trained method gets the same warm start and BC term, validated
         hp = _target_hyperparams(warm, algo, "12v6")
         assert hp["pretrain"]["steps"] == 1000 and hp["pretrain"]["dagger_rounds"] == 1
         assert hp["bc_coef"] == 1.0 and hp["curriculum"] is None and hp["n_timesteps"] == warm.timesteps
+    mid = build_settings("mid", methods="dpomh,hist", out="unused")  # the tuned recipe, smaller, with the memory
+    assert mid.env_kwargs == {"evader_memory": True} and mid.episodes >= 100 and mid.seeds == (0, 1, 2)
+    assert _target_hyperparams(mid, "hist", "12v6")["pretrain"]["dagger_rounds"] == 2
+    # The command line's env_kwargs are merged over the preset's, not instead of them.
+    both = build_settings("mid", out="unused", env_kwargs={"t_max": 300.0})
+    assert both.world_kwargs() == {"evader_memory": True, "t_max": 300.0}
+    off = build_settings("mid", out="unused", env_kwargs={"evader_memory": False})
+    assert off.env_kwargs == {"evader_memory": False}
     assert build_settings("smoke", out="x").methods == tuple(ALL_METHODS.split(","))  # no ablation by default
     abl = build_settings("smoke", methods="dpomh,ablations", out="x")
     assert abl.methods == ("dpomh", "dpomh_nocmp", "dpomh_nocap", "dpomh_dropout", "dpomh_half", "dpomh_double")
@@ -212,7 +225,7 @@ def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) 
     ("args", "message"),
     [
         (["--methods", "dpomh,ppo"], "valid methods: dpomh, il, hist, minimap, heuristic, random"),
-        (["--preset", "huge"], "valid presets: smoke, quick, warm, paper"),
+        (["--preset", "huge"], "valid presets: smoke, quick, warm, mid, paper"),
         (["--experiment", "speed"], "valid experiments: training, scaling, generalization, robustness or 'all'"),
         (["--scenarios", "12x6"], "scenarios: scenario '12x6' is not of the form 'NvM'"),
         (["--generalization-scenarios", "24v"], "generalization_scenarios:"),

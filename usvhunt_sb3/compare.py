@@ -192,6 +192,8 @@ class Preset:
     :param episodes: evaluation episodes per model and condition.
     :param t_max: episode time limit (s) of training and evaluation; None: the env default (400 s).
     :param hyperparams: hyperparameter overrides of the preset (under ``--hyperparams``).
+    :param env_kwargs: HuntConfig overrides of the preset's training and evaluation worlds (under
+        ``--env-kwargs``, which are merged over them).
     """
 
     description: str
@@ -206,6 +208,7 @@ class Preset:
     episodes: int
     t_max: float | None
     hyperparams: Mapping[str, Any] = field(default_factory=dict)
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
 
 #: Preset name -> sizes. ``quick`` is budgeted from a measured run of ``make compare`` on 2 shared cores
@@ -285,7 +288,23 @@ PRESETS["warm"] = dataclasses.replace(
         "pretrain": {"steps": 1000, "dagger_rounds": 1, "dagger_steps": 1000, "epochs": 8},
     },
 )
-PRESETS = {name: PRESETS[name] for name in ("smoke", "quick", "warm", "paper")}  # --help order
+# The shipped recipe (zoo_configs/dpomh_tuned.yml: the evader memory, a warm start with DAgger rounds, then
+# PPO with the BC term) at about a fifth of its budget, so that every method, minimap aside, can be run
+# over 3 seeds in about an hour on 2 cores: 192,000 teacher/DAgger transitions (the shipped policy: 480,000)
+# fitted for 10 epochs (20), then 491,520 PPO timesteps (2,002,944); 100 evaluation episodes.
+PRESETS["mid"] = dataclasses.replace(
+    PRESETS["warm"],
+    description="12v6 with the evader memory, the shipped recipe at ~1/5 of its budget "
+    "(192k BC/DAgger transitions + 491520 PPO timesteps), 3 seeds, 100 episodes",
+    timesteps=80 * 6144,
+    episodes=100,
+    hyperparams={
+        **PRESETS["warm"].hyperparams,
+        "pretrain": {"steps": 2000, "dagger_rounds": 2, "dagger_steps": 1000, "epochs": 10},
+    },
+    env_kwargs={"evader_memory": True},
+)
+PRESETS = {name: PRESETS[name] for name in ("smoke", "quick", "warm", "mid", "paper")}  # --help order
 DEFAULT_PRESET = "quick"
 #: Extensions beyond the paper (named explicitly in ``--methods``).
 EXTENSIONS: tuple[str, ...] = ("dpomh_relational",)
@@ -445,8 +464,10 @@ def build_settings(
     values: dict[str, Any] = {name: getattr(base, name) for name in _PRESET_FIELDS}
     given = {k: v for k, v in overrides.items() if v is not None or k in ("timesteps", "t_max")}
     hp_override = given.pop("hyperparams", None)
+    env_override = given.pop("env_kwargs", None)
     values.update(given)
     values["hyperparams"] = merge_hyperparams(dict(base.hyperparams), dict(hp_override or {}))
+    values["env_kwargs"] = {**dict(base.env_kwargs), **dict(env_override or {})}
 
     if isinstance(methods, str):  # "ablations" stands for every ablation method
         methods = ",".join(",".join(ABLATIONS) if m.strip() == "ablations" else m for m in methods.split(","))
@@ -809,6 +830,17 @@ def _ensure_trained(
         and (run_dir / "model.zip").is_file()
     ):
         return info, False
+    # A shorter finished run that this one continues (only n_timesteps differs): its time counts too.
+    earlier = 0.0
+    if (
+        info is not None
+        and isinstance(info.get("hyperparams"), Mapping)
+        and _same_hyperparams(
+            {**info["hyperparams"], "n_timesteps": hp_plain.get("n_timesteps")}, hp_plain, job.train_scenario
+        )
+        and int(info.get("timesteps") or 0) <= int(hp["n_timesteps"])
+    ):
+        earlier = float(info.get("train_time_s") or 0.0)
     marker.unlink(missing_ok=True)
     start = time.perf_counter()
     # resume=True continues an interrupted (or shorter) run from its last checkpoint, and starts a
@@ -833,12 +865,13 @@ def _ensure_trained(
         if "--resume" in str(err):
             raise ValueError(f"{err} (compare: use another --out for other hyperparameters)") from err
         raise
-    elapsed = time.perf_counter() - start
+    elapsed = time.perf_counter() - start + earlier
     info = {
         "target": int(hp["n_timesteps"]),
         "hyperparams": hp_plain,
         "timesteps": int(model.num_timesteps),
         "train_time_s": elapsed,
+        "earlier_train_time_s": earlier,
         "timesteps_per_s": int(model.num_timesteps) / elapsed if elapsed > 0 else None,
     }
     _write_json(marker, info)
