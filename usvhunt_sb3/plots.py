@@ -156,7 +156,8 @@ def plot_training_curves(curves: Sequence[Row], path: str | Path, methods: Seque
             if row == 0:
                 ax.set_title(scenario.replace("v", " vs "))
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle("Training curves\n(rollout reward; the curriculum raises the difficulty)", fontsize=10)
+    # Rollouts sample actions and play at the run's curriculum difficulty (if it has one), not the evaluation's.
+    fig.suptitle("Training curves\n(rollouts: sampled actions, at each run's curriculum difficulty)", fontsize=10)
     return _save(fig, Path(path))
 
 
