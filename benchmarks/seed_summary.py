@@ -5,6 +5,9 @@
     python benchmarks/heuristic_oracle.py --policies logs/s0/model.zip,logs/s1/model.zip,logs/s2/model.zip \\
         --out results/seeds_10000.json
     python benchmarks/seed_summary.py results/seeds_10000.json results/seeds_30000.json
+    # the gap of one recipe over another, paired by training seed (one --gap per seed):
+    python benchmarks/seed_summary.py results/*.json --gap logs/a0/model.zip=logs/b0/model.zip \\
+        --gap logs/a1/model.zip=logs/b1/model.zip --gap logs/a2/model.zip=logs/b2/model.zip
 
 Each policy (a record's ``method``: a checkpoint path, or ``pretrained``) counts as one training
 seed. A policy evaluated on several blocks of episodes (``--seed-base``, or several files) gets the
@@ -13,6 +16,11 @@ are grouped by scenario and number of failures; within a group the seeds' values
 interval of their mean (with 3 seeds t = 4.30: the interval is wide, as it should be). The
 scripted policies (``heuristic``, ``random``) are not training seeds and are left out unless
 ``--exclude`` says otherwise.
+
+With ``--gap REF=OTHER`` (once per training seed) it also prints the gap REF minus OTHER of every
+metric, per pair on the blocks of episodes that both policies played (the same scenario, failures
+and evaluation seeds, so the worlds are the same), then the mean and Student-t interval of the
+pairs' gaps: the issue's "gap as mean +- CI over seeds". A pair with no common block is an error.
 """
 
 from __future__ import annotations
@@ -25,6 +33,15 @@ from usvhunt_sb3.evaluation import confidence_interval
 from usvhunt_sb3.provenance import read_records
 
 DEFAULT_METRICS = ("success_rate", "completion_time_s", "collisions_per_episode", "reward_per_step")
+
+
+def _per_policy(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, int], dict[str, dict[tuple, Any]]]:
+    """``{(scenario, failures): {method: {eval_seeds: record}}}``; a block written twice counts once."""
+    blocks: dict[tuple[str, int], dict[str, dict[tuple, Mapping[str, Any]]]] = {}
+    for rec in records:
+        group = blocks.setdefault((str(rec["scenario"]), int(rec.get("failures", 0))), {})
+        group.setdefault(rec["method"], {})[tuple(rec.get("eval_seeds") or ())] = rec
+    return blocks
 
 
 def summarise_seeds(
@@ -40,16 +57,12 @@ def summarise_seeds(
         and per metric ``{"per_seed": [...], **confidence_interval(...)}``.
     :raises ValueError: if a record lacks a metric or no policy is left.
     """
-    blocks: dict[tuple[str, int], dict[str, dict[tuple, Mapping[str, Any]]]] = {}
-    for rec in records:
-        if rec["method"] in exclude:
-            continue
+    kept = [rec for rec in records if rec["method"] not in exclude]
+    for rec in kept:
         for metric in metrics:
             if metric not in rec:
                 raise ValueError(f"record of {rec['method']!r} has no metric {metric!r}; it has {sorted(rec)}")
-        group = blocks.setdefault((str(rec["scenario"]), int(rec.get("failures", 0))), {})
-        # The same block of seeds twice (the same run written to two files) counts once.
-        group.setdefault(rec["method"], {})[tuple(rec.get("eval_seeds") or ())] = rec
+    blocks = _per_policy(kept)
     if not blocks:
         raise ValueError("no policy left to summarise (all records excluded?)")
     rows = []
@@ -63,6 +76,59 @@ def summarise_seeds(
             ]
             row[metric] = {"per_seed": values, **confidence_interval(values)}
         rows.append(row)
+    return rows
+
+
+def seed_gaps(
+    records: Sequence[Mapping[str, Any]], pairs: Sequence[tuple[str, str]], metrics: Sequence[str] = DEFAULT_METRICS
+) -> list[dict[str, Any]]:
+    """Gap ``reference - other`` of each metric, per pair of policies (one pair per training seed).
+
+    Each pair is compared on the blocks of episodes both played (matched by ``eval_seeds``),
+    episode-weighted; the pairs' gaps get the Student-t interval of their mean.
+
+    :param records: ``records`` of heuristic_oracle JSON files.
+    :param pairs: ``(reference, other)`` policy names (records' ``method``), one per training seed.
+    :param metrics: record fields to compare.
+    :return: one row per (scenario, failures) that every pair played: ``scenario``, ``failures``,
+        ``pairs``, ``episodes`` (common episodes per pair), and per metric
+        ``{"per_seed": [...], **confidence_interval(...)}`` of the gaps.
+    :raises ValueError: if ``pairs`` is empty, a policy has no record, a record lacks a metric, or
+        no (scenario, failures) has a common block for every pair.
+    """
+    if not pairs:
+        raise ValueError("seed_gaps needs at least one (reference, other) pair")
+    blocks = _per_policy(records)
+    known = {method for group in blocks.values() for method in group}
+    for name in {p for pair in pairs for p in pair}:
+        if name not in known:
+            raise ValueError(f"no record of policy {name!r}; the files have {sorted(known)}")
+    rows = []
+    for (scenario, failures), policies in sorted(blocks.items()):
+        gaps: dict[str, list[float]] = {metric: [] for metric in metrics}
+        episodes = []
+        for ref, other in pairs:
+            common = sorted(set(policies.get(ref, {})) & set(policies.get(other, {})))
+            if not common:
+                break
+            n = sum(int(policies[ref][b]["episodes"]) for b in common)
+            for metric in metrics:
+                side = []
+                for name in (ref, other):
+                    recs = [policies[name][b] for b in common]
+                    if any(metric not in r for r in recs):
+                        raise ValueError(f"record of {name!r} has no metric {metric!r}")
+                    side.append(sum(float(r[metric]) * int(r["episodes"]) for r in recs) / n)
+                gaps[metric].append(side[0] - side[1])
+            episodes.append(n)
+        else:
+            row: dict[str, Any] = {"scenario": scenario, "failures": failures, "pairs": [list(p) for p in pairs]}
+            row["episodes"] = episodes
+            for metric in metrics:
+                row[metric] = {"per_seed": gaps[metric], **confidence_interval(gaps[metric])}
+            rows.append(row)
+    if not rows:
+        raise ValueError("no scenario where every pair played a common block of evaluation seeds")
     return rows
 
 
@@ -84,6 +150,13 @@ def markdown(rows: Sequence[Mapping[str, Any]], metrics: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+def _parse_pair(text: str) -> tuple[str, str]:
+    ref, sep, other = text.partition("=")
+    if not sep or not ref or not other:
+        raise ValueError(f"--gap wants REFERENCE=OTHER (two policy names), got {text!r}")
+    return ref, other
+
+
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """Print the table (and write JSON with ``--out``); return the rows.
 
@@ -93,7 +166,14 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("files", nargs="+", help="JSON files written by heuristic_oracle.py")
     parser.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated record fields")
     parser.add_argument("--exclude", default="heuristic,random", help="comma-separated policies to leave out")
-    parser.add_argument("--out", default=None, help="also write the rows as JSON here")
+    parser.add_argument(
+        "--gap",
+        action="append",
+        default=[],
+        metavar="REF=OTHER",
+        help="also print the gap REF minus OTHER paired by training seed; once per seed",
+    )
+    parser.add_argument("--out", default=None, help="also write the rows (and gaps) as JSON here")
     args = parser.parse_args(argv)
     try:
         records = read_records(args.files)
@@ -106,10 +186,18 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     except ValueError as err:
         parser.error(str(err))
     print(markdown(rows, metrics))
+    gaps: list[dict[str, Any]] = []
+    if args.gap:
+        try:
+            gaps = seed_gaps(records, [_parse_pair(g) for g in args.gap], metrics)
+        except ValueError as err:
+            parser.error(str(err))
+        print("\nreference minus other, paired by training seed (mean +- 95 % CI over the pairs):\n")
+        print(markdown([{**g, "policies": g["pairs"]} for g in gaps], metrics))
     if args.out:
         from usvhunt_sb3.provenance import write_results
 
-        write_results(args.out, rows=rows, inputs=[str(f) for f in args.files])
+        write_results(args.out, rows=rows, gaps=gaps, inputs=[str(f) for f in args.files])
     return rows
 
 

@@ -64,3 +64,44 @@ def test_command_line_reads_files_and_refuses_bad_ones(tmp_path, capsys):
     for argv in ([str(bad)], [str(tmp_path / "missing.json")]):
         with pytest.raises(SystemExit):
             MOD["main"](argv)
+
+
+def _full(method: str, success: float, time: float, base: int, episodes: int = 100) -> dict:
+    return {**_rec(method, success, base, episodes), "completion_time_s": time}
+
+
+def test_gaps_are_paired_by_seed_on_common_blocks_only():
+    records = [
+        _full("a0", 0.90, 250.0, 10000),
+        _full("a0", 0.70, 270.0, 20000),  # b0 did not play 20000+: not in a0's gap
+        _full("b0", 0.80, 260.0, 10000),
+        _full("a1", 0.85, 255.0, 10000),
+        _full("b1", 0.95, 245.0, 10000),
+        _full("a2", 0.60, 300.0, 10000),
+        _full("b2", 0.50, 320.0, 10000),
+    ]
+    pairs = [("a0", "b0"), ("a1", "b1"), ("a2", "b2")]
+    (row,) = MOD["seed_gaps"](records, pairs, ["success_rate", "completion_time_s"])
+    assert row["episodes"] == [100, 100, 100]
+    assert row["success_rate"]["per_seed"] == pytest.approx([0.10, -0.10, 0.10])
+    assert row["success_rate"]["mean"] == pytest.approx(0.10 / 3)
+    assert row["completion_time_s"]["per_seed"] == pytest.approx([-10.0, 10.0, -20.0])
+    sd = float(__import__("numpy").std([-10.0, 10.0, -20.0], ddof=1))
+    assert row["completion_time_s"]["ci95_half_width"] == pytest.approx(4.303 * sd / math.sqrt(3), rel=1e-3)
+    with pytest.raises(ValueError, match="no record of policy 'c0'"):
+        MOD["seed_gaps"](records, [("a0", "c0")], ["success_rate"])
+    with pytest.raises(ValueError, match="no scenario where every pair"):
+        MOD["seed_gaps"]([_full("a0", 0.9, 250.0, 20000), _full("b0", 0.8, 260.0, 10000)], [("a0", "b0")])
+
+
+def test_command_line_gap(tmp_path, capsys):
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps({"records": [_full("a0", 0.9, 250.0, 10000), _full("b0", 0.7, 280.0, 10000)]}))
+    out = tmp_path / "rows.json"
+    MOD["main"]([str(f), "--metrics", "success_rate,completion_time_s", "--gap", "a0=b0", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert "paired by training seed" in text and "0.20 +- n/a (0.20)" in text and "-30.00 +- n/a" in text
+    assert json.loads(out.read_text())["gaps"][0]["success_rate"]["per_seed"] == pytest.approx([0.2])
+    for bad in ("a0", "a0=", "a0=zz"):
+        with pytest.raises(SystemExit):
+            MOD["main"]([str(f), "--gap", bad])
