@@ -20,7 +20,8 @@ scripted policies (``heuristic``, ``random``) are not training seeds and are lef
 With ``--gap REF=OTHER`` (once per training seed) it also prints the gap REF minus OTHER of every
 metric, per pair on the blocks of episodes that both policies played (the same scenario, failures
 and evaluation seeds, so the worlds are the same), then the mean and Student-t interval of the
-pairs' gaps: the issue's "gap as mean +- CI over seeds". A pair with no common block is an error.
+pairs' gaps: the issue's "gap as mean +- CI over seeds". A scenario (with its failures) where some
+pair played no common block is left out of the gaps; if none is left, that is an error.
 """
 
 from __future__ import annotations
