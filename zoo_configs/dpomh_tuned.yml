@@ -30,8 +30,8 @@
 #   selection seeds (that model, S1C, was the shipped policy until the memory), seed 2 0.54 -> 0.42
 #   (section 12): no gain of the recipe, so n_timesteps stays 2e6.
 # - the centralised critic: this recipe with --algo il (a local critic, all else equal; 3 seeds) scored
-#   0.85 against dpomh's 0.89 on 10000+ (paired over seeds +0.05 +- 0.13 on 200 episodes per seed, section 17):
-#   no measurable gain, kept as the paper's method.
+#   0.79 against dpomh's 0.84 over seeds 10000-40099 (paired over seeds: success +0.05 +- 0.12, not resolved;
+#   completion -10.6 +- 6.0 s; reward per step level; section 17).
 # The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
 # The teacher: today's heuristic (group_radius 1.5; teacher_kwargs: {}). S1C, the policy shipped before,
 # was trained with the heuristic of before 2026-12-14 (group_radius 2.5) and without the memory; to
