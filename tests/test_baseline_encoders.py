@@ -225,6 +225,24 @@ def test_matches_hunting_env_counts() -> None:
         torch.testing.assert_close(hist[:, c].sum(dim=(1, 2)), in_range.float())
 
 
+def test_minimap_channels_last_same_features_and_gradients() -> None:
+    """The NHWC image order is a speed choice: features and weight gradients match the NCHW ones."""
+    space = contract_space(k_friends=6, k_evaders=4)
+    obs = random_obs(space, batch=64, seed=3)
+    fast, plain = seeded(MinimapExtractor, space), seeded(MinimapExtractor, space, channels_last=False)
+    assert fast.channels_last and not plain.channels_last
+    out_fast, out_plain = fast(obs), plain(obs)
+    torch.testing.assert_close(out_fast, out_plain, atol=1e-5, rtol=1e-5)
+    assert fast.minimap(obs).sum() > 20  # the images are not empty: the convolutions see entities
+    (out_fast**2).sum().backward()
+    (out_plain**2).sum().backward()
+    for (name, p_fast), p_plain in zip(fast.named_parameters(), plain.parameters(), strict=True):
+        assert p_fast.grad is not None, name
+        torch.testing.assert_close(p_fast.grad, p_plain.grad, atol=1e-4, rtol=1e-4, msg=name)
+    # Without convolutions there is no memory order to choose.
+    assert not MinimapExtractor(space, conv_channels=()).channels_last
+
+
 def test_bad_arguments() -> None:
     space = contract_space()
     with pytest.raises(ValueError, match="n_range must be an integer >= 1"):
@@ -239,6 +257,8 @@ def test_bad_arguments() -> None:
         MinimapExtractor(space, pixel_size=float("inf"))
     with pytest.raises(ValueError, match=r"conv_channels\[1\]"):
         MinimapExtractor(space, conv_channels=(8, 0))
+    with pytest.raises(ValueError, match="channels_last must be True or False"):
+        MinimapExtractor(space, channels_last="yes")
     with pytest.raises(ValueError, match=r"sets\['evaders'\]\.y_column must be an integer in \[0, 8\]"):
         HistogramExtractor(space, sets={"evaders": SetGeometry(1, 9, 400.0)})
     with pytest.raises(ValueError, match=r"sets\['friends'\]\.scale"):

@@ -210,6 +210,18 @@ def test_trainer_throughput_quick(tmp_path):
     assert "dpomh_ppo_gru/recurrent_ppo" in data["ratios"] and data["package_version"]
 
 
+def test_extractor_throughput_quick(tmp_path):
+    data = _run_benchmark("extractor_throughput", ["--quick", "--out", str(tmp_path / "ext.json")])
+    assert [r["method"] for r in data["records"]] == ["feb", "hist", "minimap", "minimap_nchw"]
+    assert all(r["cpu_ms_per_1k"] > 0 and r["samples"] == 96 for r in data["records"])
+    assert data["summary"]["minimap_nhwc_speedup"] > 0 and data["package_version"]
+
+
+def test_extractor_throughput_rejects_an_unknown_method(tmp_path):
+    with pytest.raises(SystemExit):
+        _run_benchmark("extractor_throughput", ["--quick", "--methods", "feb,cnn", "--out", str(tmp_path / "x.json")])
+
+
 def test_imitation_fit_benchmark_quick(tmp_path):
     argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "40", "--epochs", "1", "--repeats", "1"]
     data = _run_benchmark("imitation_fit", [*argv, "--out", str(tmp_path / "fit.json")])

@@ -311,6 +311,16 @@ class SetGridExtractor(BaseFeaturesExtractor):
             planes.append(total / counts[key].clamp(min=1.0))
         return torch.stack(planes, dim=1).reshape(-1, len(planes), *self.grid_shape)
 
+    def encode_grid(self, grid: torch.Tensor) -> torch.Tensor:
+        """Encode a grid batch ``(B, n_channels, *grid_shape)`` into ``(B, grid_features_dim)``.
+
+        Subclasses may override it to choose the memory layout; the default applies ``self.encoder``.
+
+        :param grid: grids as :meth:`grid` returns them.
+        :return: the grid encoding.
+        """
+        return self.encoder(grid)
+
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         """Extract features.
 
@@ -321,7 +331,7 @@ class SetGridExtractor(BaseFeaturesExtractor):
         param = next(self.encoder.parameters(), None)
         if param is not None:
             grid = grid.to(param.dtype)
-        pieces = [self.encoder(grid)]
+        pieces = [self.encode_grid(grid)]
         pieces += [observations[key].flatten(start_dim=1).to(pieces[0].dtype) for key in self.flat_keys]
         if self.global_extractor is not None:
             pieces.append(self.global_extractor({k: observations[k] for k in self._global_obs_keys}))

@@ -52,6 +52,10 @@ class MinimapExtractor(SetGridExtractor):
     :param features_dim_map: width of the image encoding (>= 1).
     :param conv_channels: output channels of the convolutions (each >= 1); may be empty.
     :param activation_fn: activation class of the encoder.
+    :param channels_last: feed the CNN its image in NHWC memory order (``torch.channels_last``). The
+        result is the same up to float rounding; oneDNN's CPU convolutions run faster on these
+        few-channel images in that order (``benchmarks/extractor_throughput.py`` measures it side by
+        side). False keeps the default NCHW order.
     :param sets: geometry per set (see :class:`~usvhunt_sb3.extractors.histogram.SetGridExtractor`);
         defaults fit the hunting env.
     :param cell_mean_columns: extra per-pixel mean channels, e.g. ``{"evaders": [8]}`` (kappa).
@@ -70,6 +74,7 @@ class MinimapExtractor(SetGridExtractor):
         features_dim_map: int = 128,
         conv_channels: Sequence[int] = (16, 32),
         activation_fn: type[nn.Module] = nn.ReLU,
+        channels_last: bool = True,
         sets: Mapping[str, SetGeometry | Sequence[float]] | None = None,
         cell_mean_columns: Mapping[str, Sequence[int]] | None = None,
         exclude_keys: Sequence[str] = (),
@@ -82,6 +87,8 @@ class MinimapExtractor(SetGridExtractor):
         pixel_size = _check_positive("pixel_size", pixel_size)
         features_dim_map = _check_int("features_dim_map", features_dim_map, 1)
         channels = _check_channels("conv_channels", conv_channels)
+        if not isinstance(channels_last, bool):
+            raise ValueError(f"channels_last must be True or False, got {channels_last!r}")
         super().__init__(
             observation_space,
             grid_shape=(size, size),
@@ -96,6 +103,8 @@ class MinimapExtractor(SetGridExtractor):
         self.size = size
         self.pixel_size = pixel_size
         self.half_extent = (size // 2 + 0.5) * pixel_size
+        # Without convolutions the memory order changes nothing (Flatten gives the NCHW order anyway).
+        self.channels_last = channels_last and bool(channels)
 
         layers: list[nn.Module] = []
         in_ch = self.n_channels
@@ -125,3 +134,13 @@ class MinimapExtractor(SetGridExtractor):
             :attr:`channels`.
         """
         return self.grid(observations)
+
+    def encode_grid(self, grid: torch.Tensor) -> torch.Tensor:
+        """Encode an image batch ``(B, n_channels, size, size)`` (see :attr:`channels_last`).
+
+        :param grid: images as :meth:`minimap` returns them.
+        :return: shape ``(B, features_dim_map)``.
+        """
+        if self.channels_last:
+            grid = grid.contiguous(memory_format=torch.channels_last)
+        return self.encoder(grid)
