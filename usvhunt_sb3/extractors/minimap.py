@@ -52,10 +52,10 @@ class MinimapExtractor(SetGridExtractor):
     :param features_dim_map: width of the image encoding (>= 1).
     :param conv_channels: output channels of the convolutions (each >= 1); may be empty.
     :param activation_fn: activation class of the encoder.
-    :param channels_last: feed the CNN its image in NHWC memory order (``torch.channels_last``). The
-        result is the same up to float rounding; oneDNN's CPU convolutions run faster on these
+    :param channels_last: on CPU, feed the CNN its image in NHWC memory order (``torch.channels_last``).
+        The result is the same up to float rounding; oneDNN's CPU convolutions run faster on these
         few-channel images in that order (``benchmarks/extractor_throughput.py`` measures it side by
-        side). False keeps the default NCHW order.
+        side). Images on other devices keep the NCHW order (not measured there). False: always NCHW.
     :param sets: geometry per set (see :class:`~usvhunt_sb3.extractors.histogram.SetGridExtractor`);
         defaults fit the hunting env.
     :param cell_mean_columns: extra per-pixel mean channels, e.g. ``{"evaders": [8]}`` (kappa).
@@ -141,6 +141,6 @@ class MinimapExtractor(SetGridExtractor):
         :param grid: images as :meth:`minimap` returns them.
         :return: shape ``(B, features_dim_map)``.
         """
-        if self.channels_last:
+        if self.channels_last and grid.device.type == "cpu":
             grid = grid.contiguous(memory_format=torch.channels_last)
         return self.encoder(grid)
