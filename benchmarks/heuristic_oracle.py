@@ -151,11 +151,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
             for key in METRICS:
                 rec[key] = result["metrics"][key]["mean"]
                 rec[key + "_ci95"] = result["metrics"][key]["ci95_half_width"]
+            rec["reward_terms_per_step"] = {
+                key.removeprefix("reward_").removesuffix("_per_step"): stats["mean"]
+                for key, stats in result["reward_terms"].items()
+            }
             print(
                 f"{config.scenario:>6} {method:>9} (failures {args.failures}): success {rec['success_rate']:.2f} "
                 f"+- {rec['success_rate_ci95']:.2f}, completion {rec['completion_time_s']:.0f} s, "
                 f"reward/step {rec['reward_per_step']:.4f}, collisions {rec['collisions_per_episode']:.2f}"
             )
+            terms = ", ".join(f"{term} {value:+.4f}" for term, value in rec["reward_terms_per_step"].items())
+            print(f"{'':>6} {'':>9} reward/step by term: {terms}")
             if first is None:
                 first = (method, result["records"])
             else:

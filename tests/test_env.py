@@ -347,6 +347,31 @@ def test_reward_terms_formulas_and_shared_mean():
     assert not env.usv_active.all()
 
 
+@pytest.mark.parametrize("failures", [0, 2])
+def test_episode_reward_per_step_by_term_sums_to_the_reward_per_step(failures):
+    """The episode's per-term reward per step: fleet means over the active USVs, weighted, summing to the total."""
+    env = make(4, 2, max_failures=failures, failure_interval=3.0, reward_weights=(1.0, 2.0, 0.5, 1.0))
+    rng = np.random.default_rng(1)
+    env.reset(seed=3)
+    expected = dict.fromkeys(REWARD_TERMS, 0.0)
+    weights = dict(zip(REWARD_TERMS, env.config.reward_weights, strict=True))
+    steps = 0
+    while True:
+        _, _, terms, truncs, infos = env.step(random_actions(env, rng))
+        active = [a for a in env.possible_agents if infos[a]["active"]]
+        for term in REWARD_TERMS:
+            expected[term] += weights[term] * np.mean([infos[a]["reward_terms"][term] for a in active])
+        steps += 1
+        if any(terms.values()) or any(truncs.values()):
+            break
+    by_term = infos["usv_0"]["reward_terms_per_step"]
+    assert tuple(by_term) == REWARD_TERMS
+    assert by_term == pytest.approx({k: v / steps for k, v in expected.items()})
+    assert sum(by_term.values()) == pytest.approx(infos["usv_0"]["reward_per_step"])
+    assert by_term["time"] == pytest.approx(-env.config.r_time) and by_term["collision"] < 0.0
+    assert infos["usv_0"]["failures"] == failures
+
+
 def test_collisions_are_counted_once_per_contact():
     env = make(3, 1)
     env.reset(seed=0, options={"usv_xy": np.array([[0.0, 0.0], [5.0, 0.0], [500.0, 0.0]])})

@@ -13,6 +13,7 @@ from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import (
     EVAL_SEED_BASE,
     METRICS,
+    REWARD_TERM_KEYS,
     confidence_interval,
     evaluate,
     load_model,
@@ -32,6 +33,7 @@ RECORD_KEYS = {
     "captures",
     "failures",
     "episode_steps",
+    *REWARD_TERM_KEYS,
 }
 STAT_KEYS = {"mean", "std", "ci95_low", "ci95_high", "ci95_half_width", "n"}
 
@@ -64,6 +66,9 @@ def check_result(result: dict, episodes: int, scenario: str) -> None:
         assert set(record) == RECORD_KEYS
         assert 0 < record["completion_time_s"] <= result["t_max"]
     assert set(result["metrics"]) == set(METRICS)
+    assert set(result["reward_terms"]) == set(REWARD_TERM_KEYS)
+    for record in result["records"]:  # the terms say where the reward per step comes from
+        assert sum(record[key] for key in REWARD_TERM_KEYS) == pytest.approx(record["reward_per_step"])
     for metric, stats in result["metrics"].items():
         assert set(stats) == STAT_KEYS and stats["n"] == episodes
         assert result[metric] == stats["mean"]

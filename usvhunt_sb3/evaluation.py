@@ -20,6 +20,11 @@ t-distribution with ``n - 1`` degrees of freedom (``mean +- t * std / sqrt(n)``;
 ``captures_per_episode``   evaders captured per episode
 =========================  ====================================================================
 
+Each record also splits its reward per step by term (:data:`REWARD_TERM_KEYS`: capture, guidance,
+collision risk, time; fleet means over the active USVs, weighted, summing to ``reward_per_step``),
+and ``result["reward_terms"]`` aggregates them: a high reward per step can come from captures or
+from USVs that keep apart and shadow evaders without capturing them.
+
 :func:`load_model` loads a checkpoint onto a fleet of any size (the FEB's weights do not depend on
 the set capacities), which plain ``DPOMHPPO.load`` refuses because the observation spaces differ.
 """
@@ -40,13 +45,14 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 from .config import HuntConfig
 from .contract import is_critic_key
-from .envs.usv_hunt import USVHuntEnv
+from .envs.usv_hunt import REWARD_TERMS, USVHuntEnv
 from .policies.scripted import SCRIPTED_POLICIES, HeuristicPolicy, RandomPolicy, stack_observations
 
 __all__ = [
     "EVAL_SEED_BASE",
     "METRICS",
     "PAIRED_FIELDS",
+    "REWARD_TERM_KEYS",
     "HuntEvalCallback",
     "confidence_interval",
     "proportion_interval",
@@ -70,6 +76,11 @@ METRICS: dict[str, str] = {
     "collisions_per_episode": "collisions",
     "captures_per_episode": "captures",
 }
+
+#: Per-episode record keys of the fleet mean per step of each weighted reward term
+#: (``reward_capture_per_step``, ...; :data:`~usvhunt_sb3.envs.usv_hunt.REWARD_TERMS`); they sum to
+#: ``reward_per_step`` and say where it comes from.
+REWARD_TERM_KEYS: tuple[str, ...] = tuple(f"reward_{term}_per_step" for term in REWARD_TERMS)
 
 #: Per-episode record keys worth pairing between two policies, with their display labels.
 PAIRED_FIELDS: tuple[tuple[str, str], ...] = (
@@ -370,8 +381,9 @@ def evaluate(
     :return: ``scenario``, ``policy``, ``episodes``, ``seeds``, ``deterministic``, ``difficulty``,
         ``max_failures``, ``failure_interval``, ``t_max``, ``wall_time_s``, ``records`` (one dict per
         episode: ``seed``, ``is_success``, ``completion_time_s``, ``reward_per_step``,
-        ``collisions``, ``captures``, ``failures``, ``episode_steps``), ``metrics``
-        (``{metric: {mean, std, ci95_low, ci95_high, ci95_half_width, n}}`` for :data:`METRICS`),
+        ``collisions``, ``captures``, ``failures``, ``episode_steps`` and the :data:`REWARD_TERM_KEYS`),
+        ``metrics`` (``{metric: {mean, std, ci95_low, ci95_high, ci95_half_width, n}}`` for
+        :data:`METRICS`), ``reward_terms`` (the same statistics for :data:`REWARD_TERM_KEYS`),
         ``ci_method``, and each metric's mean as a flat float (``result["success_rate"]``).
     :raises ValueError: on no episodes, a bad difficulty or config, or a model whose observation
         space belongs to another fleet size.
@@ -413,6 +425,7 @@ def evaluate(
         "wall_time_s": time.perf_counter() - start,
         "records": records,
         "metrics": stats,
+        "reward_terms": {key: confidence_interval([float(r[key]) for r in records]) for key in REWARD_TERM_KEYS},
         "ci_method": "Student t, 95%, sample std (ddof=1); success_rate clipped to [0, 1]",
     }
     result.update({metric: s["mean"] for metric, s in stats.items()})
@@ -439,6 +452,10 @@ def _run_episode(env: USVHuntEnv, actor: _Actor, agents: list[str], seed: int) -
                 "captures": int(info["captures"]),
                 "failures": int(info["failures"]),
                 "episode_steps": int(info["episode_steps"]),
+                **{
+                    key: float(info["reward_terms_per_step"][term])
+                    for key, term in zip(REWARD_TERM_KEYS, REWARD_TERMS, strict=True)
+                },
             }
 
 

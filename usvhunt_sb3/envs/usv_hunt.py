@@ -249,7 +249,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._mem_ok = np.zeros((n, m), dtype=bool)
         self._failures = 0
         self._t = 0
-        self._stats = {"collisions": 0, "reward_sum": 0.0, "active_steps": 0}
+        self._stats = {"collisions": 0, "reward_sum": 0.0, "active_steps": 0, "term_sums": np.zeros(len(REWARD_TERMS))}
         self.agents = list(self.possible_agents)
         self._update_geometry()
         self.trajectory = [self._snapshot()]
@@ -395,6 +395,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         truncated = (not done) and self._t >= cfg.n_steps
         self._stats["collisions"] += collisions
         self._stats["reward_sum"] += float(terms["fleet"])
+        self._stats["term_sums"] += terms["fleet_terms"]
         self._stats["active_steps"] += 1
         self.trajectory.append(self._snapshot())
 
@@ -461,7 +462,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
 
         :return: ``is_success`` (all captured), ``completion_time`` (s; t_max when not
             completed), ``captures``, ``collisions_total``, ``reward_per_step`` (fleet mean),
-            ``failures``, ``episode_steps``.
+            ``failures``, ``episode_steps``, and ``reward_terms_per_step``: the fleet mean per step of each
+            weighted term (:data:`REWARD_TERMS`; they sum to ``reward_per_step``), which says where a
+            policy's reward per step comes from.
         """
         success = bool(self.captured.all())
         steps = max(self._stats["active_steps"], 1)
@@ -471,6 +474,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             "captures": int(self.captured.sum()),
             "collisions_total": int(self._stats["collisions"]),
             "reward_per_step": float(self._stats["reward_sum"] / steps),
+            "reward_terms_per_step": dict(zip(REWARD_TERMS, (self._stats["term_sums"] / steps).tolist(), strict=True)),
             "failures": int(self._failures),
             "episode_steps": int(self._t),
         }
@@ -762,6 +766,9 @@ def _rewards_of(
     per_usv = wt[0] * r1 + wt[1] * r2 + wt[2] * r3 + wt[3] * r4
     sums = per_usv.sum(axis=-1).tolist()
     counts = act.sum(axis=-1).tolist()
+    # Fleet mean of each weighted term over the active USVs (W, 4): the episode's reward per step by term.
+    weighted = np.stack([wt[0] * r1, wt[1] * r2, wt[2] * r3, wt[3] * r4], axis=-1)  # (W, N, 4)
+    fleet_terms = (weighted * act[..., None]).sum(axis=1) / np.maximum(act.sum(axis=-1), 1)[:, None]
     out = []
     for w in range(w_count):
         n_act = counts[w]
@@ -776,6 +783,7 @@ def _rewards_of(
             rewards = np.where(a, fleet, 0.0) if cfg.shared_reward else np.where(a, per_usv[w], 0.0)
             terms = {k: np.where(a, v, 0.0) for k, v in terms.items()}
         terms["fleet"] = fleet
+        terms["fleet_terms"] = fleet_terms[w]
         out.append((rewards, terms))
     return out
 
