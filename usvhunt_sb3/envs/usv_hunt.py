@@ -763,12 +763,13 @@ def _rewards_of(
     r3 = np.where(np.isfinite(d_min), -cfg.r_crash * np.exp(-cfg.k3 * np.minimum(d_min, 1e6)), 0.0)
     r4 = np.full((w_count, n), -cfg.r_time)
     wt = cfg.reward_weights
-    per_usv = wt[0] * r1 + wt[1] * r2 + wt[2] * r3 + wt[3] * r4
-    sums = per_usv.sum(axis=-1).tolist()
-    counts = act.sum(axis=-1).tolist()
-    # Fleet mean of each weighted term over the active USVs (W, 4): the episode's reward per step by term.
     weighted = np.stack([wt[0] * r1, wt[1] * r2, wt[2] * r3, wt[3] * r4], axis=-1)  # (W, N, 4)
-    fleet_terms = (weighted * act[..., None]).sum(axis=1) / np.maximum(act.sum(axis=-1), 1)[:, None]
+    per_usv = weighted.sum(axis=-1)
+    n_active = act.sum(axis=-1)
+    sums = per_usv.sum(axis=-1).tolist()
+    counts = n_active.tolist()
+    # Fleet mean of each weighted term over the active USVs (W, 4): the episode's reward per step by term.
+    fleet_terms = (weighted * act[..., None]).sum(axis=1) / np.maximum(n_active, 1)[:, None]
     out = []
     for w in range(w_count):
         n_act = counts[w]
