@@ -294,6 +294,35 @@ def test_failed_usv_does_not_count_for_capture():
     assert infos["usv_0"]["new_captures"] == 0 and not env.captured.any() and not any(terms.values())
 
 
+def _failures_by_seed(seeds, **kw) -> tuple[list[int], list[np.ndarray]]:
+    """Failures at the end of a 6 s episode (one per second allowed) and the first USV positions, per seed."""
+    counts, starts = [], []
+    for seed in seeds:
+        env = make(5, 1, t_max=6.0, failure_interval=1.0, **kw)
+        env.reset(seed=seed)
+        starts.append(env.usv.xy.copy())
+        while env.agents:
+            env.step(zero_actions(env))
+        counts.append(env._failures)
+    return counts, starts
+
+
+def test_failures_uniform_draws_each_episodes_cap_from_zero_to_max():
+    seeds = range(40)
+    counts, starts = _failures_by_seed(seeds, max_failures=4, failures_uniform=True)
+    fixed, fixed_starts = _failures_by_seed(seeds, max_failures=4)
+    assert fixed == [4] * 40  # control: every episode reaches the cap
+    assert set(counts) == {0, 1, 2, 3, 4}  # 40 draws of 5 values: every cap occurs
+    assert counts == _failures_by_seed(seeds, max_failures=4, failures_uniform=True)[0]  # seeded
+    # The cap is drawn after the spawn: a seed's layout does not depend on the option.
+    assert all(np.array_equal(a, b) for a, b in zip(starts, fixed_starts, strict=True))
+
+
+def test_failures_uniform_must_be_a_bool():
+    with pytest.raises(ValueError, match="failures_uniform must be a bool"):
+        HuntConfig(failures_uniform=1)
+
+
 # ---------------------------------------------------------------- rewards
 def test_capture_reward_shares_sum_to_even_ring_bonus():
     cfg = HuntConfig(n_usvs=4, n_evaders=2, t_max=30.0, shared_reward=False)

@@ -73,6 +73,7 @@ class HuntConfig:
     ``spawn_inner``              0.35       inner/outer radius ratio of the evader spawn annulus
     ``failure_interval``         15.0       one active USV fails every this many seconds ...
     ``max_failures``             0          ... up to this many (0 disables node failure)
+    ``failures_uniform``         False      draw each episode's cap from 0..max_failures (a training mix)
     ``difficulty``               1.0        curriculum knob d in [0, 1] (evaluation uses 1)
     ``evader_speed_range``       (0.4, 1.0) evader speed factor at d = 0 and d = 1
     ``d_cap_range``              (2.0, 1.0) d_cap factor at d = 0 and d = 1
@@ -148,6 +149,7 @@ class HuntConfig:
     spawn_inner: float = 0.35
     failure_interval: float = 15.0
     max_failures: int = 0
+    failures_uniform: bool = False
     difficulty: float = 1.0
     evader_speed_range: tuple[float, float] = (0.4, 1.0)
     d_cap_range: tuple[float, float] = (2.0, 1.0)
@@ -195,7 +197,7 @@ class HuntConfig:
                 raise ValueError(f"{name} must be a pair (value at d=0, value at d=1), got {value!r}")
             for i, v in enumerate(value):
                 _check_float(f"{name}[{i}]", v, low=0.0, low_open=True)
-        for name in ("shared_reward", "evader_memory"):
+        for name in ("shared_reward", "evader_memory", "failures_uniform"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool (true or false), got {getattr(self, name)!r}")
         if not isinstance(self.evader_strategy, str) or not self.evader_strategy:

@@ -248,6 +248,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._mem_t = np.zeros((n, m))
         self._mem_ok = np.zeros((n, m), dtype=bool)
         self._failures = 0
+        # Drawn after the spawn so that the layouts of a seed do not depend on this option.
+        cap = cfg.max_failures
+        self._failure_cap = int(self._rng.integers(0, cap + 1)) if cfg.failures_uniform and cap > 0 else cap
         self._t = 0
         self._stats = {"collisions": 0, "reward_sum": 0.0, "active_steps": 0, "term_sums": np.zeros(len(REWARD_TERMS))}
         self.agents = list(self.possible_agents)
@@ -383,7 +386,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         # Node failure happens after the step so that its effect shows in the next observation;
         # infos report who was active during this step (whose reward is real).
         active_this_step = self.usv_active.copy()
-        if cfg.max_failures > 0 and self._failures < cfg.max_failures:
+        if self._failures < self._failure_cap:
             period = max(1, int(round(cfg.failure_interval / cfg.dt)))
             if self._t % period == 0 and self.usv_active.any():
                 victim = self._rng.choice(np.flatnonzero(self.usv_active))
