@@ -47,6 +47,7 @@ from usvhunt_sb3.evaluation import (
     PAIRED_FIELDS,
     eval_seeds,
     evaluate,
+    format_paired,
     load_model,
     paired_difference,
 )
@@ -167,11 +168,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             else:
                 paired = {key: paired_difference(first[1], result["records"], key) for key, _ in PAIRED_FIELDS}
                 rec["paired_vs"] = {"policy": first[0], **paired}
-                diffs = ", ".join(
-                    f"{label} {paired[key]['mean']:+.2f} [{paired[key]['ci95_low']:+.2f}, "
-                    f"{paired[key]['ci95_high']:+.2f}]"
-                    for key, label in PAIRED_FIELDS
-                )
+                diffs = ", ".join(f"{label} {format_paired(key, paired[key])}" for key, label in PAIRED_FIELDS)
                 print(f"{'':>6} {'':>9} minus {first[0]}, same seeds: {diffs}")
             rec["episode_records"] = result["records"]
             records.append(rec)

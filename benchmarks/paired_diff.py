@@ -21,7 +21,7 @@ import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usvhunt_sb3.evaluation import PAIRED_FIELDS, paired_difference
+from usvhunt_sb3.evaluation import PAIRED_FIELDS, format_paired, paired_difference
 from usvhunt_sb3.provenance import read_records, write_results
 
 
@@ -103,8 +103,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             header = block
         print(f"  {row['method']} minus {row['baseline']}:")
         for field, label in PAIRED_FIELDS:
-            d = row[field]
-            print(f"    {label:15s} {d['mean']:+.2f} [{d['ci95_low']:+.2f}, {d['ci95_high']:+.2f}]")
+            print(f"    {label:15s} {format_paired(field, row[field])}")
     if args.out:
         write_results(args.out, rows=rows, inputs=[str(f) for f in args.files])
     return rows

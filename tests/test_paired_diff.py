@@ -14,7 +14,13 @@ MOD = runpy.run_path(str(SCRIPT), run_name="bench_paired_diff")
 
 def _rec(method: str, wins: list[bool], base: int = 20000, failures: int = 0, scenario: str = "12v6"):
     episodes = [
-        {"seed": base + k, "is_success": w, "completion_time_s": 200.0 if w else 400.0, "collisions": k % 2}
+        {
+            "seed": base + k,
+            "is_success": w,
+            "completion_time_s": 200.0 if w else 400.0,
+            "collisions": k % 2,
+            "reward_per_step": 0.01 if w else 0.0,
+        }
         for k, w in enumerate(wins)
     ]
     return {"method": method, "scenario": scenario, "failures": failures, "episode_records": episodes}
@@ -35,6 +41,7 @@ def test_policies_are_paired_per_block_of_seeds():
     assert nominal["is_success"]["mean"] == pytest.approx(0.25)
     assert nominal["completion_time_s"]["mean"] == pytest.approx(-50.0)
     assert nominal["collisions"]["mean"] == 0.0
+    assert nominal["reward_per_step"]["mean"] == pytest.approx(0.0025)
     assert failing["is_success"]["mean"] == pytest.approx(0.5)
     # a unique substring names the baseline too; then the shipped policy is "the other"
     assert MOD["paired_rows"](records, "new/model")[0]["method"] == "pretrained"
@@ -56,7 +63,9 @@ def test_bad_inputs_fail_by_name(tmp_path, capsys):
     out = tmp_path / "rows.json"
     rows = MOD["main"]([str(good), "--baseline", "pretrained", "--out", str(out)])
     assert len(rows) == 2 and len(json.loads(out.read_text())["rows"]) == 2
-    assert "a/model.zip minus pretrained" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "a/model.zip minus pretrained" in printed
+    assert "reward / step   -0.0100" in printed  # 4 decimals: the per-step reward is small
     with pytest.raises(SystemExit):
         MOD["main"]([str(tmp_path / "missing.json"), "--baseline", "pretrained"])
     assert "no such file" in capsys.readouterr().err

@@ -60,6 +60,7 @@ __all__ = [
     "eval_seeds",
     "load_model",
     "observes_evader_memory",
+    "format_paired",
     "paired_difference",
     "resolve_checkpoint",
     "summarise",
@@ -87,7 +88,20 @@ PAIRED_FIELDS: tuple[tuple[str, str], ...] = (
     ("is_success", "success"),
     ("completion_time_s", "completion (s)"),
     ("collisions", "collisions"),
+    ("reward_per_step", "reward / step"),
 )
+
+
+def format_paired(field: str, diff: Mapping[str, float]) -> str:
+    """``mean [low, high]`` of a :func:`paired_difference`, with the decimals its field needs.
+
+    :param field: the record field (``reward_per_step`` is shown to 4 decimals, the others to 2).
+    :param diff: the difference, as :func:`paired_difference` returns it.
+    :return: e.g. ``"+0.05 [-0.03, +0.13]"``.
+    """
+    d = 4 if field == "reward_per_step" else 2
+    return f"{diff['mean']:+.{d}f} [{diff['ci95_low']:+.{d}f}, {diff['ci95_high']:+.{d}f}]"
+
 
 # Two-sided 95 % quantiles t_{0.975, df} for df = 1..30; larger df use a Cornish-Fisher expansion.
 _T975 = (
