@@ -11,6 +11,9 @@ processes) from the comparison's summary rows and training curves:
 ``robustness.png``             completion time and efficiency against node failures (Tables 5, 6)
 =============================  ====================================================================
 
+:func:`plot_checkpoint_curve` draws one run's evaluated checkpoints
+(``benchmarks/checkpoint_curve.py``).
+
 Error bars are the 95 % confidence intervals of the summary rows.
 """
 
@@ -29,6 +32,7 @@ from matplotlib.figure import Figure
 __all__ = [
     "METHOD_STYLES",
     "plot_all",
+    "plot_checkpoint_curve",
     "plot_generalization",
     "plot_robustness",
     "plot_scaling",
@@ -267,6 +271,40 @@ def plot_robustness(rows: Sequence[Row], path: str | Path, methods: Sequence[str
     interval = rows[-1].get("failure_interval")
     every = f" every {interval:g} s" if interval else ""
     fig.suptitle(f"Robustness: {scenario}, one USV failing{every}", fontsize=10)
+    return _save(fig, Path(path))
+
+
+def plot_checkpoint_curve(
+    rows: Sequence[Row], path: str | Path, threshold: float | None = None, title: str = ""
+) -> Path | None:
+    """Success rate (with its interval) and completion time of one run's checkpoints against PPO timesteps.
+
+    :param rows: rows of ``benchmarks/checkpoint_curve.py``: ``ppo_timesteps``, ``success_rate``,
+        ``success_ci95`` (low, high), ``completion_time_s``; the warm start is the row at 0.
+    :param path: PNG file.
+    :param threshold: draw this success rate as a dashed line (e.g. the 0.8 of the targets).
+    :param title: figure title.
+    :return: the file, or None without rows.
+    """
+    if not rows:
+        return None
+    rows = sorted(rows, key=lambda r: r["ppo_timesteps"])
+    steps = np.array([r["ppo_timesteps"] for r in rows], float)
+    success = np.array([r["success_rate"] for r in rows], float)
+    low, high = (np.array([r["success_ci95"][i] for r in rows], float) for i in (0, 1))
+    fig, axes = _figure(1, 2)
+    style = METHOD_STYLES["dpomh"]
+    axes[0, 0].errorbar(steps, success, yerr=[success - low, high - success], capsize=3, **style)
+    if threshold is not None:
+        axes[0, 0].axhline(threshold, color="black", linestyle="--", linewidth=1, label=f"{threshold:.2f}")
+        axes[0, 0].legend(fontsize=8)
+    axes[0, 0].set_ylim(-0.02, 1.02)
+    axes[0, 1].plot(steps, [r["completion_time_s"] for r in rows], **style)
+    for ax, ylabel in zip(axes[0], ("success rate (evaluation)", "completion time (s)"), strict=True):
+        ax.set_xlabel("PPO timesteps (all agents; 0 = warm start)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or "Checkpoints of one run", fontsize=10)
     return _save(fig, Path(path))
 
 

@@ -94,6 +94,7 @@ __all__ = [
     "CheckpointCallback",
     "TrainingInterrupted",
     "find_last_checkpoint",
+    "list_checkpoints",
     "main",
     "register_algo",
     "resolve_hyperparams",
@@ -293,6 +294,15 @@ def _checkpoints(folder: Path) -> list[tuple[Path, Path, int]]:
         if zip_path.is_file():
             found.append((zip_path, json_path, steps))
     return sorted(found, key=lambda c: c[2])
+
+
+def list_checkpoints(run_dir: str | Path) -> list[tuple[Path, int]]:
+    """Every complete checkpoint of a run directory (model and state both written), oldest first.
+
+    :param run_dir: the run directory.
+    :return: ``[(zip path, num_timesteps), ...]``; empty if there is none.
+    """
+    return [(zip_path, steps) for zip_path, _, steps in _checkpoints(Path(run_dir) / "checkpoints")]
 
 
 def find_last_checkpoint(run_dir: str | Path) -> tuple[Path, dict[str, Any]] | None:
