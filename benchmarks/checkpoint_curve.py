@@ -9,13 +9,14 @@ reports the first checkpoint whose success rate reaches ``--threshold``::
     python benchmarks/checkpoint_curve.py logs/run/dpomh_dropout/usv_hunt-12v6_2 --episodes 100 \\
         --out results/curve.json --plot results/curve.png
 
-Each row holds the PPO timesteps, the PPO wall-clock up to that checkpoint and the usual metrics
-(success with its Wilson interval). The wall-clock is read from file times: the checkpoint's
-modification time minus the start of the run's first TensorBoard log (its file name carries it),
-so it includes the periodic evaluations and, for a resumed run, the pause between sessions; the
-warm start's own time and transitions come from ``pretrain.json``. Results are written after every
-checkpoint, and a rerun with the same ``--out`` and evaluation settings skips the checkpoints
-already there, so an interrupted curve continues where it stopped.
+Each row holds the PPO timesteps, the PPO wall-clock up to that checkpoint (``ppo_wall_s`` of the
+checkpoint's JSON: PPO and its periodic evaluations, summed over resumed sessions) and the usual
+metrics (success with its Wilson interval). Checkpoints written before the JSON kept the
+wall-clock get it from file times: the checkpoint's modification time minus the start of the
+run's first TensorBoard log (its file name carries it), which for a resumed run also counts the
+pause between sessions. The warm start's own time and transitions come from ``pretrain.json``.
+Results are written after every checkpoint, and a rerun with the same ``--out`` and evaluation
+settings skips the checkpoints already there, so an interrupted curve continues where it stopped.
 """
 
 from __future__ import annotations
@@ -50,8 +51,8 @@ def curve_points(run_dir: str | Path, warm_start: bool = True) -> list[dict[str,
 
     :param run_dir: a run directory of ``usvhunt_sb3.train``.
     :param warm_start: include ``pretrained.zip`` (at 0 PPO timesteps) if the run has one.
-    :return: ``[{"label", "path", "ppo_timesteps", "ppo_wall_s"}]``; ``ppo_wall_s`` is None
-        where the file times do not tell (no TensorBoard log, or the warm start).
+    :return: ``[{"label", "path", "ppo_timesteps", "ppo_wall_s"}]``; ``ppo_wall_s`` is None for
+        the warm start and where neither the checkpoint nor the file times tell.
     :raises FileNotFoundError: if the run has neither checkpoints nor a warm start.
     """
     run_dir = Path(run_dir)
@@ -61,7 +62,9 @@ def curve_points(run_dir: str | Path, warm_start: bool = True) -> list[dict[str,
     if warm_start and warm.is_file():
         points.append({"label": "warm start", "path": str(warm), "ppo_timesteps": 0, "ppo_wall_s": None})
     for zip_path, steps in list_checkpoints(run_dir):
-        wall = None if start is None else max(0.0, zip_path.stat().st_mtime - start)
+        wall = json.loads(zip_path.with_suffix(".json").read_text()).get("ppo_wall_s")
+        if wall is None and start is not None:  # written before checkpoints kept their wall-clock
+            wall = max(0.0, zip_path.stat().st_mtime - start)
         points.append({"label": "checkpoint", "path": str(zip_path), "ppo_timesteps": steps, "ppo_wall_s": wall})
     if not points:
         raise FileNotFoundError(

@@ -38,7 +38,8 @@ def run_dir(tmp_path_factory) -> pathlib.Path:
     (root / "pretrain.json").write_text(json.dumps({"env_steps": 480, "wall_time_s": 12.5}))
     for steps in (96, 48):  # written out of order: the curve sorts by timesteps
         shutil.copy(root / "pretrained.zip", root / "checkpoints" / f"rl_model_{steps}_steps.zip")
-        (root / "checkpoints" / f"rl_model_{steps}_steps.json").write_text(json.dumps({"num_timesteps": steps}))
+        state = {"num_timesteps": steps, **({"ppo_wall_s": 7.5} if steps == 96 else {})}  # 48: an older checkpoint
+        (root / "checkpoints" / f"rl_model_{steps}_steps.json").write_text(json.dumps(state))
     (root / "checkpoints" / "rl_model_144_steps.zip").write_bytes(b"")  # incomplete: no .json, left out
     tb = root / "tb" / "dpomh_1"
     tb.mkdir(parents=True)
@@ -53,7 +54,8 @@ def test_curve_in_training_order_then_resumed_from_its_json(run_dir, tmp_path, m
     order = [("warm start", 0), ("checkpoint", 48), ("checkpoint", 96)]
     assert [(r["label"], r["ppo_timesteps"]) for r in rows] == order
     assert rows[0]["ppo_wall_s"] is None
-    assert all(90.0 <= r["ppo_wall_s"] < 3600.0 for r in rows[1:])  # from the TB file's time stamp
+    assert 90.0 <= rows[1]["ppo_wall_s"] < 3600.0  # no ppo_wall_s: from the TB file's time stamp
+    assert rows[2]["ppo_wall_s"] == 7.5  # the checkpoint's own
     # the same weights on the same seed: the same episode (deterministic evaluation)
     assert len({(r["success_rate"], r["completion_time_s"], r["reward_per_step"]) for r in rows}) == 1
     saved = json.loads(out.read_text())

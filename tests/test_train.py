@@ -331,6 +331,8 @@ def test_train_then_resume_continues_the_step_counter(tmp_path):
     zip_path, state = find_last_checkpoint(run_dir)
     assert zip_path.name == "rl_model_288_steps.zip" and state["num_timesteps"] == 288
     assert state["curriculum"]["schedule"] == "linear" and state["evaluation"]["best_score"] is not None
+    first_wall = state["ppo_wall_s"]
+    assert first_wall > 0.0
     config = (run_dir / "config.yml").read_text()
     assert "hunt_config:" in config and "t_max: 30.0" in config
 
@@ -345,6 +347,8 @@ def test_train_then_resume_continues_the_step_counter(tmp_path):
     assert model.num_timesteps == 384 > first
     steps = sorted(int(p.stem.split("_")[2]) for p in (run_dir / "checkpoints").glob("*.zip"))
     assert steps[-1] == 384 and len(steps) <= 3
+    # the PPO wall-clock adds up over the sessions of the run
+    assert find_last_checkpoint(run_dir)[1]["ppo_wall_s"] > first_wall
     # one TensorBoard run, continued
     assert [p.name for p in (run_dir / "tb").iterdir()] == ["dpomh_1"]
 

@@ -17,8 +17,8 @@ Run directory ``<log-folder>/<algo>/<env_id>_<seed>/``:
 ``config.yml``                        algo, env id, seed, resolved hyperparameters, HuntConfig,
                                       version, command line; with a teacher, every parameter of
                                       it (``teacher_params``)
-``checkpoints/rl_model_<n>_steps.*``  ``.zip`` (the model) + ``.json`` (step counter, curriculum
-                                      and best-evaluation state); the last few are kept
+``checkpoints/rl_model_<n>_steps.*``  ``.zip`` (the model) + ``.json`` (step counter, PPO wall-clock,
+                                      curriculum and best-evaluation state); the last few are kept
 ``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``)
 ``pretrained.zip``, ``pretrain.json``  the warm-started model and its report (``pretrain`` section:
                                       behaviour cloning of the heuristic, before PPO)
@@ -58,6 +58,7 @@ import shlex
 import shutil
 import signal
 import sys
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -207,7 +208,8 @@ class CheckpointCallback(BaseCallback):
     """Save ``rl_model_<n>_steps.zip`` + ``.json`` every ``save_freq`` timesteps, keep the last few.
 
     Saves between rollouts (after the update, so the step counter matches the data trained on) and
-    at the end of training. The JSON side file holds the step counter and the state of the
+    at the end of training. The JSON side file holds the step counter, the PPO wall-clock so far
+    (``ppo_wall_s``, summed over resumed sessions, without the warm start) and the state of the
     curriculum and of the evaluation callback, and is written after the zip: a checkpoint counts
     only when both exist.
 
@@ -237,9 +239,13 @@ class CheckpointCallback(BaseCallback):
         self.curriculum = curriculum
         self.evaluation = evaluation
         self.last_save_step = 0
+        #: PPO wall-clock of earlier sessions of this run (set from the checkpoint resumed from).
+        self.wall_offset = 0.0
+        self._start = time.perf_counter()
 
     def _on_training_start(self) -> None:
         self.last_save_step = max(self.last_save_step, self.num_timesteps)
+        self._start = time.perf_counter()
 
     def _on_rollout_start(self) -> None:
         if self.save_freq > 0 and self.num_timesteps - self.last_save_step >= self.save_freq:
@@ -264,6 +270,7 @@ class CheckpointCallback(BaseCallback):
         os.replace(tmp, stem.with_suffix(".zip"))
         state = {
             "num_timesteps": steps,
+            "ppo_wall_s": self.wall_offset + time.perf_counter() - self._start,
             "curriculum": None if self.curriculum is None else self.curriculum.state_dict(),
             "evaluation": None if self.evaluation is None else self.evaluation.state_dict(),
         }
@@ -578,6 +585,7 @@ def train(
     )
     if last is not None:
         checkpoint.last_save_step = model.num_timesteps
+        checkpoint.wall_offset = float(last[1].get("ppo_wall_s") or 0.0)  # older checkpoints lack it
     # Order matters at rollout start: the curriculum sets d, evaluation updates the best score,
     # then the checkpoint saves both.
     callbacks: list[BaseCallback] = [
