@@ -88,3 +88,24 @@ def test_first_reaching_and_bad_inputs(tmp_path, capsys):
     with pytest.raises(SystemExit):
         MOD["main"]([str(tmp_path), "--out", str(bad)])
     assert "is not valid JSON" in capsys.readouterr().err
+
+
+def test_plot_of_several_curves(tmp_path):
+    from PIL import Image
+
+    from usvhunt_sb3.plots import plot_checkpoint_curve
+
+    def curve(shift: float) -> list[dict]:
+        return [
+            {
+                "ppo_timesteps": t,
+                "success_rate": s,
+                "success_ci95": [s - 0.1, s + 0.05],
+                "completion_time_s": 300 - t / 1e4,
+            }
+            for t, s in ((0, 0.5 + shift), (1000, 0.7 + shift))
+        ]
+
+    out = plot_checkpoint_curve({"10000+": curve(0.0), "20000+": curve(0.1)}, tmp_path / "c.png", threshold=0.8)
+    assert out.is_file() and Image.open(out).size[0] > 500
+    assert plot_checkpoint_curve({}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

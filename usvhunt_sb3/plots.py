@@ -275,31 +275,40 @@ def plot_robustness(rows: Sequence[Row], path: str | Path, methods: Sequence[str
 
 
 def plot_checkpoint_curve(
-    rows: Sequence[Row], path: str | Path, threshold: float | None = None, title: str = ""
+    rows: Sequence[Row] | Mapping[str, Sequence[Row]],
+    path: str | Path,
+    threshold: float | None = None,
+    title: str = "",
 ) -> Path | None:
     """Success rate (with its interval) and completion time of one run's checkpoints against PPO timesteps.
 
-    :param rows: rows of ``benchmarks/checkpoint_curve.py``: ``ppo_timesteps``, ``success_rate``,
-        ``success_ci95`` (low, high), ``completion_time_s``; the warm start is the row at 0.
+    :param rows: rows of ``benchmarks/checkpoint_curve.py`` (``ppo_timesteps``, ``success_rate``,
+        ``success_ci95`` (low, high), ``completion_time_s``; the warm start is the row at 0), or
+        ``{label: rows}`` for several curves, e.g. one per block of evaluation seeds.
     :param path: PNG file.
     :param threshold: draw this success rate as a dashed line (e.g. the 0.8 of the targets).
     :param title: figure title.
     :return: the file, or None without rows.
     """
-    if not rows:
+    series = dict(rows) if isinstance(rows, Mapping) else {"": rows}
+    series = {label: sorted(r, key=lambda x: x["ppo_timesteps"]) for label, r in series.items() if r}
+    if not series:
         return None
-    rows = sorted(rows, key=lambda r: r["ppo_timesteps"])
-    steps = np.array([r["ppo_timesteps"] for r in rows], float)
-    success = np.array([r["success_rate"] for r in rows], float)
-    low, high = (np.array([r["success_ci95"][i] for r in rows], float) for i in (0, 1))
     fig, axes = _figure(1, 2)
-    style = METHOD_STYLES["dpomh"]
-    axes[0, 0].errorbar(steps, success, yerr=[success - low, high - success], capsize=3, **style)
+    palette = [m["color"] for m in METHOD_STYLES.values()]
+    for index, (label, srows) in enumerate(series.items()):
+        steps = np.array([r["ppo_timesteps"] for r in srows], float)
+        success = np.array([r["success_rate"] for r in srows], float)
+        low, high = (np.array([r["success_ci95"][i] for r in srows], float) for i in (0, 1))
+        style = {"color": palette[index % len(palette)], "marker": "o", "label": label or None}
+        dodge = (index - (len(series) - 1) / 2) * 0.01 * max(steps.max(), 1.0)  # keep error bars apart
+        axes[0, 0].errorbar(steps + dodge, success, yerr=[success - low, high - success], capsize=3, **style)
+        axes[0, 1].plot(steps, [r["completion_time_s"] for r in srows], **style)
     if threshold is not None:
-        axes[0, 0].axhline(threshold, color="black", linestyle="--", linewidth=1, label=f"{threshold:.2f}")
+        axes[0, 0].axhline(threshold, color="black", linestyle="--", linewidth=1, label=f"success {threshold:.2f}")
+    if threshold is not None or len(series) > 1:
         axes[0, 0].legend(fontsize=8)
     axes[0, 0].set_ylim(-0.02, 1.02)
-    axes[0, 1].plot(steps, [r["completion_time_s"] for r in rows], **style)
     for ax, ylabel in zip(axes[0], ("success rate (evaluation)", "completion time (s)"), strict=True):
         ax.set_xlabel("PPO timesteps (all agents; 0 = warm start)")
         ax.set_ylabel(ylabel)
