@@ -9,32 +9,17 @@ import shutil
 import time
 
 import pytest
-import torch as th
-
-from usvhunt_sb3.algos import DPOMHPPO
-from usvhunt_sb3.vec_env import make_vec_env
 
 SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "checkpoint_curve.py"
 MOD = runpy.run_path(str(SCRIPT), run_name="bench_checkpoint_curve")
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> pathlib.Path:
+def run_dir(tmp_path_factory, tiny_model) -> pathlib.Path:
     """A run directory like train's: a warm start, two checkpoints (one short 6v3 model), a TB log."""
-    th.set_num_threads(1)
-    venv = make_vec_env("6v3", n_envs=1, seed=0, t_max=20.0)
-    model = DPOMHPPO(
-        env=venv,
-        n_steps=8,
-        batch_size=24,
-        n_epochs=1,
-        seed=0,
-        policy_kwargs={"lstm_hidden_size": 8, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
-    )
-    model.learn(48)
     root = tmp_path_factory.mktemp("run") / "dpomh" / "usv_hunt-6v3_0"
     (root / "checkpoints").mkdir(parents=True)
-    model.save(root / "pretrained.zip")
+    tiny_model(root / "pretrained.zip")
     (root / "pretrain.json").write_text(json.dumps({"env_steps": 480, "wall_time_s": 12.5}))
     for steps in (96, 48):  # written out of order: the curve sorts by timesteps
         shutil.copy(root / "pretrained.zip", root / "checkpoints" / f"rl_model_{steps}_steps.zip")

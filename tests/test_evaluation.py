@@ -22,7 +22,6 @@ from usvhunt_sb3.evaluation import (
     resolve_checkpoint,
 )
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, RandomPolicy
-from usvhunt_sb3.vec_env import make_vec_env
 
 RECORD_KEYS = {
     "seed",
@@ -39,22 +38,9 @@ STAT_KEYS = {"mean", "std", "ci95_low", "ci95_high", "ci95_half_width", "n"}
 
 
 @pytest.fixture(scope="module")
-def tiny_model_path(tmp_path_factory):
+def tiny_model_path(tmp_path_factory, tiny_model):
     """A DPOMH-PPO model trained for one short rollout on 6v3, saved to disk."""
-    th.set_num_threads(1)
-    venv = make_vec_env("6v3", n_envs=1, seed=0, t_max=20.0)
-    model = DPOMHPPO(
-        env=venv,
-        n_steps=8,
-        batch_size=24,
-        n_epochs=1,
-        seed=0,
-        policy_kwargs={"lstm_hidden_size": 8, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
-    )
-    model.learn(48)
-    path = tmp_path_factory.mktemp("model") / "tiny.zip"
-    model.save(path)
-    return path
+    return tiny_model(tmp_path_factory.mktemp("model") / "tiny.zip")
 
 
 def check_result(result: dict, episodes: int, scenario: str) -> None:

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch as th
 
-from usvhunt_sb3.algos import DPOMHPPO
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.envs.usv_hunt import MEMORY_FEATURES, MEMORY_FORGET_FRACTION, USVHuntEnv
 from usvhunt_sb3.evaluation import evaluate, load_model, observes_evader_memory
@@ -130,20 +129,8 @@ def test_vec_env_matches_single_world():
     venv.close()
 
 
-def test_model_trained_with_memory_is_evaluated_with_it(tmp_path):
-    th.set_num_threads(1)
-    venv = make_vec_env("6v3", n_envs=1, seed=0, t_max=20.0, evader_memory=True)
-    model = DPOMHPPO(
-        env=venv,
-        n_steps=8,
-        batch_size=24,
-        n_epochs=1,
-        seed=0,
-        policy_kwargs={"lstm_hidden_size": 8, "pre_rnn_arch": [16], "features_extractor_kwargs": {"embed_dim": 8}},
-    )
-    model.learn(48)
-    path = tmp_path / "memory.zip"
-    model.save(path)
+def test_model_trained_with_memory_is_evaluated_with_it(tmp_path, tiny_model):
+    path = tiny_model(tmp_path / "memory.zip", evader_memory=True)
     loaded = load_model(path, "12v6")  # the config says nothing of the memory: the model decides
     assert observes_evader_memory(loaded.observation_space)
     assert not observes_evader_memory(USVHuntEnv().observation_space("usv_0"))
