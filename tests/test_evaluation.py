@@ -167,3 +167,9 @@ def test_missing_checkpoint(tmp_path):
         evaluate(str(tmp_path / "nothing.zip"), "6v3", episodes=1)
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         resolve_checkpoint(tmp_path)  # a directory without model.zip
+
+
+def test_the_result_says_how_failures_were_drawn():
+    drawn = evaluate("heuristic", "6v3", episodes=1, t_max=10.0, max_failures=2, failures_uniform=True)
+    assert drawn["max_failures"] == 2 and drawn["failures_uniform"] is True
+    assert evaluate("heuristic", "6v3", episodes=1, t_max=10.0)["failures_uniform"] is False

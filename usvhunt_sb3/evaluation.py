@@ -58,9 +58,9 @@ __all__ = [
     "proportion_interval",
     "evaluate",
     "eval_seeds",
+    "format_paired",
     "load_model",
     "observes_evader_memory",
-    "format_paired",
     "paired_difference",
     "resolve_checkpoint",
     "summarise",
@@ -393,8 +393,8 @@ def evaluate(
     :param overrides: HuntConfig fields applied on top of ``config``, e.g. ``max_failures=3,
         failure_interval=15.0`` for the robustness experiment or ``t_max``.
     :return: ``scenario``, ``policy``, ``episodes``, ``seeds``, ``deterministic``, ``difficulty``,
-        ``max_failures``, ``failure_interval``, ``t_max``, ``wall_time_s``, ``records`` (one dict per
-        episode: ``seed``, ``is_success``, ``completion_time_s``, ``reward_per_step``,
+        ``max_failures``, ``failures_uniform``, ``failure_interval``, ``t_max``, ``wall_time_s``,
+        ``records`` (one dict per episode: ``seed``, ``is_success``, ``completion_time_s``, ``reward_per_step``,
         ``collisions``, ``captures``, ``failures``, ``episode_steps`` and the :data:`REWARD_TERM_KEYS`),
         ``metrics`` (``{metric: {mean, std, ci95_low, ci95_high, ci95_half_width, n}}`` for
         :data:`METRICS`), ``reward_terms`` (the same statistics for :data:`REWARD_TERM_KEYS`),
@@ -433,6 +433,7 @@ def evaluate(
         "deterministic": bool(deterministic),
         "difficulty": cfg.difficulty,
         "max_failures": cfg.max_failures,
+        "failures_uniform": cfg.failures_uniform,
         "failure_interval": cfg.failure_interval,
         "t_max": cfg.t_max,
         "evader_memory": cfg.evader_memory,
