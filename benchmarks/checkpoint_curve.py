@@ -102,12 +102,6 @@ def _cached(out: Path, settings: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return {r["path"]: r for r in data.get("rows", [])}
 
 
-def _plot(rows: list[dict[str, Any]], threshold: float, path: Path, title: str) -> Path:
-    from usvhunt_sb3.plots import plot_checkpoint_curve
-
-    return plot_checkpoint_curve(rows, path, threshold=threshold, title=title)
-
-
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """Evaluate the checkpoints, print the curve, write JSON (and a PNG with ``--plot``); return the rows."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -196,7 +190,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             f"(success {hit['success_rate']:.2f} [{hit['success_ci95'][0]:.2f}, {hit['success_ci95'][1]:.2f}])"
         )
     if args.plot:
-        print(f"wrote {_plot(rows, args.threshold, Path(args.plot), f'{args.run_dir} ({args.scenario})')}")
+        from usvhunt_sb3.plots import plot_checkpoint_curve  # matplotlib only when drawing
+
+        title = f"{args.run_dir} ({args.scenario})"
+        print(f"wrote {plot_checkpoint_curve(rows, args.plot, threshold=args.threshold, title=title)}")
     return rows
 
 
