@@ -376,6 +376,52 @@ def test_reward_terms_formulas_and_shared_mean():
     assert not env.usv_active.all()
 
 
+@pytest.mark.parametrize("spirit", [0.0, 0.3, 1.0])
+def test_team_spirit_mixes_the_fleet_mean_and_the_own_reward(spirit):
+    """``team_spirit`` s: each active USV gets s * fleet mean + (1 - s) * its own R_i; failed ones get 0."""
+    env = make(3, 2, max_failures=1, failure_interval=3.0, team_spirit=spirit)
+    rng = np.random.default_rng(5)
+    env.reset(seed=0, options={"usv_xy": np.array([[0.0, 0.0], [30.0, 0.0], [0.0, 700.0]])})
+    owns = set()
+    for _ in range(6):
+        active_before = env.usv_active.copy()
+        _, rewards, _, _, infos = env.step(random_actions(env, rng))
+        fleet = infos["usv_0"]["fleet_reward"]
+        for i, agent in enumerate(env.possible_agents):
+            own = sum(infos[agent]["reward_terms"].values())
+            want = spirit * fleet + (1 - spirit) * own if active_before[i] else 0.0
+            assert rewards[agent] == pytest.approx(want, abs=1e-12)
+            owns.add(round(own, 9))
+    assert len(owns) > 2  # the own rewards differ, so the mix is tested
+    assert not env.usv_active.all()
+
+
+def test_team_spirit_zero_equals_individual_rewards():
+    rewards = {}
+    for kwargs in ({"team_spirit": 0.0}, {"shared_reward": False}):
+        env = make(3, 2, **kwargs)
+        env.reset(seed=3)
+        rng = np.random.default_rng(1)
+        rewards[tuple(kwargs)] = [list(env.step(random_actions(env, rng))[1].values()) for _ in range(5)]
+    a, b = (np.array(r) for r in rewards.values())
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    assert np.ptp(a, axis=1).max() > 0  # the USVs' rewards differ
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"team_spirit": 1.5}, "team_spirit"),
+        ({"team_spirit": -0.1}, "team_spirit"),
+        ({"team_spirit": float("nan")}, "team_spirit"),
+        ({"team_spirit": 0.5, "shared_reward": False}, "needs shared_reward=true"),
+    ],
+)
+def test_team_spirit_out_of_range_is_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        HuntConfig(**kwargs)
+
+
 @pytest.mark.parametrize("failures", [0, 2])
 def test_episode_reward_per_step_by_term_sums_to_the_reward_per_step(failures):
     """The episode's per-term reward per step: fleet means over the active USVs, weighted, summing to the total."""

@@ -67,6 +67,8 @@ class HuntConfig:
     ``r_time``                   0.02       time penalty per step
     ``reward_weights``           (1,1,1,1)  w1..w4 of capture, guidance, collision, time
     ``shared_reward``            True       every active USV receives the fleet mean (the paper's)
+    ``team_spirit``              1.0        with shared_reward: weight of the fleet mean, in [0, 1]; the
+                                            rest of a USV's reward is its own R_i (an extension)
     ``spawn_spacing``            100.0      line-abreast spacing of the USVs at start (m)
     ``spawn_margin``             300.0      evader ellipse: half-length beyond the fleet's half width (m)
     ``spawn_depth``              350.0      evader ellipse: half-depth perpendicular to the line (m)
@@ -143,6 +145,7 @@ class HuntConfig:
     r_time: float = 0.02
     reward_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     shared_reward: bool = True
+    team_spirit: float = 1.0
     spawn_spacing: float = 100.0
     spawn_margin: float = 300.0
     spawn_depth: float = 350.0
@@ -200,6 +203,12 @@ class HuntConfig:
         for name in ("shared_reward", "evader_memory", "failures_uniform"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool (true or false), got {getattr(self, name)!r}")
+        _check_float("team_spirit", self.team_spirit, low=0.0, high=1.0)
+        if not self.shared_reward and self.team_spirit != 1.0:
+            # Two knobs for one thing would leave a reader guessing which wins.
+            raise ValueError(
+                f"team_spirit={self.team_spirit} needs shared_reward=true (shared_reward=false is team_spirit=0)"
+            )
         if not isinstance(self.evader_strategy, str) or not self.evader_strategy:
             raise ValueError(f"evader_strategy must be a non-empty strategy name, got {self.evader_strategy!r}")
 

@@ -780,16 +780,25 @@ def _rewards_of(
         terms: dict[str, Any] = {"capture": r1[w], "guide": r2[w], "collision": r3[w], "time": r4[w]}
         if all_active:
             fleet = sums[w] / n_act
-            rewards = np.full(n, fleet) if cfg.shared_reward else per_usv[w]
+            rewards = _mix(cfg, fleet, per_usv[w])
         else:
             a = act[w]
             fleet = float(per_usv[w][a].sum()) / n_act if n_act else 0.0
-            rewards = np.where(a, fleet, 0.0) if cfg.shared_reward else np.where(a, per_usv[w], 0.0)
+            rewards = np.where(a, _mix(cfg, fleet, per_usv[w]), 0.0)
             terms = {k: np.where(a, v, 0.0) for k, v in terms.items()}
         terms["fleet"] = fleet
         terms["fleet_terms"] = fleet_terms[w]
         out.append((rewards, terms))
     return out
+
+
+def _mix(cfg: HuntConfig, fleet: float, own: np.ndarray) -> np.ndarray:
+    """Each USV's reward: the fleet mean, its own ``R_i``, or ``team_spirit`` of the one and the rest of the other."""
+    if not cfg.shared_reward:
+        return own
+    if cfg.team_spirit == 1.0:
+        return np.full(own.shape, fleet)
+    return cfg.team_spirit * fleet + (1.0 - cfg.team_spirit) * own
 
 
 def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
