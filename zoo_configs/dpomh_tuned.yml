@@ -29,11 +29,14 @@
 # - 1 M more PPO steps (`--init-from` the final model, `-n 1000000`): seed 1 0.53 -> 0.60 on the
 #   selection seeds (that model, S1C, was the shipped policy until the memory), seed 2 0.54 -> 0.42
 #   (section 12): no gain of the recipe, so n_timesteps stays 2e6.
-# - the centralised critic: this recipe with --algo il (a local critic, all else equal; 3 seeds) scored
-#   0.79 against dpomh's 0.84 over seeds 10000-40099 (paired over seeds: success +0.05 +- 0.12, not resolved;
-#   completion -10.6 +- 6.0 s; reward per step level; section 17).
+# - the centralised critic: this recipe with --algo il (a local critic, all else equal; 4 seeds) scored
+#   0.78 against dpomh's 0.83 over seeds 10000-40099 (paired over seeds: success +0.05 +- 0.06, not resolved;
+#   completion -11.5 +- 4.3 s; reward per step level; section 17).
 # - a five times larger time penalty (--env-kwargs r_time=0.1) for 1 M more PPO steps from the shipped
 #   policy: -0.09 success and 9-16 s slower than the same continuation without it (section 18).
+# - 1 M more PPO steps from the shipped policy with r_crash x3, a mix of 0-6 failures, each USV's own
+#   reward (shared_reward: false) or half of it (team_spirit: 0.5): none beat the plain continuation
+#   (sections 20, 22); the paper's shared reward stays.
 # The network is otherwise the default DPOMH policy of dpomh.yml (GRU 128, pre-RNN [128, 128], FEB 32).
 # The teacher: today's heuristic (group_radius 1.5; teacher_kwargs: {}). S1C, the policy shipped before,
 # was trained with the heuristic of before 2026-12-14 (group_radius 2.5) and without the memory; to
