@@ -392,6 +392,8 @@ def test_team_spirit_mixes_the_fleet_mean_and_the_own_reward(spirit):
             want = spirit * fleet + (1 - spirit) * own if active_before[i] else 0.0
             assert rewards[agent] == pytest.approx(want, abs=1e-12)
             owns.add(round(own, 9))
+        if spirit == 1.0:  # the paper's shared reward: every active USV gets the mean exactly
+            assert {rewards[a] for a, on in zip(env.possible_agents, active_before, strict=True) if on} == {fleet}
     assert len(owns) > 2  # the own rewards differ, so the mix is tested
     assert not env.usv_active.all()
 

@@ -793,12 +793,12 @@ def _rewards_of(
 
 
 def _mix(cfg: HuntConfig, fleet: float, own: np.ndarray) -> np.ndarray:
-    """Each USV's reward: the fleet mean, its own ``R_i``, or ``team_spirit`` of the one and the rest of the other."""
-    if not cfg.shared_reward:
-        return own
-    if cfg.team_spirit == 1.0:
-        return np.full(own.shape, fleet)
-    return cfg.team_spirit * fleet + (1.0 - cfg.team_spirit) * own
+    """Each USV's reward: ``team_spirit`` s of the fleet mean and 1 - s of its own ``R_i`` (s = 0 unshared).
+
+    With s of 0 or 1 the products by 0 and 1 are exact, so the shared and the own rewards are bit for bit.
+    """
+    spirit = cfg.team_spirit if cfg.shared_reward else 0.0
+    return spirit * fleet + (1.0 - spirit) * own
 
 
 def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
