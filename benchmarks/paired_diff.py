@@ -10,6 +10,9 @@ baseline, episode by episode (95 % t-interval, ``usvhunt_sb3.evaluation.paired_d
     python benchmarks/heuristic_oracle.py --policies logs/new/model.zip --seed-base 20000 --out results/b.json
     python benchmarks/paired_diff.py results/a.json results/b.json --baseline pretrained
 
+``--pool`` adds, per scenario and failure count, every shared block's episodes pooled into one
+interval (e.g. five blocks of 100 seeds: 500 pairs).
+
 ``--baseline`` is a record's ``method`` (``pretrained``, ``heuristic`` or a checkpoint path as it
 was given); a unique substring of it also works. Files written before the JSON kept every episode
 (no ``episode_records``) cannot be paired and are named in the error.
@@ -29,11 +32,13 @@ def _block(rec: Mapping[str, Any]) -> tuple[str, int, tuple[int, ...]]:
     return str(rec["scenario"]), int(rec.get("failures", 0)), tuple(r["seed"] for r in rec["episode_records"])
 
 
-def paired_rows(records: Sequence[Mapping[str, Any]], baseline: str) -> list[dict[str, Any]]:
+def paired_rows(records: Sequence[Mapping[str, Any]], baseline: str, pool: bool = False) -> list[dict[str, Any]]:
     """Pair every policy with the baseline on each block of episodes they share.
 
     :param records: ``records`` of heuristic_oracle JSON files, with ``episode_records``.
     :param baseline: the baseline's ``method``, or a substring matching exactly one method.
+    :param pool: also add, per scenario, failures and policy met on two blocks or more, a row of
+        every shared episode pooled (``eval_seeds`` empty, ``blocks`` the number pooled).
     :return: one row per (block, other policy): ``scenario``, ``failures``, ``eval_seeds``,
         ``baseline``, ``method``, ``episodes`` and per field ``confidence_interval`` of the differences.
     :raises ValueError: if a record has no per-episode records, the baseline matches no method or
@@ -54,12 +59,14 @@ def paired_rows(records: Sequence[Mapping[str, Any]], baseline: str) -> list[dic
     for rec in records:
         by_block.setdefault(_block(rec), {})[str(rec["method"])] = rec  # a repeated block counts once
     rows = []
+    pooled: dict[tuple[str, int, str], list[tuple[Mapping[str, Any], Mapping[str, Any]]]] = {}
     for block, policies in by_block.items():
         if base not in policies:
             continue
         for method, rec in policies.items():
             if method == base:
                 continue
+            pooled.setdefault((block[0], block[1], method), []).append((policies[base], rec))
             row: dict[str, Any] = {
                 "scenario": block[0],
                 "failures": block[1],
@@ -73,6 +80,16 @@ def paired_rows(records: Sequence[Mapping[str, Any]], baseline: str) -> list[dic
             rows.append(row)
     if not rows:
         raise ValueError(f"no other policy was evaluated on the same seeds as {base!r}")
+    for (scenario, failures, method), pairs in pooled.items() if pool else ():
+        if len(pairs) < 2:
+            continue
+        base_eps = [ep for b, _ in pairs for ep in b["episode_records"]]
+        other_eps = [ep for _, o in pairs for ep in o["episode_records"]]
+        row = {"scenario": scenario, "failures": failures, "eval_seeds": [], "blocks": len(pairs)}
+        row.update(baseline=base, method=method, episodes=len(base_eps))
+        for field, _ in PAIRED_FIELDS:
+            row[field] = paired_difference(base_eps, other_eps, field)
+        rows.append(row)
     return rows
 
 
@@ -85,18 +102,19 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("files", nargs="+", help="JSON files written by heuristic_oracle.py")
     parser.add_argument("--baseline", required=True, help="the policy the others are compared with")
     parser.add_argument("--out", default=None, help="also write the rows as JSON here")
+    parser.add_argument("--pool", action="store_true", help="also pool each policy's blocks of a scenario")
     args = parser.parse_args(argv)
     try:
         records = read_records(args.files)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     try:
-        rows = paired_rows(records, args.baseline)
+        rows = paired_rows(records, args.baseline, pool=args.pool)
     except ValueError as err:
         parser.error(str(err))
     header = None
     for row in rows:
-        seeds = "-".join(str(s) for s in row["eval_seeds"])
+        seeds = "-".join(str(s) for s in row["eval_seeds"]) or f"of {row['blocks']} blocks pooled"
         block = f"{row['scenario']} failures {row['failures']} seeds {seeds} ({row['episodes']} episodes)"
         if block != header:
             print(block)

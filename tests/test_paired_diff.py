@@ -47,6 +47,28 @@ def test_policies_are_paired_per_block_of_seeds():
     assert MOD["paired_rows"](records, "new/model")[0]["method"] == "pretrained"
 
 
+def test_pool_adds_one_row_per_scenario_over_its_blocks(tmp_path, capsys):
+    records = [
+        _rec("pretrained", [True, False]),
+        _rec("new", [True, True]),
+        _rec("pretrained", [False, False], base=30000),
+        _rec("new", [True, False], base=30000),
+        _rec("pretrained", [True], failures=6),  # one block only: no pooled row
+        _rec("new", [False], failures=6),
+    ]
+    assert len(MOD["paired_rows"](records, "pretrained")) == 3
+    rows = MOD["paired_rows"](records, "pretrained", pool=True)
+    assert len(rows) == 4
+    pooled = rows[-1]
+    assert (pooled["failures"], pooled["blocks"], pooled["episodes"], pooled["eval_seeds"]) == (0, 2, 4, [])
+    assert pooled["is_success"]["mean"] == pytest.approx(0.5)  # +1 and +1 over four pairs
+    assert pooled["completion_time_s"]["mean"] == pytest.approx(-100.0)
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"records": records}))
+    MOD["main"]([str(path), "--baseline", "pretrained", "--pool"])
+    assert "12v6 failures 0 seeds of 2 blocks pooled (4 episodes)" in capsys.readouterr().out
+
+
 def test_bad_inputs_fail_by_name(tmp_path, capsys):
     records = [_rec("pretrained", [True]), _rec("a/model.zip", [False]), _rec("b/model.zip", [True])]
     with pytest.raises(ValueError, match="matches 2 of the policies"):

@@ -1,0 +1,101 @@
+"""usvhunt_sb3.averaging: the mean of a run's checkpoints' weights."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+
+from usvhunt_sb3.averaging import average_checkpoints, average_state_dicts, main, tail_checkpoints
+
+
+def test_average_state_dicts_means_floats_and_keeps_dtypes():
+    a = {"w": th.tensor([1.0, 2.0]), "h": th.tensor([0.5], dtype=th.float16), "n": th.tensor(3)}
+    b = {"w": th.tensor([3.0, 6.0]), "h": th.tensor([1.5], dtype=th.float16), "n": th.tensor(3)}
+    out = average_state_dicts([a, b])
+    assert th.equal(out["w"], th.tensor([2.0, 4.0]))
+    assert out["h"].dtype == th.float16 and out["h"].item() == 1.0
+    assert out["n"].item() == 3
+    assert th.equal(a["w"], th.tensor([1.0, 2.0]))  # inputs untouched
+    assert th.equal(average_state_dicts([a])["w"], a["w"])
+
+
+@pytest.mark.parametrize(
+    ("b", "match"),
+    [
+        ({"w": th.zeros(2), "x": th.zeros(1), "n": th.tensor(3)}, "other parameters"),
+        ({"w": th.zeros(3), "n": th.tensor(3)}, r"w has shape \(3,\)"),
+        ({"w": th.zeros(2), "n": th.tensor(4)}, "non-float tensor n differs"),
+    ],
+)
+def test_average_state_dicts_refuses_networks_that_differ(b, match):
+    with pytest.raises(ValueError, match=match):
+        average_state_dicts([{"w": th.zeros(2), "n": th.tensor(3)}, b])
+    with pytest.raises(ValueError, match="at least one"):
+        average_state_dicts([])
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, tiny_model):
+    """A run directory with three checkpoints: one tiny model, then two copies with shifted weights."""
+    from usvhunt_sb3.algos import DPOMHPPO
+
+    root = tmp_path_factory.mktemp("run")
+    (root / "checkpoints").mkdir()
+    first = tiny_model(root / "checkpoints" / "rl_model_48_steps.zip")
+    model = DPOMHPPO.load(first, device="cpu")
+    for steps in (96, 144):  # cumulative: +0.3, then +0.6 over the first
+        with th.no_grad():
+            for p in model.policy.parameters():
+                p.add_(0.3)
+        model.save(root / "checkpoints" / f"rl_model_{steps}_steps.zip")
+    for steps in (48, 96, 144):
+        (root / "checkpoints" / f"rl_model_{steps}_steps.json").write_text(json.dumps({"num_timesteps": steps}))
+    return root
+
+
+def test_tail_checkpoints_takes_the_newest(run_dir):
+    assert [p.name for p in tail_checkpoints(run_dir, 2)] == ["rl_model_96_steps.zip", "rl_model_144_steps.zip"]
+    with pytest.raises(ValueError, match="3 complete checkpoints, fewer than last=4"):
+        tail_checkpoints(run_dir, 4)
+    with pytest.raises(ValueError, match="last=0 must be an integer >= 1"):
+        tail_checkpoints(run_dir, 0)
+
+
+def test_average_checkpoints_writes_the_mean_model_and_its_sources(run_dir, tmp_path):
+    from usvhunt_sb3.algos import DPOMHPPO
+    from usvhunt_sb3.vec_env import make_vec_env
+
+    paths = tail_checkpoints(run_dir, 3)
+    out = average_checkpoints(paths, tmp_path / "avg")
+    assert out == tmp_path / "avg.zip"
+    record = json.loads((tmp_path / "avg.json").read_text())
+    assert record["averaged_from"] == [str(p) for p in paths] and record["num_timesteps"] == [48, 48, 48]
+    avg = DPOMHPPO.load(out, device="cpu")
+    middle = DPOMHPPO.load(paths[1], device="cpu")  # the weights were w, w + 0.3, w + 0.6: the mean is w + 0.3
+    for (name, p), q in zip(avg.policy.state_dict().items(), middle.policy.state_dict().values(), strict=True):
+        if th.is_floating_point(p):
+            th.testing.assert_close(p, q, msg=name)
+    assert not avg.policy.optimizer.state_dict()["state"]  # a fresh optimiser
+    venv = make_vec_env("6v3", n_envs=1, seed=3, t_max=20.0)
+    obs, start = venv.reset(), np.ones(venv.num_envs, dtype=bool)
+    np.testing.assert_allclose(
+        avg.predict(obs, episode_start=start, deterministic=True)[0],
+        middle.predict(obs, episode_start=start, deterministic=True)[0],
+        atol=1e-5,
+    )
+    venv.close()
+
+
+def test_cli_from_a_run_directory_and_its_errors(run_dir, tmp_path, capsys):
+    assert main([str(run_dir), "--last", "2", "--out", str(tmp_path / "a.zip")]) == 0
+    assert "the mean of 2 checkpoints (rl_model_96_steps.zip, rl_model_144_steps.zip)" in capsys.readouterr().out
+    assert (tmp_path / "a.zip").is_file()
+    with pytest.raises(SystemExit):
+        main([str(run_dir), "--last", "5", "--out", str(tmp_path / "b.zip")])
+    assert "fewer than last=5" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing.zip"), "--out", str(tmp_path / "c.zip")])
+    assert "not found" in capsys.readouterr().err

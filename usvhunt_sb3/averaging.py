@@ -1,0 +1,158 @@
+"""Average the weights of several checkpoints of one training run (tail averaging).
+
+PPO's checkpoints of one run wander around a level rather than climb (docs/results.md, section
+21: ten checkpoints of the shipped recipe at 0.74-0.90 success with no trend). The mean of the
+last few checkpoints' weights is a cheap estimate of the centre they wander around, in the spirit
+of stochastic weight averaging (Izmailov et al., 2018) and of Polyak averaging; it needs no
+training and no evaluation to pick it, so it adds no selection bias. The checkpoints must come
+from one run (or at least one initialisation): weights of independently trained networks do not
+average into a working network. ::
+
+    python -m usvhunt_sb3.averaging logs/run/dpomh_dropout/usv_hunt-12v6_2 --last 3 --out logs/avg.zip
+    python -m usvhunt_sb3.averaging a.zip b.zip c.zip --out logs/avg.zip
+
+Every floating-point tensor of the policy's state dict (actor, critic, GRU, ``log_std``, and the
+FEB's running input statistics, which barely move late in a run) is the arithmetic mean of the
+inputs'; integer tensors must be equal. The hyperparameters, observation space and
+timestep count are the last input's; the optimiser starts fresh, as after
+:func:`usvhunt_sb3.pretrained.export_policy`. A JSON file next to the output names the inputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["average_state_dicts", "average_checkpoints", "tail_checkpoints", "main"]
+
+
+def average_state_dicts(states: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The element-wise mean of state dicts with the same keys and shapes.
+
+    :param states: one or more ``module.state_dict()``.
+    :return: a new state dict: floating-point tensors averaged (in float64, cast back), others
+        copied from the first.
+    :raises ValueError: if ``states`` is empty, or keys, shapes or non-float values differ (named).
+    """
+    if not states:
+        raise ValueError("average_state_dicts: need at least one state dict, got none")
+    first = states[0]
+    for i, state in enumerate(states[1:], start=1):
+        if state.keys() != first.keys():
+            diff = sorted(set(state) ^ set(first))
+            raise ValueError(f"input {i} has other parameters than input 0: {diff[:5]}")
+        for key, value in state.items():
+            if value.shape != first[key].shape:
+                raise ValueError(f"input {i}: {key} has shape {tuple(value.shape)}, input 0 {tuple(first[key].shape)}")
+            if not torch.is_floating_point(value) and not torch.equal(value, first[key]):
+                raise ValueError(f"input {i}: the non-float tensor {key} differs from input 0's")
+    averaged = {}
+    for key, value in first.items():
+        if torch.is_floating_point(value):
+            total = torch.stack([s[key].to(torch.float64) for s in states]).mean(dim=0)
+            averaged[key] = total.to(value.dtype)
+        else:
+            averaged[key] = value.clone()
+    return averaged
+
+
+def tail_checkpoints(run_dir: str | Path, last: int) -> list[Path]:
+    """The ``last`` newest complete checkpoints of a run directory, oldest first.
+
+    :param run_dir: a run directory of :mod:`usvhunt_sb3.train` (its ``checkpoints`` folder).
+    :param last: how many; at least 1.
+    :raises ValueError: if ``last`` < 1 or the run has fewer checkpoints (it names how many).
+    """
+    from .train import list_checkpoints
+
+    if not isinstance(last, int) or isinstance(last, bool) or last < 1:
+        raise ValueError(f"last={last!r} must be an integer >= 1")
+    found = [path for path, _ in list_checkpoints(run_dir)]
+    if len(found) < last:
+        raise ValueError(
+            f"{run_dir} has {len(found)} complete checkpoints, fewer than last={last} "
+            "(train keeps the 3 newest unless --keep-checkpoints says otherwise)"
+        )
+    return found[-last:]
+
+
+def average_checkpoints(paths: Sequence[str | Path], out: str | Path) -> Path:
+    """Write a model whose policy weights are the mean of the given checkpoints'.
+
+    :param paths: saved :class:`~usvhunt_sb3.algos.DPOMHPPO` models of one run (zip or path
+        without ``.zip``); at least one.
+    :param out: the zip to write; ``<out>.json`` next to it records the inputs.
+    :return: the path written.
+    :raises ValueError: if ``paths`` is empty or the networks differ in shape.
+    :raises FileNotFoundError: if a checkpoint does not exist.
+    """
+    from .algos import DPOMHPPO
+    from .evaluation import resolve_checkpoint
+
+    if not paths:
+        raise ValueError("average_checkpoints: paths is empty; give at least one checkpoint")
+    zips = [resolve_checkpoint(p) for p in paths]
+    models = [DPOMHPPO.load(z, device="cpu") for z in zips]
+    try:
+        averaged = average_state_dicts([m.policy.state_dict() for m in models])
+    except ValueError as err:
+        raise ValueError(f"cannot average {[str(z) for z in zips]}: {err}") from None
+    model = models[-1]
+    model.policy.load_state_dict(averaged)
+    policy = model.policy
+    # The last input's Adam moments belong to its own weights, not to the mean.
+    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=policy.optimizer.param_groups[0]["lr"])
+    out = Path(out)
+    if out.suffix != ".zip":
+        out = out.with_suffix(out.suffix + ".zip")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    record: dict[str, Any] = {
+        "averaged_from": [str(z) for z in zips],
+        "num_timesteps": [int(m.num_timesteps) for m in models],
+    }
+    out.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m usvhunt_sb3.averaging",
+        description="Average the policy weights of checkpoints of one run into one model.",
+    )
+    parser.add_argument("inputs", nargs="+", help="a run directory (with --last) or checkpoint zips of one run")
+    parser.add_argument("--last", type=int, default=3, help="with a run directory: its newest K checkpoints (3)")
+    parser.add_argument("--out", required=True, help="the zip to write")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m usvhunt_sb3.averaging RUN_DIR --last 3 --out avg.zip``.
+
+    :param argv: arguments (default: ``sys.argv[1:]``).
+    :return: the exit status.
+    """
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if len(args.inputs) == 1 and Path(args.inputs[0]).is_dir():
+        try:
+            paths: list[Path] = tail_checkpoints(args.inputs[0], args.last)
+        except ValueError as err:
+            parser.error(str(err))
+    else:
+        paths = [Path(p) for p in args.inputs]
+    try:
+        written = average_checkpoints(paths, args.out)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))
+    print(f"wrote {written}: the mean of {len(paths)} checkpoints ({', '.join(p.name for p in paths)})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
