@@ -11,7 +11,8 @@ baseline, episode by episode (95 % t-interval, ``usvhunt_sb3.evaluation.paired_d
     python benchmarks/paired_diff.py results/a.json results/b.json --baseline pretrained
 
 ``--pool`` adds, per scenario and failure count, every shared block's episodes pooled into one
-interval (e.g. five blocks of 100 seeds: 500 pairs).
+interval (e.g. five blocks of 100 seeds: 500 pairs). ``--alias OLD=NEW`` reads records of ``OLD``
+as ``NEW``: the same policy evaluated under two paths (a copy, an export) counts as one.
 
 ``--baseline`` is a record's ``method`` (``pretrained``, ``heuristic`` or a checkpoint path as it
 was given); a unique substring of it also works. Files written before the JSON kept every episode
@@ -103,11 +104,21 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--baseline", required=True, help="the policy the others are compared with")
     parser.add_argument("--out", default=None, help="also write the rows as JSON here")
     parser.add_argument("--pool", action="store_true", help="also pool each policy's blocks of a scenario")
+    parser.add_argument(
+        "--alias", action="append", default=[], metavar="OLD=NEW", help="read policy OLD as NEW (repeatable)"
+    )
     args = parser.parse_args(argv)
+    aliases = {}
+    for item in args.alias:
+        old, sep, new = item.partition("=")
+        if not sep or not old or not new:
+            parser.error(f"--alias {item!r}: expected OLD=NEW, two method names")
+        aliases[old] = new
     try:
         records = read_records(args.files)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
+    records = [{**r, "method": aliases.get(str(r["method"]), r["method"])} for r in records]
     try:
         rows = paired_rows(records, args.baseline, pool=args.pool)
     except ValueError as err:

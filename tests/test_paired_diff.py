@@ -67,6 +67,16 @@ def test_pool_adds_one_row_per_scenario_over_its_blocks(tmp_path, capsys):
     path.write_text(json.dumps({"records": records}))
     MOD["main"]([str(path), "--baseline", "pretrained", "--pool"])
     assert "12v6 failures 0 seeds of 2 blocks pooled (4 episodes)" in capsys.readouterr().out
+    # the same policy under two paths: --alias makes its blocks one policy's
+    records[3]["method"] = "copy/of/new"
+    path.write_text(json.dumps({"records": records}))
+    rows = MOD["main"]([str(path), "--baseline", "pretrained", "--pool"])
+    assert not any(r.get("blocks") for r in rows)  # new and its copy each on one block: nothing to pool
+    rows = MOD["main"]([str(path), "--baseline", "pretrained", "--pool", "--alias", "copy/of/new=new"])
+    assert rows[-1]["blocks"] == 2 and rows[-1]["method"] == "new"
+    with pytest.raises(SystemExit):
+        MOD["main"]([str(path), "--baseline", "pretrained", "--alias", "nonsense"])
+    assert "expected OLD=NEW" in capsys.readouterr().err
 
 
 def test_bad_inputs_fail_by_name(tmp_path, capsys):

@@ -1,7 +1,8 @@
 """Pretrained policies shipped with the package.
 
 ``dpomh_12v6``: DPOMH-PPO trained on 12v6 (behaviour-cloning warm start from the heuristic, then
-PPO, then the mean of the run's last three checkpoints, :mod:`usvhunt_sb3.averaging`); how it was trained and what it scores are in ``docs/results.md`` and in the JSON file next
+PPO, then the mean of the run's last three checkpoints, :mod:`usvhunt_sb3.averaging`); how it was
+trained and what it scores are in ``docs/results.md`` and in the JSON file next
 to the weights. Load it for any fleet size::
 
     from usvhunt_sb3.evaluation import load_model
