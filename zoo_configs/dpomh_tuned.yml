@@ -2,19 +2,26 @@
 #
 #   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
 #       --seed 2 --eval-freq 245760 --eval-episodes 20    # about 42 + 21 minutes on one shared CPU core
-#   python -m usvhunt_sb3.averaging logs/dpomh/usv_hunt-12v6_2 --last 3 --out logs/avg.zip   # seconds
+#   # the shipped policy continues that run by 1 M PPO steps with the speed-keeping BC error:
+#   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
+#       --seed 2 -f logs/hs1 --init-from logs/dpomh/usv_hunt-12v6_2/model.zip -n 1000000 \
+#       --hyperparams bc_coef=1.0 bc_metric=heading_speed
+#   python -m usvhunt_sb3.averaging logs/hs1/dpomh/usv_hunt-12v6_2 --last 3 --out logs/avg.zip   # seconds
 #
-# The shipped policy is seed 2 of this recipe (docs/results.md, section 15), tail-averaged: the mean
-# of the weights of the run's last three checkpoints (section 24; over 8 runs of dpomh and il,
-# +0.036 +- 0.021 success and 6.3 +- 4.1 s sooner than the final model; M2 0.86 -> 0.88 over 1,000
-# episodes, 0.17 -> 0.27 with 6 of 12 USVs failing). Since 2026-12-14 (third
+# The shipped policy (A_HS1, docs/results.md section 25) is seed 2 of this recipe (M2, section 15),
+# continued as above, then tail-averaged: the mean of the weights of the run's last three
+# checkpoints (section 24; over 8 runs of dpomh and il, +0.036 +- 0.021 success and 6.3 +- 4.1 s
+# sooner than the final model). On the six 12v6 blocks that did not choose it: 0.93 success, 220 s,
+# 2.25 collisions per episode (the heuristic 0.92, 228 s, 1.91); 24v12 0.89, 48v24 0.88, 6 of 12
+# failing 0.45. The continuation's bc_metric is not the YAML's default: a whole run with it from the
+# warm start was not tried. Since 2026-12-14 (third
 # change) the recipe observes the evader memory (env_kwargs.evader_memory, an extension of the paper's
 # observation: each USV's last sightings of evaders out of its view, dead-reckoned). Without it the
 # students lost evaders that left their view (68-78 % of the evaders left free by failed episodes);
 # with it, the same recipe and seed: 0.49 -> 0.78 success after the warm start and 0.51 -> 0.74 after
 # 2 M PPO steps on seeds 20000+; seed 2: 0.76 and 0.88 (seed 0: 0.73, 0.77; 3 seeds on 10000+: 0.87,
 # 0.89, 0.90 after PPO); seed 2's final model 0.89 at 12v6 on 10000+,
-# 0.78 at 24v12 and 0.88 at 48v24 (its tail average, shipped: 0.91, 0.75, 0.84). To train without the memory (the paper's observation, as every
+# 0.78 at 24v12 and 0.88 at 48v24 (its tail average: 0.91, 0.75, 0.84). To train without the memory (the paper's observation, as every
 # policy before): --env-kwargs evader_memory=false.
 #
 # TUNED, in the sense of "chosen from the runs recorded in docs/results.md", not by a sweep.
@@ -54,6 +61,8 @@
 # its 0.60 on seeds 20000+, nor did 4 M more PPO steps (0.68 against 0.68 on fresh seeds). The
 # BC error bc_metric: heading_speed (1 M more steps, bc_coef 3) made the fleet faster, but on the
 # blocks that did not pick it success stayed at 0.69 against 0.68, with more collisions (section 14).
+# On M2 (with the memory) the same error with bc_coef 1 (HS1, 1 M steps) kept 0.90 success and
+# finished 36-40 s sooner than the plain continuation, with twice the collisions (section 25).
 
 default:
   n_timesteps: !!float 2e6   # PPO timesteps after the warm start (shipped: 2,002,944)
