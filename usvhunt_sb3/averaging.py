@@ -93,6 +93,7 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path) -> Path:
     """
     from .algos import DPOMHPPO
     from .evaluation import resolve_checkpoint
+    from .pretrained import fresh_optimiser
 
     if not paths:
         raise ValueError("average_checkpoints: paths is empty; give at least one checkpoint")
@@ -104,9 +105,7 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path) -> Path:
         raise ValueError(f"cannot average {[str(z) for z in zips]}: {err}") from None
     model = models[-1]
     model.policy.load_state_dict(averaged)
-    policy = model.policy
-    # The last input's Adam moments belong to its own weights, not to the mean.
-    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=policy.optimizer.param_groups[0]["lr"])
+    fresh_optimiser(model)  # the last input's Adam moments belong to its own weights, not to the mean
     out = Path(out)
     if out.suffix != ".zip":
         out = out.with_suffix(out.suffix + ".zip")

@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PRETRAINED_DIR", "available", "export_policy", "pretrained_path", "pretrained_info"]
+__all__ = ["PRETRAINED_DIR", "available", "export_policy", "fresh_optimiser", "pretrained_path", "pretrained_info"]
 
 #: Folder of the shipped ``<name>.zip`` weights and ``<name>.json`` reports.
 PRETRAINED_DIR = Path(__file__).resolve().parent
@@ -50,6 +50,15 @@ def pretrained_info(name: str = "dpomh_12v6") -> dict[str, Any]:
     return json.loads(info.read_text()) if info.is_file() else {}
 
 
+def fresh_optimiser(model: Any) -> None:
+    """Give ``model.policy`` a new optimiser of its class and learning rate, without moments.
+
+    :param model: a loaded SB3 model (its ``policy`` has ``optimizer`` and ``optimizer_class``).
+    """
+    policy = model.policy
+    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=policy.optimizer.param_groups[0]["lr"])
+
+
 def export_policy(source: str | Path, destination: str | Path) -> Path:
     """Write a trained model for shipping: the same policy without the optimiser's state.
 
@@ -67,8 +76,7 @@ def export_policy(source: str | Path, destination: str | Path) -> Path:
     from usvhunt_sb3.evaluation import resolve_checkpoint
 
     model = DPOMHPPO.load(resolve_checkpoint(source), device="cpu")  # its own observation space, as saved
-    policy = model.policy
-    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=policy.optimizer.param_groups[0]["lr"])
+    fresh_optimiser(model)
     destination = Path(destination)
     destination.parent.mkdir(parents=True, exist_ok=True)
     model.save(destination)
