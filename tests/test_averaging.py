@@ -99,3 +99,6 @@ def test_cli_from_a_run_directory_and_its_errors(run_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing.zip"), "--out", str(tmp_path / "c.zip")])
     assert "not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # --last with zips would be ignored: refused instead
+        main([str(tmp_path / "a.zip"), "--last", "2", "--out", str(tmp_path / "d.zip")])
+    assert "--last applies to one run directory" in capsys.readouterr().err

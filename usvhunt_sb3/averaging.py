@@ -125,7 +125,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Average the policy weights of checkpoints of one run into one model.",
     )
     parser.add_argument("inputs", nargs="+", help="a run directory (with --last) or checkpoint zips of one run")
-    parser.add_argument("--last", type=int, default=3, help="with a run directory: its newest K checkpoints (3)")
+    parser.add_argument("--last", type=int, default=None, help="with a run directory: its newest K checkpoints (3)")
     parser.add_argument("--out", required=True, help="the zip to write")
     return parser
 
@@ -140,9 +140,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if len(args.inputs) == 1 and Path(args.inputs[0]).is_dir():
         try:
-            paths: list[Path] = tail_checkpoints(args.inputs[0], args.last)
+            paths: list[Path] = tail_checkpoints(args.inputs[0], 3 if args.last is None else args.last)
         except ValueError as err:
             parser.error(str(err))
+    elif args.last is not None:
+        parser.error("--last applies to one run directory; with checkpoint zips, every zip given is averaged")
     else:
         paths = [Path(p) for p in args.inputs]
     try:
