@@ -313,6 +313,10 @@ def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, m
         pretrain(
             model, config, venv, state_dir=tmp_path, teacher_kwargs={"gain": 0.05}, steps=20, dagger_rounds=0, epochs=2
         )
+    # Keyed on the teacher's parameters, not on how they were given: the defaults spelled out resume.
+    same = {"separation": HeuristicPolicy(config).params["separation"]}
+    result = pretrain(model, config, venv, state_dir=tmp_path, teacher_kwargs=same, steps=20, dagger_rounds=0, epochs=2)
+    assert result["resumed"] == 1
     (tmp_path / "state.pt").write_bytes(b"truncated")
     with pytest.raises(ValueError, match="cannot read the saved warm start"):
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)

@@ -61,6 +61,18 @@ def test_heuristic_hunts_and_random_does_not_12v6():
     assert rand["metrics"]["captures_per_episode"]["mean"] < heur["metrics"]["captures_per_episode"]["mean"]
 
 
+def test_default_separation_keeps_the_hunters_apart():
+    """The default separation (250 m since 2026-12-15) against the earlier 40 m on the same 12v6 worlds:
+    on 600 fresh episodes 0.06 against 1.91 collisions per episode (docs/results.md, section 27)."""
+    cfg = HuntConfig.from_scenario("12v6")
+    now = evaluate("heuristic", cfg, episodes=3)["metrics"]
+    wide = HeuristicPolicy(cfg)
+    assert wide.params["separation"] == 250.0
+    narrow = evaluate(HeuristicPolicy(cfg, separation=40.0), cfg, episodes=3)["metrics"]
+    assert now["collisions_per_episode"]["mean"] < narrow["collisions_per_episode"]["mean"]
+    assert now["captures_per_episode"]["mean"] >= 5.0
+
+
 @pytest.mark.slow
 def test_heuristic_oracle_meets_the_80_percent_bar():
     """Issue requirement: with default parameters the heuristic captures every evader before

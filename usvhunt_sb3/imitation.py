@@ -458,8 +458,9 @@ def pretrain(
     start = time.perf_counter()
     policy = model.policy
     expert = HeuristicPolicy(config, **teacher_kwargs)
-    # Another teacher is another warm start: an interrupted one resumes only with the same teacher.
-    key_settings = {**settings, "teacher_kwargs": teacher_kwargs} if teacher_kwargs else settings
+    # Another teacher is another warm start: an interrupted one resumes only with the same teacher,
+    # keyed on every parameter so that a change of HeuristicPolicy's defaults counts too.
+    key_settings = {**settings, "teacher_params": expert.params}
     fit_kw = dict(
         epochs=settings["epochs"],
         batch_episodes=settings["batch_episodes"],

@@ -79,7 +79,8 @@ default:
   vf_coef: 0.5
   max_grad_norm: 0.5
   bc_coef: 1.0
-  teacher_kwargs: {}       # HeuristicPolicy's defaults (see above for the shipped policy's)
+  teacher_kwargs:          # the teacher of M2 (the shipped policy's base run): HeuristicPolicy's defaults
+    separation: 40.0       # of 2026-12-14; the default is 250 since 2026-12-15 (results section 27)
   policy_kwargs:
     rnn_type: gru
     centralised_critic: true

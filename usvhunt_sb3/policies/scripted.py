@@ -71,7 +71,9 @@ class HeuristicPolicy:
         stay with an evader this close. 1.5 since 2026-12-14 (was 2.5): on 200 fresh 12v6 seeds
         success 0.825 -> 0.935 and completion 267 -> 223 s (docs/results.md, section 13).
     :param gain: proportional gain (1/s) on the slot position error.
-    :param separation: distance (m) below which friends repel.
+    :param separation: distance (m) below which friends repel, with a push that grows linearly to
+        v_max at contact. 250 since 2026-12-15 (was 40): on 600 fresh 12v6 episodes collisions 1.91
+        -> 0.06 per episode, success 0.92 -> 0.95, completion -11 s (docs/results.md, section 27).
     :param forget_fraction: a remembered spot closer than this many d_obs is forgotten (I would
         see an evader there).
     :param memory_s: a remembered spot is forgotten after this many seconds.
@@ -102,7 +104,7 @@ class HeuristicPolicy:
         join_weight: float = 150.0,
         group_radius: float = 1.5,
         gain: float = 0.08,
-        separation: float = 40.0,
+        separation: float = 250.0,
         forget_fraction: float = 0.9,
         memory_s: float = float("inf"),
         chase_speed: float = 3.0,
