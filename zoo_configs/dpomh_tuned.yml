@@ -7,8 +7,19 @@
 #       --seed 2 -f logs/hs1 --init-from logs/dpomh/usv_hunt-12v6_2/model.zip -n 1000000 \
 #       --hyperparams bc_coef=1.0 bc_metric=heading_speed
 #   python -m usvhunt_sb3.averaging logs/hs1/dpomh/usv_hunt-12v6_2 --last 3 --out logs/avg.zip   # seconds
+#   # then 1 M more steps from that average with the 250 m teacher (today's default heuristic),
+#   # tail-averaged, and the mean of the two averages (the shipped SOUP, section 28):
+#   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
+#       --seed 2 -f logs/hss --init-from logs/avg.zip -n 1000000 \
+#       --hyperparams bc_coef=1.0 bc_metric=heading_speed teacher_kwargs.separation=250
+#   python -m usvhunt_sb3.averaging logs/hss/dpomh/usv_hunt-12v6_2 --last 3 --out logs/avg_hss.zip
+#   python -m usvhunt_sb3.averaging logs/avg.zip logs/avg_hss.zip --out logs/soup.zip
 #
-# The shipped policy (A_HS1, docs/results.md section 25) is seed 2 of this recipe (M2, section 15),
+# The shipped policy since the third change of 2026-12-15 (SOUP, section 28) is the last line: on the
+# six 12v6 blocks that did not choose it 0.935 success, 215 s, 1.11 collisions per episode (the 250 m
+# heuristic 0.95, 217 s, 0.06); 24v12 0.86, 48v24 0.82, 6 of 12 failing 0.49. This whole recipe with
+# the 250 m teacher from the warm start on (seed 2, 1 M PPO steps) was worse (section 28).
+# Before it, A_HS1 (docs/results.md section 25) was seed 2 of this recipe (M2, section 15),
 # continued as above, then tail-averaged: the mean of the weights of the run's last three
 # checkpoints (section 24; over 8 runs of dpomh and il, +0.036 +- 0.021 success and 6.3 +- 4.1 s
 # sooner than the final model). On the six 12v6 blocks that did not choose it: 0.93 success, 220 s,
