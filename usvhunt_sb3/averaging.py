@@ -6,7 +6,8 @@ last few checkpoints' weights is a cheap estimate of the centre they wander arou
 of stochastic weight averaging (Izmailov et al., 2018) and of Polyak averaging; it needs no
 training and no evaluation to pick it, so it adds no selection bias. The checkpoints must come
 from one run (or at least one initialisation): weights of independently trained networks do not
-average into a working network. ::
+average into a working network. A model and its own continuation qualify too: the shipped policy is
+the mean of two such tail averages (docs/results.md, section 28). ::
 
     python -m usvhunt_sb3.averaging logs/run/dpomh_dropout/usv_hunt-12v6_2 --last 3 --out logs/avg.zip
     python -m usvhunt_sb3.averaging a.zip b.zip c.zip --out logs/avg.zip

@@ -1,7 +1,8 @@
 """Pretrained policies shipped with the package.
 
 ``dpomh_12v6``: DPOMH-PPO trained on 12v6 (behaviour-cloning warm start from the heuristic, then
-PPO, then the mean of the run's last three checkpoints, :mod:`usvhunt_sb3.averaging`); how it was
+PPO, continuations, and means of weights by :mod:`usvhunt_sb3.averaging`: since 2026-12-15 the mean of
+two tail averages, A_HS1 and its continuation with the 250 m teacher); how it was
 trained and what it scores are in ``docs/results.md`` and in the JSON file next
 to the weights. Load it for any fleet size::
 
