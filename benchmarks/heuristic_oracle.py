@@ -31,6 +31,12 @@ multiplied by G before the world clips it (the heading is unchanged, the command
 hunt better faster; its records are named ``NAME*G``::
 
     python benchmarks/heuristic_oracle.py --policies pretrained --action-gain 1.5 --seed-base 20000
+
+``--guard R`` runs every learned model with the separation guard of
+``usvhunt_sb3.policies.guard`` (the heuristic's push away from friends closer than R metres, added
+to its actions; not learned), records named ``NAME+guardR``::
+
+    python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --guard 100 --seed-base 20000
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
+from usvhunt_sb3.policies.guard import add_separation_guard
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -96,6 +103,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--action-gain", type=float, default=1.0, help="multiply learned models' actions (a diagnostic; default 1)"
     )
     parser.add_argument(
+        "--guard",
+        type=float,
+        default=None,
+        metavar="R",
+        help="add the separation guard (push from friends closer than R m) to learned models' actions",
+    )
+    parser.add_argument(
         "--torch-threads",
         type=int,
         default=1,
@@ -107,6 +121,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--torch-threads={args.torch_threads} must be >= 1")
     if not (np.isfinite(args.action_gain) and args.action_gain > 0):
         parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
+    if args.guard is not None and not (np.isfinite(args.guard) and args.guard > 0):
+        parser.error(f"--guard={args.guard} is out of range: allowed (0, inf) metres")
     if args.episodes < 1:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:
@@ -138,6 +154,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             method = name
             if args.action_gain != 1.0 and heuristics[name] is None and name != "random":
                 policy, method = scale_actions(policy, args.action_gain), f"{name}*{args.action_gain:g}"
+            if args.guard is not None and heuristics[name] is None and name != "random":
+                policy, method = add_separation_guard(policy, config, args.guard), f"{method}+guard{args.guard:g}"
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
                 "method": method,

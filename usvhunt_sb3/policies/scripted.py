@@ -20,6 +20,7 @@ __all__ = [
     "HeuristicPolicy",
     "parse_heuristic_spec",
     "parse_policy_specs",
+    "separation_push",
     "stack_observations",
     "SCRIPTED_POLICIES",
 ]
@@ -34,6 +35,26 @@ def stack_observations(observations: Mapping[str, Mapping[str, np.ndarray]], age
     """
     keys = observations[agents[0]].keys()
     return {k: np.stack([observations[a][k] for a in agents]) for k in keys}
+
+
+def separation_push(obs: Mapping[str, np.ndarray], config: HuntConfig, separation: float) -> np.ndarray:
+    """The push away from friends closer than ``separation``, in units of v_max, from the observation.
+
+    Each friend at distance d < ``separation`` pushes straight away from itself with a strength that
+    grows linearly from 0 at ``separation`` to 1 at contact; the pushes add. The heuristic adds it to
+    its desired velocity, :func:`usvhunt_sb3.policies.guard.add_separation_guard` to any policy's
+    action.
+
+    :param obs: batch-first observation dict with the keys ``friends`` and ``friends_mask``.
+    :param config: the world's parameters (``d_comm`` scales the friends' features).
+    :param separation: the distance (m) below which friends repel, > 0.
+    :return: (B, 2) push vectors in the USVs' own frame (the observation's).
+    """
+    fr, fr_mask = obs["friends"], obs["friends_mask"] > 0.5
+    fr_xy = fr[..., 1:3] * config.d_comm
+    fd = np.maximum(fr[..., 0] * config.d_comm, 1e-3)
+    push = np.clip((separation - fd) / separation, 0.0, 1.0) * fr_mask
+    return -(push[..., None] * fr_xy / fd[..., None]).sum(1)
 
 
 class RandomPolicy:
@@ -275,9 +296,7 @@ class HeuristicPolicy:
         v_des = np.where(has_tgt[:, None], v_hunt, v_search)
 
         # Separation from friends that are too close.
-        fd = np.maximum(fr[..., 0] * cfg.d_comm, 1e-3)
-        push = np.clip((self.separation - fd) / self.separation, 0.0, 1.0) * fr_mask
-        v_des -= vmax * (push[..., None] * fr_xy / fd[..., None]).sum(1)
+        v_des += vmax * separation_push(obs, cfg, self.separation)
 
         action = v_des / vmax
         norm = np.maximum(np.hypot(action[:, 0], action[:, 1]), 1.0)

@@ -1,0 +1,111 @@
+"""The separation guard: a hand-written push from close friends on top of any policy's actions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.evaluation import evaluate, load_model
+from usvhunt_sb3.policies import HeuristicPolicy, add_separation_guard, guard_actions, separation_push
+from usvhunt_sb3.pretrained import pretrained_path
+
+
+def _obs(cfg: HuntConfig, friends_xy: list[list[tuple[float, float]]], k: int = 4) -> dict[str, np.ndarray]:
+    """Observations of B USVs with the given friends (relative positions in metres), padded to k rows."""
+    b = len(friends_xy)
+    fr = np.zeros((b, k, 6), dtype=np.float32)
+    mask = np.zeros((b, k), dtype=np.float32)
+    for i, rows in enumerate(friends_xy):
+        for j, (x, y) in enumerate(rows):
+            fr[i, j, 0] = np.hypot(x, y) / cfg.d_comm
+            fr[i, j, 1:3] = (x / cfg.d_comm, y / cfg.d_comm)
+            mask[i, j] = 1.0
+    return {"friends": fr, "friends_mask": mask}
+
+
+def test_separation_push_points_away_and_grows_towards_contact():
+    cfg = HuntConfig()
+    obs = _obs(cfg, [[(50.0, 0.0)], [(0.0, -150.0)], [(300.0, 0.0)], [], [(50.0, 0.0), (-50.0, 0.0)]])
+    push = separation_push(obs, cfg, 200.0)
+    assert np.allclose(push[0], [-0.75, 0.0])  # (200 - 50) / 200, away from the friend ahead
+    assert np.allclose(push[1], [0.0, 0.25])
+    assert np.allclose(push[2], 0.0) and np.allclose(push[3], 0.0)  # beyond the radius; no friend
+    assert np.allclose(push[4], 0.0)  # two friends on either side cancel
+    # Padding rows never push, whatever they hold.
+    obs["friends"][3, 0, :3] = (0.01, 0.01, 0.0)
+    assert np.allclose(separation_push(obs, cfg, 200.0)[3], 0.0)
+
+
+def test_guard_actions_leave_free_rows_alone_and_stay_in_the_unit_disc():
+    cfg = HuntConfig()
+    obs = _obs(cfg, [[], [(20.0, 0.0)], [(500.0, 0.0)]])
+    actions = np.array([[1.0, 1.0], [1.0, 0.0], [-0.3, 0.2]], dtype=np.float32)
+    out = guard_actions(actions, obs, cfg, 100.0)
+    assert out.dtype == np.float32
+    assert np.array_equal(out[[0, 2]], actions[[0, 2]])  # bit for bit where no friend is close
+    # Heading at a friend 20 m ahead at full speed: the push (0.8) turns it to a crawl.
+    assert np.allclose(out[1], [0.2, 0.0], atol=1e-6)
+    obs = _obs(cfg, [[(5.0, 0.0)]])
+    out = guard_actions(np.array([[-1.0, 0.0]], dtype=np.float32), obs, cfg, 100.0)
+    assert np.hypot(*out[0]) <= 1.0 + 1e-6 and out[0, 0] < 0  # away, capped at full speed
+    for bad in (0.0, -5.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"separation=.* is out of range: allowed \(0, inf\)"):
+            guard_actions(actions, obs, cfg, bad)
+
+
+def test_guard_keeps_a_collapsing_fleet_apart():
+    """A fleet that steers every USV at its friends' centroid collides; the guard prevents most of it."""
+    cfg = HuntConfig.from_scenario("6v3", t_max=120.0)
+
+    def collapse(obs):
+        fr, mask = obs["friends"][..., 1:3], obs["friends_mask"][..., None]
+        centre = (fr * mask).sum(1) / np.maximum(mask.sum(1), 1.0)
+        return centre / np.maximum(np.hypot(centre[:, 0], centre[:, 1]), 1e-6)[:, None]
+
+    plain = evaluate(collapse, cfg, seeds=[0, 1])["metrics"]["collisions_per_episode"]["mean"]
+    guarded = evaluate(add_separation_guard(collapse, cfg, 150.0), cfg, seeds=[0, 1])
+    assert plain >= 3.0
+    assert guarded["metrics"]["collisions_per_episode"]["mean"] <= plain / 3
+
+
+def test_guarded_model_and_heuristic():
+    cfg = HuntConfig.from_scenario("12v6")
+    # No USV of this episode comes within 5 m of another (it has no collision): a 5 m guard never
+    # acts, so the episode is the same to the last digit; a 250 m guard on top of the heuristic's own
+    # 250 m push doubles it and changes the episode.
+    heur = evaluate(HeuristicPolicy(cfg), cfg, seeds=[10000])["records"]
+    assert heur[0]["collisions"] == 0
+    guarded = evaluate(add_separation_guard(HeuristicPolicy(cfg), cfg, 5.0), cfg, seeds=[10000])["records"]
+    assert guarded == heur
+    doubled = evaluate(add_separation_guard(HeuristicPolicy(cfg), cfg, 250.0), cfg, seeds=[10000])["records"]
+    assert doubled != heur
+    model = add_separation_guard(load_model(pretrained_path(), cfg), cfg, 250.0)
+    from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
+    from usvhunt_sb3.policies import stack_observations
+
+    env = USVHuntEnv(cfg.replace(evader_memory=True))
+    obs, _ = env.reset(seed=0)
+    batch = stack_observations(obs, env.agents)
+    actions, _ = model.predict(batch, state=None, episode_start=np.ones(len(env.agents), bool), deterministic=True)
+    # The USVs start 100 m apart in a line: every one is pushed, and no action leaves the unit disc.
+    assert actions.shape == (12, 2) and np.all(np.hypot(actions[:, 0], actions[:, 1]) <= 1.0 + 1e-6)
+    with pytest.raises(TypeError, match="SB3 model or a callable"):
+        add_separation_guard(42, cfg, 100.0)
+
+
+def test_heuristic_oracle_guard_applies_to_learned_models_only(tmp_path, capsys):
+    import pathlib
+    import runpy
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    main = runpy.run_path(str(script), run_name="bench_oracle")["main"]
+    argv = ["--scenarios", "3v1", "--episodes", "1", "--out", str(tmp_path / "o.json")]
+    plain = main(["--policies", "heuristic", *argv])
+    recs = main(["--policies", "pretrained,heuristic", "--guard", "80", *argv])
+    assert [r["method"] for r in recs] == ["pretrained+guard80", "heuristic"]
+    assert recs[1]["episode_records"] == plain[0]["episode_records"]
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit):
+            main(["--policies", "pretrained", "--guard", bad, *argv])
+        assert "--guard" in capsys.readouterr().err

@@ -1,0 +1,105 @@
+"""A separation guard: a hand-written safety filter on top of any policy's actions.
+
+The learned policies collide about twenty times as often as the heuristic that taught them
+(docs/results.md, sections 28 and 30): the collision-risk term of the reward only acts within a
+few tens of metres, where a USV at 10 m/s that turns at 0.3 rad/s can no longer get clear. The
+guard adds to each USV's action the heuristic's separation push (:func:`separation_push`): away
+from every friend it observes closer than ``separation``, linearly stronger towards contact. It
+reads only the USV's own observation (friends within ``d_comm``), so the guarded policy stays
+decentralised. It is not learned: a fleet run with it is "policy + guard", and results say so.
+
+Usage::
+
+    from usvhunt_sb3.evaluation import evaluate, load_model
+    from usvhunt_sb3.policies.guard import add_separation_guard
+
+    model = add_separation_guard(load_model("pretrained.zip", config), config, separation=100.0)
+    evaluate(model, config, seeds=range(10000, 10100))
+
+or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 100``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from ..config import HuntConfig
+from .scripted import separation_push
+
+__all__ = ["add_separation_guard", "guard_actions"]
+
+
+def guard_actions(
+    actions: np.ndarray, obs: Mapping[str, np.ndarray], config: HuntConfig, separation: float
+) -> np.ndarray:
+    """``actions`` plus the separation push, the result kept in the unit disc.
+
+    A row with no friend within ``separation`` is returned unchanged (bit for bit); another is
+    first scaled to the speed the world would command (norm at most 1), pushed, then scaled back
+    into the unit disc if the push took it out.
+
+    :param actions: (B, 2) actions, desired velocities over v_max.
+    :param obs: the batch-first observations the actions answer (keys ``friends``, ``friends_mask``).
+    :param config: the world's parameters.
+    :param separation: distance (m) below which friends repel, > 0.
+    :return: (B, 2) float32 actions.
+    :raises ValueError: on a ``separation`` that is not a positive finite number.
+    """
+    if not (np.isfinite(separation) and separation > 0):
+        raise ValueError(f"separation={separation} is out of range: allowed (0, inf) metres")
+    actions = np.asarray(actions, dtype=np.float32)
+    push = separation_push(obs, config, separation)
+    pushed = np.any(push != 0.0, axis=1)
+    if not pushed.any():
+        return actions
+    a = actions[pushed].astype(np.float64)
+    a /= np.maximum(np.hypot(a[:, 0], a[:, 1]), 1.0)[:, None]
+    a += push[pushed]
+    a /= np.maximum(np.hypot(a[:, 0], a[:, 1]), 1.0)[:, None]
+    out = actions.copy()
+    out[pushed] = a
+    return out
+
+
+def add_separation_guard(policy: Any, config: HuntConfig, separation: float) -> Any:
+    """Guard a policy: an SB3 model (its ``predict`` is wrapped, in place) or a batched callable.
+
+    :param policy: an SB3 model whose ``predict(obs, ...)`` takes batch-first Dict observations,
+        or a callable ``obs -> (B, 2) actions`` such as :class:`HeuristicPolicy`.
+    :param config: the world's parameters.
+    :param separation: distance (m) below which friends repel, > 0 (the heuristic's is 250).
+    :return: the model (changed in place), or a new callable for a callable.
+    :raises ValueError: on a ``separation`` out of range.
+    :raises TypeError: on a policy that is neither.
+    """
+    if not (np.isfinite(separation) and separation > 0):
+        raise ValueError(f"separation={separation} is out of range: allowed (0, inf) metres")
+    if hasattr(policy, "predict"):
+        original = policy.predict
+
+        def predict(obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
+            actions, state = original(obs, *args, **kwargs)
+            return guard_actions(actions, obs, config, separation), state
+
+        policy.predict = predict
+        return policy
+    if callable(policy):
+        return _GuardedCallable(policy, config, separation)
+    raise TypeError(f"policy must be an SB3 model or a callable obs -> actions, got {type(policy).__name__}")
+
+
+class _GuardedCallable:
+    """A batched callable policy with the guard on its actions (keeps ``reset`` working)."""
+
+    def __init__(self, policy: Callable[..., np.ndarray], config: HuntConfig, separation: float) -> None:
+        self.policy, self.config, self.separation = policy, config, separation
+
+    def reset(self, *args: Any, **kwargs: Any) -> None:
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(*args, **kwargs)
+
+    def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
+        return guard_actions(self.policy(obs, *args, **kwargs), obs, self.config, self.separation)
