@@ -145,6 +145,10 @@ def test_unknown_keys_are_rejected_with_the_valid_ones(tmp_path):
         ("env_kwargs", {"t_max": -5}, r"env_kwargs: t_max=-5"),
         ("env_kwargs", {"n_usvs": 12}, r"env_kwargs may not set \['n_usvs'\]"),
         ("curriculum", {"schedule": "cosine"}, r"curriculum: unknown schedule"),
+        ("teacher_model", "no/such/model.zip", r"teacher_model='no/such/model.zip' is invalid: allowed null"),
+        ("teacher_model", 3, r"teacher_model=3 is invalid"),
+        ("teacher_guard", 0, r"teacher_guard=0 is out of range: allowed \(0, inf\]"),
+        ("teacher_guard", "far", r"teacher_guard must be a number"),
     ],
 )
 def test_bad_values_name_the_field(tmp_path, key, value, message):
@@ -423,6 +427,22 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
               env_kwargs=SHORT, hyperparams=wider, verbose=0)  # fmt: skip
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "d", init_from=tmp_path / "nope.zip", **common)
+
+
+def test_a_saved_model_with_the_guard_teaches_the_bc_term(tmp_path):
+    from usvhunt_sb3.algos.dpomh.teacher import ModelTeacher
+
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
+                      verbose=0)  # fmt: skip
+    source.save(tmp_path / "source.zip")
+    hp = {**TINY, "bc_coef": 1.0, "teacher_model": str(tmp_path / "source.zip"), "teacher_guard": 100.0}
+    model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", init_from=tmp_path / "source.zip",
+                           env_kwargs=SHORT, hyperparams=hp, verbose=0)  # fmt: skip
+    assert isinstance(model.teacher, ModelTeacher) and model.teacher.guard == 100.0
+    assert model.rollout_buffer.labelled
+    record = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert record["bc_teacher"]["model"] == str(tmp_path / "source.zip") and record["bc_teacher"]["guard"] == 100.0
+    assert len(record["bc_teacher"]["sha256"]) == 64
 
 
 def test_init_from_with_on_init_fine_tunes_by_dagger(tmp_path):

@@ -522,6 +522,12 @@ def train(
 
         # Every parameter of the teacher, defaults included: a later default does not rewrite the record.
         record["teacher_params"] = HeuristicPolicy(hunt_config, **hp.get("teacher_kwargs", {})).params
+    if uses_teacher(hp) and (hp.get("teacher_model") is not None or hp.get("teacher_guard") is not None):
+        import hashlib
+
+        teacher = "heuristic" if hp.get("teacher_model") is None else _init_path(hp["teacher_model"])
+        digest = None if teacher == "heuristic" else hashlib.sha256(Path(teacher).read_bytes()).hexdigest()
+        record["bc_teacher"] = {"model": str(teacher), "sha256": digest, "guard": hp.get("teacher_guard")}
     config_path.write_text(yaml.safe_dump(to_plain(record), sort_keys=False))
 
     tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)
@@ -554,9 +560,7 @@ def train(
 
     if uses_teacher(hp) and hasattr(model, "set_teacher"):
         # The teacher is not saved with the model: a resumed run gets a fresh one.
-        from .policies.scripted import HeuristicPolicy
-
-        model.set_teacher(HeuristicPolicy(hunt_config, **hp.get("teacher_kwargs", {})))
+        model.set_teacher(make_bc_teacher(hp, hunt_config))
     curriculum = None
     if hp.get("curriculum") is not None:
         curriculum = CurriculumCallback(**{"verbose": verbose, **hp["curriculum"]})
@@ -669,6 +673,30 @@ def _pretrain(
             f"pretrain: {result['env_steps']} teacher/DAgger transitions in {result['wall_time_s']:.0f} s "
             f"(not counted in num_timesteps); saved {saved}"
         )
+
+
+def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:
+    """The teacher of the ``bc_coef`` term that validated hyperparameters ask for.
+
+    The heuristic with ``teacher_kwargs`` or, with ``teacher_model``, that saved model's deterministic
+    actions (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`); with ``teacher_guard``, either
+    one with the separation guard of :mod:`usvhunt_sb3.policies.guard` on its actions.
+
+    :param hp: validated hyperparameters.
+    :param config: the training world.
+    :return: a batched callable ``teacher(actor_obs, episode_start=...)`` with ``reset()``.
+    """
+    from .policies.guard import add_separation_guard
+    from .policies.scripted import HeuristicPolicy
+
+    guard = hp.get("teacher_guard")
+    if hp.get("teacher_model") is not None:
+        from .algos.dpomh.teacher import ModelTeacher
+        from .evaluation import load_model
+
+        return ModelTeacher(load_model(_init_path(hp["teacher_model"]), config, device="cpu"), config, guard)
+    teacher = HeuristicPolicy(config, **hp.get("teacher_kwargs", {}))
+    return teacher if guard is None else add_separation_guard(teacher, config, guard)
 
 
 def _init_path(init_from: str | Path) -> Path:

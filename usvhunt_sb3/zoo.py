@@ -47,6 +47,11 @@ Keys (all optional in a section; the merged result is validated):
 ``teacher_kwargs``      keyword arguments of the teacher of ``bc_coef`` and ``pretrain``,
                         :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (numbers;
                         ``{}``: its defaults)
+``teacher_model``       null (the heuristic) or a saved model's path, or ``pretrained``: its
+                        deterministic actions teach the ``bc_coef`` term instead
+                        (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`; not ``pretrain``)
+``teacher_guard``       null or > 0 (m): add the separation guard of
+                        :mod:`usvhunt_sb3.policies.guard` to the ``bc_coef`` teacher's actions
 ``env_kwargs``          :class:`~usvhunt_sb3.config.HuntConfig` overrides (not ``n_usvs`` /
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
@@ -126,6 +131,8 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "bc_coef",
     "bc_metric",
     "teacher_kwargs",
+    "teacher_model",
+    "teacher_guard",
     "env_kwargs",
     "curriculum",
     "pretrain",
@@ -134,11 +141,17 @@ _MAPPING_KEYS = ("policy_kwargs", "teacher_kwargs", "env_kwargs", "curriculum", 
 #: Mapping keys that may be null (the feature is off).
 _OPTIONAL_MAPPINGS = ("curriculum", "pretrain")
 #: Keys passed to the algorithm's constructor (the rest drive the run itself).
-_ALGO_KEYS = tuple(
-    k
-    for k in HYPERPARAM_KEYS
-    if k not in ("n_timesteps", "n_envs", "teacher_kwargs", "env_kwargs", "curriculum", "pretrain")
+_RUN_KEYS = (
+    "n_timesteps",
+    "n_envs",
+    "teacher_kwargs",
+    "teacher_model",
+    "teacher_guard",
+    "env_kwargs",
+    "curriculum",
+    "pretrain",
 )
+_ALGO_KEYS = tuple(k for k in HYPERPARAM_KEYS if k not in _RUN_KEYS)
 
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)+$")
 _NAME_KEY = re.compile(r"(_class|_fn)$")
@@ -368,6 +381,12 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         _check_policy_kwargs(out.get("policy", "DPOMHPolicy"), out["policy_kwargs"])
     if out.get("teacher_kwargs"):
         out["teacher_kwargs"] = _check_teacher_kwargs(out["teacher_kwargs"])
+    if out.get("teacher_model") is not None:
+        model = out["teacher_model"]
+        if not isinstance(model, str) or not (model == "pretrained" or Path(model).is_file()):
+            raise ValueError(f"teacher_model={model!r} is invalid: allowed null, 'pretrained' or a saved model's path")
+    if out.get("teacher_guard") is not None:
+        out["teacher_guard"] = _as_float("teacher_guard", out["teacher_guard"], 0.0, low_open=True)
     if out.get("curriculum") is not None:
         _check_curriculum(out["curriculum"])
     if out.get("pretrain") is not None:

@@ -1,9 +1,10 @@
-"""Teacher labels for PPO: a rollout buffer that carries a scripted teacher's action per transition.
+"""Teacher labels for PPO: a rollout buffer that carries a teacher's action per transition.
 
 Used by :class:`~usvhunt_sb3.algos.dpomh.dpomh.DPOMHPPO` with ``bc_coef > 0``: after each rollout
 the teacher labels the recorded observations in time order (so a stateful teacher such as the
-heuristic, which remembers evaders it saw, sees each slot's history as it happened), and PPO's loss
-gains ``bc_coef * ||mean action - teacher action||^2`` on the same minibatches.
+heuristic, which remembers evaders it saw, or a recurrent :class:`ModelTeacher`, sees each slot's
+history as it happened), and PPO's loss gains ``bc_coef * ||mean action - teacher action||^2`` on
+the same minibatches.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from sb3_contrib.common.recurrent.type_aliases import RecurrentDictRolloutBuffer
 
 from usvhunt_sb3.contract import is_critic_key
 
-__all__ = ["TEACHER_KEY", "TeacherRolloutBuffer"]
+__all__ = ["TEACHER_KEY", "ModelTeacher", "TeacherRolloutBuffer"]
 
 #: Key under which a minibatch's ``observations`` carry the teacher's actions (no encoder reads it).
 TEACHER_KEY = "__teacher_action__"
@@ -62,3 +63,53 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
             padded = self.pad(self.teacher_actions[batch_inds]).reshape(-1, self.action_dim)
             samples.observations[TEACHER_KEY] = padded
         return samples
+
+
+class ModelTeacher:
+    """A saved policy as a batched teacher: its deterministic actions, optionally with the guard.
+
+    With ``guard`` this is the guarded policy of :mod:`usvhunt_sb3.policies.guard` as a teacher: the
+    teacher's actions are the model's own wherever no friend is within ``guard`` metres, so a student
+    that starts from the same weights is taught only to keep apart (and held near its start).
+
+    :param model: an SB3 model with ``predict`` (a recurrent one keeps its state across calls and
+        resets it where ``episode_start``); it plays in evaluation mode (no dropout).
+    :param config: the world's parameters (for the guard).
+    :param guard: distance (m) of the separation guard on its actions; None: no guard.
+    """
+
+    def __init__(self, model: Any, config: Any, guard: float | None = None) -> None:
+        from usvhunt_sb3.policies.guard import guard_actions
+
+        if guard is not None and not (np.isfinite(guard) and guard > 0):
+            raise ValueError(f"guard={guard} is out of range: allowed null or (0, inf) metres")
+        self.model, self.config, self.guard = model, config, guard
+        self._guard_actions = guard_actions
+        self._state: Any = None
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the recurrent state (every slot's: ``mask`` is ignored, the next call starts afresh)."""
+        self._state = None
+
+    def __call__(self, obs: dict[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
+        """Actions for a batch of actor observations (critic keys, which the actor never reads, are zeros).
+
+        :param obs: batch-first actor observations.
+        :param episode_start: (B,) bool, rows whose episode starts with this observation.
+        :return: (B, action_dim) float32 actions.
+        """
+        b = len(next(iter(obs.values())))
+        full = dict(obs)
+        for key, space in self.model.observation_space.spaces.items():
+            if key not in full:
+                if not is_critic_key(key):
+                    raise KeyError(f"the teacher model observes {key!r}, which the observations lack")
+                full[key] = np.zeros((b, *space.shape), dtype=space.dtype)
+        starts = np.zeros(b, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+        if self._state is None:
+            starts = np.ones(b, dtype=bool)
+        actions, self._state = self.model.predict(full, state=self._state, episode_start=starts, deterministic=True)
+        actions = np.asarray(actions, dtype=np.float32)
+        if self.guard is not None:
+            actions = self._guard_actions(actions, obs, self.config, self.guard)
+        return actions
