@@ -27,3 +27,13 @@ def test_demo_cli_with_failures(tmp_path, capsys):
     assert main(args) == 0
     assert (tmp_path / "heuristic_3v1_seed0_f1.png").exists()
     assert "wrote" in capsys.readouterr().out
+
+
+def test_demo_cli_with_the_guard(tmp_path, capsys):
+    args = ["--model", "pretrained", "--scenario", "3v1", "--max-steps", "4", "--out", str(tmp_path), "--size", "120"]
+    assert main([*args, "--guard", "120"]) == 0
+    assert (tmp_path / "dpomh_12v6_guard120_3v1_seed0.png").exists()
+    for bad in ("0", "nan"):
+        with pytest.raises(SystemExit):
+            main([*args, "--guard", bad])
+        assert "--guard" in capsys.readouterr().err

@@ -58,6 +58,7 @@ def run_demo(
     fps: float = 10.0,
     frame_every: int = 1,
     size: int = 600,
+    guard: float | None = None,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
@@ -72,6 +73,8 @@ def run_demo(
     :param fps: video frame rate.
     :param frame_every: one video frame per this many steps (smaller files).
     :param size: frame size in pixels.
+    :param guard: with a distance R (m), the policy plays with the separation guard of
+        :mod:`usvhunt_sb3.policies.guard` (pushed away from friends closer than R; files ``*_guardR``).
     :return: the episode metrics plus the written paths.
     """
     if video not in ("gif", "mp4"):
@@ -83,8 +86,13 @@ def run_demo(
         policy = pretrained_path("dpomh_12v6")
     episode_policy = _EpisodePolicy(policy, config, seed)
     config = episode_policy.actor.world_config(config)  # the evader memory, if the model observes it
-    env = USVHuntEnv(config)
     name = Path(str(policy)).stem if isinstance(policy, str | Path) else type(policy).__name__
+    if guard is not None:
+        from .policies.guard import add_separation_guard
+
+        episode_policy.actor.policy = add_separation_guard(episode_policy.actor.policy, config, guard)
+        name += f"_guard{guard:g}"
+    env = USVHuntEnv(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / (f"{name}_{config.scenario}_seed{seed}" + (f"_f{failures}" if failures else ""))
@@ -121,7 +129,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     p.add_argument("--frame-every", type=int, default=1, help="one video frame per this many steps (default: 1)")
     p.add_argument("--size", type=int, default=600, help="frame size in pixels (default: 600)")
+    p.add_argument(
+        "--guard",
+        type=float,
+        default=None,
+        metavar="R",
+        help="play with the separation guard: pushed away from friends closer than R m (not learned)",
+    )
     args = p.parse_args(argv)
+    if args.guard is not None and not (np.isfinite(args.guard) and args.guard > 0):
+        p.error(f"--guard={args.guard} is out of range: allowed (0, inf) metres")
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")
@@ -136,6 +153,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.max_steps,
             frame_every=args.frame_every,
             size=args.size,
+            guard=args.guard,
         )
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
