@@ -1,8 +1,11 @@
 """A separation guard: a hand-written safety filter on top of any policy's actions.
 
 The learned policies collide about twenty times as often as the heuristic that taught them
-(docs/results.md, sections 28 and 30): the collision-risk term of the reward only acts within a
-few tens of metres, where a USV at 10 m/s that turns at 0.3 rad/s can no longer get clear. The
+(docs/results.md, sections 28 and 29): the collision-risk term of the reward only acts within a
+few tens of metres, where a USV at 10 m/s that turns at 0.3 rad/s can no longer get clear. With
+R = 150 m the shipped policy collides 0.005 times per 12v6 episode instead of 1.21 (the heuristic:
+0.06), as often successful and 7 s sooner, over 600 fresh episodes; but with 6 of 12 USVs failing
+it completes 0.33 of the episodes instead of 0.49 (section 29). The
 guard adds to each USV's action the heuristic's separation push (:func:`separation_push`): away
 from every friend it observes closer than ``separation``, linearly stronger towards contact. It
 reads only the USV's own observation (friends within ``d_comm``), so the guarded policy stays
@@ -12,11 +15,12 @@ Usage::
 
     from usvhunt_sb3.evaluation import evaluate, load_model
     from usvhunt_sb3.policies.guard import add_separation_guard
+    from usvhunt_sb3.pretrained import pretrained_path
 
-    model = add_separation_guard(load_model("pretrained.zip", config), config, separation=100.0)
+    model = add_separation_guard(load_model(pretrained_path(), config), config, separation=150.0)
     evaluate(model, config, seeds=range(10000, 10100))
 
-or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 100``.
+or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 150``.
 """
 
 from __future__ import annotations
