@@ -140,17 +140,18 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
 _MAPPING_KEYS = ("policy_kwargs", "teacher_kwargs", "env_kwargs", "curriculum", "pretrain")
 #: Mapping keys that may be null (the feature is off).
 _OPTIONAL_MAPPINGS = ("curriculum", "pretrain")
-#: Keys passed to the algorithm's constructor (the rest drive the run itself).
+#: Keys that drive the run itself (the worlds, the warm start, the teacher) ...
 _RUN_KEYS = (
     "n_timesteps",
     "n_envs",
-    "teacher_kwargs",
-    "teacher_model",
-    "teacher_guard",
     "env_kwargs",
     "curriculum",
     "pretrain",
+    "teacher_kwargs",
+    "teacher_model",
+    "teacher_guard",
 )
+#: ... and the keys passed to the algorithm's constructor.
 _ALGO_KEYS = tuple(k for k in HYPERPARAM_KEYS if k not in _RUN_KEYS)
 
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)+$")
