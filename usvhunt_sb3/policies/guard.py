@@ -33,7 +33,19 @@ import numpy as np
 from ..config import HuntConfig
 from .scripted import separation_push
 
-__all__ = ["add_separation_guard", "guard_actions"]
+__all__ = ["add_separation_guard", "check_separation", "guard_actions"]
+
+
+def check_separation(separation: float, name: str = "separation") -> float:
+    """``separation`` as a float if it is a positive finite distance.
+
+    :param separation: the guard's distance (m).
+    :param name: the field named in the error.
+    :raises ValueError: otherwise, naming ``name`` and the allowed range.
+    """
+    if not (np.isfinite(separation) and separation > 0):
+        raise ValueError(f"{name}={separation} is out of range: allowed (0, inf) metres")
+    return float(separation)
 
 
 def guard_actions(
@@ -52,8 +64,7 @@ def guard_actions(
     :return: (B, 2) float32 actions.
     :raises ValueError: on a ``separation`` that is not a positive finite number.
     """
-    if not (np.isfinite(separation) and separation > 0):
-        raise ValueError(f"separation={separation} is out of range: allowed (0, inf) metres")
+    check_separation(separation)
     actions = np.asarray(actions, dtype=np.float32)
     push = separation_push(obs, config, separation)
     pushed = np.any(push != 0.0, axis=1)
@@ -79,8 +90,7 @@ def add_separation_guard(policy: Any, config: HuntConfig, separation: float) -> 
     :raises ValueError: on a ``separation`` out of range.
     :raises TypeError: on a policy that is neither.
     """
-    if not (np.isfinite(separation) and separation > 0):
-        raise ValueError(f"separation={separation} is out of range: allowed (0, inf) metres")
+    check_separation(separation)
     if hasattr(policy, "predict"):
         original = policy.predict
 

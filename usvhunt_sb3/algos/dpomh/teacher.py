@@ -17,6 +17,7 @@ from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
 from sb3_contrib.common.recurrent.type_aliases import RecurrentDictRolloutBufferSamples
 
 from usvhunt_sb3.contract import is_critic_key
+from usvhunt_sb3.policies.guard import check_separation, guard_actions
 
 __all__ = ["TEACHER_KEY", "ModelTeacher", "TeacherRolloutBuffer"]
 
@@ -79,12 +80,8 @@ class ModelTeacher:
     """
 
     def __init__(self, model: Any, config: Any, guard: float | None = None) -> None:
-        from usvhunt_sb3.policies.guard import guard_actions
-
-        if guard is not None and not (np.isfinite(guard) and guard > 0):
-            raise ValueError(f"guard={guard} is out of range: allowed null or (0, inf) metres")
-        self.model, self.config, self.guard = model, config, guard
-        self._guard_actions = guard_actions
+        self.model, self.config = model, config
+        self.guard = None if guard is None else check_separation(guard, "guard")
         self._state: Any = None
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -111,5 +108,5 @@ class ModelTeacher:
         actions, self._state = self.model.predict(full, state=self._state, episode_start=starts, deterministic=True)
         actions = np.asarray(actions, dtype=np.float32)
         if self.guard is not None:
-            actions = self._guard_actions(actions, obs, self.config, self.guard)
+            actions = guard_actions(actions, obs, self.config, self.guard)
         return actions
