@@ -36,7 +36,7 @@ hunt better faster; its records are named ``NAME*G``::
 ``usvhunt_sb3.policies.guard`` (the heuristic's push away from friends closer than R metres, added
 to its actions; not learned), records named ``NAME+guardR``::
 
-    python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --guard 100 --seed-base 20000
+    python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --guard 150 --seed-base 20000
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.guard import add_separation_guard
+from usvhunt_sb3.policies.guard import add_separation_guard, check_separation
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -121,8 +121,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--torch-threads={args.torch_threads} must be >= 1")
     if not (np.isfinite(args.action_gain) and args.action_gain > 0):
         parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
-    if args.guard is not None and not (np.isfinite(args.guard) and args.guard > 0):
-        parser.error(f"--guard={args.guard} is out of range: allowed (0, inf) metres")
+    if args.guard is not None:
+        try:
+            check_separation(args.guard, "--guard")
+        except ValueError as err:
+            parser.error(str(err))
     if args.episodes < 1:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:

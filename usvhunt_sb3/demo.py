@@ -137,8 +137,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="play with the separation guard: pushed away from friends closer than R m (not learned)",
     )
     args = p.parse_args(argv)
-    if args.guard is not None and not (np.isfinite(args.guard) and args.guard > 0):
-        p.error(f"--guard={args.guard} is out of range: allowed (0, inf) metres")
+    if args.guard is not None:
+        from .policies.guard import check_separation
+
+        try:
+            check_separation(args.guard, "--guard")
+        except ValueError as err:
+            p.error(str(err))
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")
