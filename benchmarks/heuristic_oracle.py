@@ -57,7 +57,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.guard import add_separation_guard, check_separation
+from usvhunt_sb3.policies.guard import add_separation_guard, check_horizon, check_separation
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -110,6 +110,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         help="add the separation guard (push from friends closer than R m) to learned models' actions",
     )
     parser.add_argument(
+        "--guard-horizon",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
+    )
+    parser.add_argument(
         "--torch-threads",
         type=int,
         default=1,
@@ -124,6 +131,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.guard is not None:
         try:
             check_separation(args.guard, "--guard")
+            check_horizon(args.guard_horizon, "--guard-horizon")
         except ValueError as err:
             parser.error(str(err))
     if args.episodes < 1:
@@ -158,7 +166,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             if args.action_gain != 1.0 and heuristics[name] is None and name != "random":
                 policy, method = scale_actions(policy, args.action_gain), f"{name}*{args.action_gain:g}"
             if args.guard is not None and heuristics[name] is None and name != "random":
-                policy, method = add_separation_guard(policy, config, args.guard), f"{method}+guard{args.guard:g}"
+                policy = add_separation_guard(policy, config, args.guard, args.guard_horizon)
+                method += f"+guard{args.guard:g}" + (f"h{args.guard_horizon:g}" if args.guard_horizon else "")
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
                 "method": method,

@@ -118,6 +118,33 @@ def test_rerun_skips_finished_runs(smoke_out: Path, tmp_path: Path) -> None:
     assert all(r["episodes"] == 3 for r in results(out)["records"])
 
 
+def test_guard_evaluates_the_same_models_into_their_own_files(smoke_out: Path, tmp_path: Path) -> None:
+    out = copy_of(smoke_out, tmp_path)
+    plain = (out / "results.md").read_text()
+    # 1000 m: every friend repels at the 100 m start spacing, so a guarded episode must differ.
+    assert main(smoke_args(out, "--guard", "1000", methods="dpomh,heuristic")) == 0
+    doc = json.loads((out / "results_guard1000.json").read_text())
+    assert doc["stats"]["trained"] == 0 and doc["stats"]["train_skipped"] == 1 and doc["failed"] == []
+    guards = {r["method"]: r["guard"] for r in doc["records"]}
+    assert guards == {"dpomh": 1000.0, "heuristic": None}  # scripted methods run unguarded
+    for name in ("records_guard1000.csv", "summary_guard1000.csv", "results_guard1000.md"):
+        assert (out / name).is_file(), name
+    assert "Separation guard 1000 m" in (out / "results_guard1000.md").read_text()
+    assert (out / "results.md").read_text() == plain  # the unguarded report is left as it was
+
+    def episodes(method: str, train: str, suffix: str) -> list:
+        path = out / "records" / method / f"{train}_seed0__3v1_f0{suffix}.json"
+        return json.loads(path.read_text())["episodes"]
+
+    assert episodes("dpomh", "3v1", "_guard1000") != episodes("dpomh", "3v1", "")
+    assert episodes("heuristic", "scripted", "_guard1000") == episodes("heuristic", "scripted", "")
+    # Rerunning reuses the guarded records; the unguarded ones are still valid for a plain rerun.
+    assert main(smoke_args(out, "--guard", "1000", methods="dpomh,heuristic")) == 0
+    assert json.loads((out / "results_guard1000.json").read_text())["stats"]["evaluated"] == 0
+    assert main(smoke_args(out, methods="dpomh,heuristic")) == 0
+    assert results(out)["stats"]["evaluated"] == 0
+
+
 def test_more_timesteps_continue_training_and_other_hyperparams_are_refused(smoke_out: Path, tmp_path: Path) -> None:
     out = copy_of(smoke_out, tmp_path)
     assert main(smoke_args(out, "--timesteps", "240", methods="dpomh,heuristic")) == 0
@@ -234,6 +261,7 @@ def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) 
         (["--t-max", "-5"], "t_max: expected a number > 0"),
         (["--experiment", "robustness", "--max-failures", "9"], "max_failures: 9 exceeds the 3 USVs"),
         (["--hyperparams", "n_stepz=3"], "n_stepz"),
+        (["--guard", "-5"], "guard: expected a number > 0"),
     ],
 )
 def test_bad_arguments_name_the_field(args: list[str], message: str, capsys: pytest.CaptureFixture) -> None:

@@ -8,6 +8,7 @@ import pytest
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import evaluate, load_model
 from usvhunt_sb3.policies import HeuristicPolicy, add_separation_guard, guard_actions, separation_push
+from usvhunt_sb3.policies.guard import predicted_separation_push
 from usvhunt_sb3.pretrained import pretrained_path
 
 
@@ -52,6 +53,44 @@ def test_guard_actions_leave_free_rows_alone_and_stay_in_the_unit_disc():
     for bad in (0.0, -5.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match=r"separation=.* is out of range: allowed \(0, inf\)"):
             guard_actions(actions, obs, cfg, bad)
+
+
+def _moving_obs(cfg: HuntConfig, rows: list[tuple[float, float, float, float]]) -> dict[str, np.ndarray]:
+    """One USV per row, each with one friend at (x, y) m moving at (vx, vy) m/s relative to it."""
+    obs = _obs(cfg, [[(x, y)] for x, y, _, _ in rows])
+    for i, (_, _, vx, vy) in enumerate(rows):
+        obs["friends"][i, 0, 4:6] = (vx / (2 * cfg.usv_v_max), vy / (2 * cfg.usv_v_max))
+    return obs
+
+
+def test_predicted_push_acts_on_friends_that_close_in_and_only_on_them():
+    cfg = HuntConfig()
+    obs = _moving_obs(
+        cfg,
+        [
+            (200.0, 0.0, -10.0, 0.0),  # head-on at 10 m/s: at contact in 20 s
+            (200.0, 0.0, 10.0, 0.0),  # opening: its closest is now
+            (60.0, 0.0, 0.0, 5.0),  # moving alongside: closest now (60 m)
+            (300.0, 40.0, -10.0, 0.0),  # will pass 40 m abeam in 30 s
+        ],
+    )
+    now = separation_push(obs, cfg, 100.0)
+    assert np.allclose(predicted_separation_push(obs, cfg, 100.0, 0.0), now)  # horizon 0: the present distance
+    ahead = predicted_separation_push(obs, cfg, 100.0, 10.0)
+    # Within 10 s the head-on friend comes to 100 m: the push is still 0; within 15 s, to 50 m.
+    assert np.allclose(ahead[0], 0.0, atol=1e-9)
+    assert np.allclose(predicted_separation_push(obs, cfg, 100.0, 15.0)[0], [-0.5, 0.0])
+    assert np.allclose(ahead[1], now[1]) and np.allclose(ahead[1], 0.0)  # opening: nothing
+    assert np.allclose(ahead[2], now[2]) and ahead[2][0] < 0  # alongside: as the present distance
+    # The passing friend's closest approach (40 m, 0.6 strength) pushes away from where it is now.
+    far = predicted_separation_push(obs, cfg, 100.0, 40.0)[3]
+    assert np.allclose(far, -0.6 * np.array([300.0, 40.0]) / np.hypot(300.0, 40.0))
+    # The guard itself: horizon 0 is bit for bit the present-distance guard; a bad horizon is refused.
+    actions = np.full((4, 2), 0.5, dtype=np.float32)
+    assert np.array_equal(guard_actions(actions, obs, cfg, 100.0, 0.0), guard_actions(actions, obs, cfg, 100.0))
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"horizon=.* is out of range: allowed \[0, inf\) seconds"):
+            guard_actions(actions, obs, cfg, 100.0, bad)
 
 
 def test_guard_keeps_a_collapsing_fleet_apart():
@@ -105,6 +144,11 @@ def test_heuristic_oracle_guard_applies_to_learned_models_only(tmp_path, capsys)
     recs = main(["--policies", "pretrained,heuristic", "--guard", "80", *argv])
     assert [r["method"] for r in recs] == ["pretrained+guard80", "heuristic"]
     assert recs[1]["episode_records"] == plain[0]["episode_records"]
+    recs = main(["--policies", "pretrained", "--guard", "80", "--guard-horizon", "10", *argv])
+    assert [r["method"] for r in recs] == ["pretrained+guard80h10"]
+    with pytest.raises(SystemExit):
+        main(["--policies", "pretrained", "--guard", "80", "--guard-horizon", "-1", *argv])
+    assert "--guard-horizon" in capsys.readouterr().err
     for bad in ("0", "-1", "nan"):
         with pytest.raises(SystemExit):
             main(["--policies", "pretrained", "--guard", bad, *argv])

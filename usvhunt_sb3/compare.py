@@ -5,7 +5,7 @@ Command line (``benchmarks/compare.py`` is a thin wrapper around :func:`main`)::
     python benchmarks/compare.py [--preset quick] [--methods dpomh,il,hist,minimap,heuristic,random]
         [--experiment training|scaling|generalization|robustness|all] [--out results/<timestamp>]
         [--scenarios 12v6] [--timesteps N] [--seeds 0,1,2] [--episodes 20] [--t-max 400] ...
-        [--workers K] [--dry-run]
+        [--workers K] [--guard R] [--dry-run]
 
 Methods (one trainer, one environment, one part swapped; see :data:`METHODS`):
 
@@ -69,6 +69,16 @@ Output folder (``--out``, default ``results/<timestamp>``):
 ``compare.log``                                         the log of every invocation
 ======================================================  ===================================================
 
+Separation guard (``--guard R``): every *trained* method's actions pass through the separation guard
+of :mod:`usvhunt_sb3.policies.guard` (the heuristic's push away from friends closer than R m, from
+the USV's own observation; not learned), the same for every method: every encoder reads the same set
+observation, so the guard sees what the policy sees. The scripted methods run unchanged (the
+heuristic has its own separation term). Guarded evaluations go to their own files
+(``records/...__<eval>_f<k>_guard<R>.json``, ``results_guard<R>.{json,md}``,
+``records_guard<R>.csv``, ``summary_guard<R>.csv``, ``plots_guard<R>/``), so one ``--out`` holds the
+plain and the guarded results of the same trained models: run the command twice, with and without
+``--guard``; the second reuses every training.
+
 Resume: every finished training and evaluation is saved as it ends; running the same command with
 the same ``--out`` skips those whose recorded settings match (a changed ``--timesteps`` continues
 training from the last checkpoint and redoes the evaluations). A run that fails is logged, its
@@ -101,6 +111,7 @@ import numpy as np
 from . import __version__
 from .config import HuntConfig, parse_scenario
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
+from .policies.guard import add_separation_guard
 from .provenance import run_metadata
 from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
@@ -329,6 +340,9 @@ class Settings:
     :param device: torch device.
     :param progress: progress bars.
     :param command: the command line, recorded in the results.
+    :param guard: if set, the separation guard's distance R (m) on every trained method's actions at
+        evaluation (:mod:`usvhunt_sb3.policies.guard`); its records and reports get a ``_guard<R>``
+        suffix. None: no guard.
     """
 
     preset: str
@@ -353,6 +367,12 @@ class Settings:
     device: str = "auto"
     progress: bool = False
     command: str = ""
+    guard: float | None = None
+
+    @property
+    def suffix(self) -> str:
+        """``_guard<R>`` for guarded evaluations (file names), else empty."""
+        return "" if self.guard is None else f"_guard{self.guard:g}"
 
     def world_kwargs(self) -> dict[str, Any]:
         """HuntConfig overrides shared by every training and evaluation world."""
@@ -488,6 +508,7 @@ def build_settings(
     values["workers"] = _int("workers", values.get("workers", 1), 1)
     values["num_threads"] = _int("num_threads", values.get("num_threads", 1), 1)
     values["eval_seed_base"] = _int("eval_seed_base", values.get("eval_seed_base", EVAL_SEED_BASE), 0)
+    values["guard"] = _float("guard", values.get("guard"), allow_none=True)
     if out is None:
         out = Path("results") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     settings = Settings(preset=preset, methods=methods_t, experiments=experiments_t, out=Path(out), **values)
@@ -622,7 +643,7 @@ def _run_dir(settings: Settings, job: Job) -> Path:
 
 def _record_path(settings: Settings, job: Job, spec: EvalSpec) -> Path:
     train = "scripted" if job.train_scenario is None else job.train_scenario
-    name = f"{train}_seed{job.seed}__{spec.scenario}_f{spec.failures}.json"
+    name = f"{train}_seed{job.seed}__{spec.scenario}_f{spec.failures}{settings.suffix}.json"
     return settings.out / "records" / job.method / name
 
 
@@ -644,6 +665,8 @@ def _eval_key(settings: Settings, job: Job, spec: EvalSpec, hp: Mapping[str, Any
                 "eval_seed_base": settings.eval_seed_base,
                 "world": settings.world_kwargs(),
                 "hyperparams": None if hp is None else dict(hp),
+                # only when guarded, so the records of an unguarded comparison stay valid
+                **({} if settings.guard is None or hp is None else {"guard": settings.guard}),
             }
         )
     )
@@ -753,6 +776,8 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
                         run_dir / "model.zip", _world(settings, spec.scenario), device=settings.device
                     )
                 policy: Any = models[spec.scenario]
+                if settings.guard is not None:  # idempotent: the model's own predict is kept on it
+                    policy = _guarded(policy, _world(settings, spec.scenario), settings.guard)
             else:
                 policy = method.policy
             result = evaluate(
@@ -780,6 +805,14 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
             outcome.errors.append(_save_error(run_dir, error_name, f"eval {spec.scenario} f{spec.failures}"))
             log.error("%s: evaluation on %s failed (%s)", label, spec.scenario, outcome.errors[-1][1])
     return outcome
+
+
+def _guarded(model: Any, config: HuntConfig, separation: float) -> Any:
+    """The model with the separation guard on its predictions, wrapped once however often it is used."""
+    if not getattr(model, "_compare_guarded", False):
+        add_separation_guard(model, config, separation)
+        model._compare_guarded = True
+    return model
 
 
 def _world(settings: Settings, spec: EvalSpec | str) -> HuntConfig:
@@ -918,6 +951,7 @@ def _record(
             "train_time_s": train_info.get("train_time_s"),
             "eval_time_s": float(result["wall_time_s"]),
             "eval_seed_base": settings.eval_seed_base,
+            "guard": settings.guard if METHODS[job.method].trained else None,
             "deterministic": True,
             "difficulty": 1.0,
             "command": settings.command,
@@ -1294,7 +1328,8 @@ def _report(
     out = settings.out
     files: dict[str, Path] = {}
     # Results of experiments not run by this invocation stay (e.g. `training` then `robustness` later).
-    old = _read_json(out / "results.json") or {}
+    sfx = settings.suffix
+    old = _read_json(out / f"results{sfx}.json") or {}
     kept = [e for e in old.get("experiments", []) if e not in settings.experiments]
     records = [r for r in old.get("records", []) if r.get("experiment") in kept] + records
     summary = [r for r in old.get("summary", []) if r.get("experiment") in kept] + summary
@@ -1316,20 +1351,20 @@ def _report(
         "summary": summary,
         "gaps": seed_gaps(settings, records),
     }
-    files["json"] = out / "results.json"
+    files["json"] = out / f"results{sfx}.json"
     _write_json(files["json"], document)
-    files["records_csv"] = out / "records.csv"
+    files["records_csv"] = out / f"records{sfx}.csv"
     _write_csv(files["records_csv"], records)
-    files["summary_csv"] = out / "summary.csv"
+    files["summary_csv"] = out / f"summary{sfx}.csv"
     _write_csv(files["summary_csv"], summary)
     if curves:
         files["curves_csv"] = out / "curves.csv"
         _write_csv(files["curves_csv"], curves)
     markdown = render_markdown(settings, summary, failed, document)
-    files["markdown"] = out / "results.md"
+    files["markdown"] = out / f"results{sfx}.md"
     files["markdown"].write_text(markdown)
     try:
-        files.update(plots.plot_all(summary, curves, out / "plots", methods=settings.methods))
+        files.update(plots.plot_all(summary, curves, out / f"plots{sfx}", methods=settings.methods))
     except Exception:  # a plotting bug must not lose the numbers
         log.exception("plotting failed; the JSON/CSV/Markdown results are complete")
     return ComparisonResult(settings, records, summary, failed, stats, files, markdown)
@@ -1448,6 +1483,13 @@ def render_markdown(
         "Values: mean ± 95 % CI half-width (Student t) over all episodes of all seeds; completion "
         "time is t_max when not completed.",
     ]
+    if settings.guard is not None:
+        parts += [
+            "",
+            f"**Separation guard {settings.guard:g} m**: every trained method's actions pass through the "
+            f"guard of `usvhunt_sb3.policies.guard` (a push away from friends closer than {settings.guard:g} m, "
+            "not learned); the scripted methods run unchanged.",
+        ]
     if not document.get("complete", True):
         parts += ["", "**Partial results: the comparison is still running.**"]
     by_exp: dict[str, list[Mapping[str, Any]]] = {}
@@ -1541,6 +1583,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--num-threads", default="1", help="torch threads per process (default: 1)")
     r.add_argument("--device", default="auto", help="torch device (default: auto)")
     r.add_argument("--eval-seed-base", default=None, help=f"first evaluation seed (default: {EVAL_SEED_BASE})")
+    r.add_argument(
+        "--guard",
+        default=None,
+        metavar="R",
+        help="evaluate every trained method with the separation guard of R m (own result files; training reused)",
+    )
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bars")
     r.add_argument("--dry-run", action="store_true", help="print the settings and the planned runs, run nothing")
     return p
@@ -1560,6 +1608,7 @@ def _settings_from_args(args: argparse.Namespace, command: str) -> Settings:
         "num_threads": args.num_threads,
         "device": args.device,
         "eval_seed_base": args.eval_seed_base,
+        "guard": args.guard,
         "progress": sys.stderr.isatty() if args.progress is None else args.progress,
         "command": command,
     }
@@ -1625,7 +1674,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     print()
     print(result.markdown)
-    print(f"results in {settings.out}/ (results.json, records.csv, summary.csv, results.md, plots/)")
+    sfx = settings.suffix
+    files = f"results{sfx}.json, records{sfx}.csv, summary{sfx}.csv, results{sfx}.md, plots{sfx}/"
+    print(f"results in {settings.out}/ ({files})")
     if result.failed:
         print(f"{len(result.failed)} run(s) failed; see the 'Failed runs' table and their tracebacks", file=sys.stderr)
         return 1

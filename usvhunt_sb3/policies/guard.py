@@ -33,7 +33,7 @@ import numpy as np
 from ..config import HuntConfig
 from .scripted import separation_push
 
-__all__ = ["add_separation_guard", "check_separation", "guard_actions"]
+__all__ = ["add_separation_guard", "check_horizon", "check_separation", "guard_actions", "predicted_separation_push"]
 
 
 def check_separation(separation: float, name: str = "separation") -> float:
@@ -48,8 +48,55 @@ def check_separation(separation: float, name: str = "separation") -> float:
     return float(separation)
 
 
+def check_horizon(horizon: float, name: str = "horizon") -> float:
+    """``horizon`` as a float if it is a finite time >= 0.
+
+    :param horizon: the guard's look-ahead (s).
+    :param name: the field named in the error.
+    :raises ValueError: otherwise, naming ``name`` and the allowed range.
+    """
+    if not (np.isfinite(horizon) and horizon >= 0):
+        raise ValueError(f"{name}={horizon} is out of range: allowed [0, inf) seconds")
+    return float(horizon)
+
+
+def predicted_separation_push(
+    obs: Mapping[str, np.ndarray], config: HuntConfig, separation: float, horizon: float
+) -> np.ndarray:
+    """The separation push of the friends' *predicted* distances: each friend counts at the closest
+    it would come within ``horizon`` seconds at the present relative velocity.
+
+    A friend that keeps its distance (a ring moving together) pushes as in :func:`separation_push`;
+    one on a collision course pushes before it is close. The push points away from the friend's
+    present position, with the strength of :func:`separation_push` at the predicted distance.
+    ``horizon`` 0 is :func:`separation_push` itself.
+
+    :param obs: batch-first observation dict with the keys ``friends`` and ``friends_mask`` (the
+        friends' columns 1-2 relative position / d_comm, 4-5 velocity difference / (2 v_max)).
+    :param config: the world's parameters.
+    :param separation: the distance (m) below which friends repel, > 0.
+    :param horizon: look-ahead (s), >= 0.
+    :return: (B, 2) push vectors in the USVs' own frame, in units of v_max.
+    """
+    if horizon == 0.0:
+        return separation_push(obs, config, separation)
+    fr, fr_mask = obs["friends"], obs["friends_mask"] > 0.5
+    rel = fr[..., 1:3].astype(np.float64) * config.d_comm  # friend minus self (m)
+    dist = np.maximum(fr[..., 0].astype(np.float64) * config.d_comm, 1e-3)
+    vel = fr[..., 4:6].astype(np.float64) * (2.0 * config.usv_v_max)  # friend's velocity minus own (m/s)
+    speed2 = (vel * vel).sum(-1)
+    t_close = np.clip(-(rel * vel).sum(-1) / np.maximum(speed2, 1e-9), 0.0, horizon)
+    closest = np.hypot(*np.moveaxis(rel + vel * t_close[..., None], -1, 0))
+    push = np.clip((separation - closest) / separation, 0.0, 1.0) * fr_mask
+    return -(push[..., None] * rel / dist[..., None]).sum(1)
+
+
 def guard_actions(
-    actions: np.ndarray, obs: Mapping[str, np.ndarray], config: HuntConfig, separation: float
+    actions: np.ndarray,
+    obs: Mapping[str, np.ndarray],
+    config: HuntConfig,
+    separation: float,
+    horizon: float = 0.0,
 ) -> np.ndarray:
     """``actions`` plus the separation push, the result kept in the unit disc.
 
@@ -61,12 +108,16 @@ def guard_actions(
     :param obs: the batch-first observations the actions answer (keys ``friends``, ``friends_mask``).
     :param config: the world's parameters.
     :param separation: distance (m) below which friends repel, > 0.
+    :param horizon: look-ahead (s) of the friends' distances (:func:`predicted_separation_push`);
+        0 (the default): their present distances (:func:`separation_push`).
     :return: (B, 2) float32 actions.
-    :raises ValueError: on a ``separation`` that is not a positive finite number.
+    :raises ValueError: on a ``separation`` that is not a positive finite number, or a negative
+        ``horizon``.
     """
     check_separation(separation)
+    check_horizon(horizon)
     actions = np.asarray(actions, dtype=np.float32)
-    push = separation_push(obs, config, separation)
+    push = predicted_separation_push(obs, config, separation, horizon)
     pushed = np.any(push != 0.0, axis=1)
     if not pushed.any():
         return actions
@@ -79,41 +130,45 @@ def guard_actions(
     return out
 
 
-def add_separation_guard(policy: Any, config: HuntConfig, separation: float) -> Any:
+def add_separation_guard(policy: Any, config: HuntConfig, separation: float, horizon: float = 0.0) -> Any:
     """Guard a policy: an SB3 model (its ``predict`` is wrapped, in place) or a batched callable.
 
     :param policy: an SB3 model whose ``predict(obs, ...)`` takes batch-first Dict observations,
         or a callable ``obs -> (B, 2) actions`` such as :class:`HeuristicPolicy`.
     :param config: the world's parameters.
     :param separation: distance (m) below which friends repel, > 0 (the heuristic's is 250).
+    :param horizon: look-ahead (s) of the friends' distances, >= 0 (0: their present distances).
     :return: the model (changed in place), or a new callable for a callable.
-    :raises ValueError: on a ``separation`` out of range.
+    :raises ValueError: on a ``separation`` or ``horizon`` out of range.
     :raises TypeError: on a policy that is neither.
     """
     check_separation(separation)
+    check_horizon(horizon)
     if hasattr(policy, "predict"):
         original = policy.predict
 
         def predict(obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
             actions, state = original(obs, *args, **kwargs)
-            return guard_actions(actions, obs, config, separation), state
+            return guard_actions(actions, obs, config, separation, horizon), state
 
         policy.predict = predict
         return policy
     if callable(policy):
-        return _GuardedCallable(policy, config, separation)
+        return _GuardedCallable(policy, config, separation, horizon)
     raise TypeError(f"policy must be an SB3 model or a callable obs -> actions, got {type(policy).__name__}")
 
 
 class _GuardedCallable:
     """A batched callable policy with the guard on its actions (keeps ``reset`` working)."""
 
-    def __init__(self, policy: Callable[..., np.ndarray], config: HuntConfig, separation: float) -> None:
-        self.policy, self.config, self.separation = policy, config, separation
+    def __init__(
+        self, policy: Callable[..., np.ndarray], config: HuntConfig, separation: float, horizon: float = 0.0
+    ) -> None:
+        self.policy, self.config, self.separation, self.horizon = policy, config, separation, horizon
 
     def reset(self, *args: Any, **kwargs: Any) -> None:
         if hasattr(self.policy, "reset"):
             self.policy.reset(*args, **kwargs)
 
     def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
-        return guard_actions(self.policy(obs, *args, **kwargs), obs, self.config, self.separation)
+        return guard_actions(self.policy(obs, *args, **kwargs), obs, self.config, self.separation, self.horizon)
