@@ -262,6 +262,8 @@ def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) 
         (["--experiment", "robustness", "--max-failures", "9"], "max_failures: 9 exceeds the 3 USVs"),
         (["--hyperparams", "n_stepz=3"], "n_stepz"),
         (["--guard", "-5"], "guard: expected a number > 0"),
+        (["--guard", "100", "--guard-horizon", "-1"], "guard_horizon=-1.0 is out of range: allowed [0, inf)"),
+        (["--guard-horizon", "5"], "guard_horizon: needs a guard (--guard R)"),
     ],
 )
 def test_bad_arguments_name_the_field(args: list[str], message: str, capsys: pytest.CaptureFixture) -> None:

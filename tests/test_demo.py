@@ -37,3 +37,8 @@ def test_demo_cli_with_the_guard(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main([*args, "--guard", bad])
         assert "--guard" in capsys.readouterr().err
+    assert main([*args, "--guard", "50", "--guard-horizon", "10"]) == 0
+    assert (tmp_path / "dpomh_12v6_guard50h10_3v1_seed0.png").exists()
+    with pytest.raises(SystemExit):
+        main([*args, "--guard", "50", "--guard-horizon", "-2"])
+    assert "--guard-horizon" in capsys.readouterr().err

@@ -5,7 +5,7 @@ Command line (``benchmarks/compare.py`` is a thin wrapper around :func:`main`)::
     python benchmarks/compare.py [--preset quick] [--methods dpomh,il,hist,minimap,heuristic,random]
         [--experiment training|scaling|generalization|robustness|all] [--out results/<timestamp>]
         [--scenarios 12v6] [--timesteps N] [--seeds 0,1,2] [--episodes 20] [--t-max 400] ...
-        [--workers K] [--guard R] [--dry-run]
+        [--workers K] [--guard R [--guard-horizon T]] [--dry-run]
 
 Methods (one trainer, one environment, one part swapped; see :data:`METHODS`):
 
@@ -77,7 +77,8 @@ heuristic has its own separation term). Guarded evaluations go to their own file
 (``records/...__<eval>_f<k>_guard<R>.json``, ``results_guard<R>.{json,md}``,
 ``records_guard<R>.csv``, ``summary_guard<R>.csv``, ``plots_guard<R>/``), so one ``--out`` holds the
 plain and the guarded results of the same trained models: run the command twice, with and without
-``--guard``; the second reuses every training.
+``--guard``; the second reuses every training. ``--guard-horizon T`` counts each friend at the
+closest it would come within T s at its present relative velocity (suffix ``_guard<R>h<T>``).
 
 Resume: every finished training and evaluation is saved as it ends; running the same command with
 the same ``--out`` skips those whose recorded settings match (a changed ``--timesteps`` continues
@@ -111,7 +112,7 @@ import numpy as np
 from . import __version__
 from .config import HuntConfig, parse_scenario
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
-from .policies.guard import add_separation_guard
+from .policies.guard import add_separation_guard, check_horizon
 from .provenance import run_metadata
 from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
@@ -343,6 +344,7 @@ class Settings:
     :param guard: if set, the separation guard's distance R (m) on every trained method's actions at
         evaluation (:mod:`usvhunt_sb3.policies.guard`); its records and reports get a ``_guard<R>``
         suffix. None: no guard.
+    :param guard_horizon: the guard's look-ahead T (s), >= 0; with T > 0 the suffix is ``_guard<R>h<T>``.
     """
 
     preset: str
@@ -368,11 +370,14 @@ class Settings:
     progress: bool = False
     command: str = ""
     guard: float | None = None
+    guard_horizon: float = 0.0
 
     @property
     def suffix(self) -> str:
-        """``_guard<R>`` for guarded evaluations (file names), else empty."""
-        return "" if self.guard is None else f"_guard{self.guard:g}"
+        """``_guard<R>`` (``_guard<R>h<T>``) for guarded evaluations (file names), else empty."""
+        if self.guard is None:
+            return ""
+        return f"_guard{self.guard:g}" + (f"h{self.guard_horizon:g}" if self.guard_horizon else "")
 
     def world_kwargs(self) -> dict[str, Any]:
         """HuntConfig overrides shared by every training and evaluation world."""
@@ -509,6 +514,13 @@ def build_settings(
     values["num_threads"] = _int("num_threads", values.get("num_threads", 1), 1)
     values["eval_seed_base"] = _int("eval_seed_base", values.get("eval_seed_base", EVAL_SEED_BASE), 0)
     values["guard"] = _float("guard", values.get("guard"), allow_none=True)
+    try:
+        horizon = float(values.get("guard_horizon") or 0.0)
+    except (TypeError, ValueError):
+        raise ValueError(f"guard_horizon: expected a number >= 0 (s), got {values.get('guard_horizon')!r}") from None
+    values["guard_horizon"] = check_horizon(horizon, "guard_horizon")
+    if values["guard_horizon"] and values["guard"] is None:
+        raise ValueError("guard_horizon: needs a guard (--guard R)")
     if out is None:
         out = Path("results") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     settings = Settings(preset=preset, methods=methods_t, experiments=experiments_t, out=Path(out), **values)
@@ -667,6 +679,7 @@ def _eval_key(settings: Settings, job: Job, spec: EvalSpec, hp: Mapping[str, Any
                 "hyperparams": None if hp is None else dict(hp),
                 # only when guarded, so the records of an unguarded comparison stay valid
                 **({} if settings.guard is None or hp is None else {"guard": settings.guard}),
+                **({"guard_horizon": settings.guard_horizon} if settings.guard_horizon and hp is not None else {}),
             }
         )
     )
@@ -777,7 +790,7 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
                     )
                 policy: Any = models[spec.scenario]
                 if settings.guard is not None:  # idempotent: the model's own predict is kept on it
-                    policy = _guarded(policy, _world(settings, spec.scenario), settings.guard)
+                    policy = _guarded(policy, _world(settings, spec.scenario), settings.guard, settings.guard_horizon)
             else:
                 policy = method.policy
             result = evaluate(
@@ -807,10 +820,10 @@ def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
     return outcome
 
 
-def _guarded(model: Any, config: HuntConfig, separation: float) -> Any:
+def _guarded(model: Any, config: HuntConfig, separation: float, horizon: float) -> Any:
     """The model with the separation guard on its predictions, wrapped once however often it is used."""
     if not getattr(model, "_compare_guarded", False):
-        add_separation_guard(model, config, separation)
+        add_separation_guard(model, config, separation, horizon)
         model._compare_guarded = True
     return model
 
@@ -952,6 +965,7 @@ def _record(
             "eval_time_s": float(result["wall_time_s"]),
             "eval_seed_base": settings.eval_seed_base,
             "guard": settings.guard if METHODS[job.method].trained else None,
+            "guard_horizon": settings.guard_horizon if METHODS[job.method].trained and settings.guard else None,
             "deterministic": True,
             "difficulty": 1.0,
             "command": settings.command,
@@ -1487,8 +1501,9 @@ def render_markdown(
         parts += [
             "",
             f"**Separation guard {settings.guard:g} m**: every trained method's actions pass through the "
-            f"guard of `usvhunt_sb3.policies.guard` (a push away from friends closer than {settings.guard:g} m, "
-            "not learned); the scripted methods run unchanged.",
+            f"guard of `usvhunt_sb3.policies.guard` (a push away from friends closer than {settings.guard:g} m"
+            + (f" within the next {settings.guard_horizon:g} s" if settings.guard_horizon else "")
+            + ", not learned); the scripted methods run unchanged.",
         ]
     if not document.get("complete", True):
         parts += ["", "**Partial results: the comparison is still running.**"]
@@ -1589,6 +1604,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="R",
         help="evaluate every trained method with the separation guard of R m (own result files; training reused)",
     )
+    r.add_argument(
+        "--guard-horizon",
+        default=None,
+        metavar="T",
+        help="the guard's look-ahead: friends count at their closest within T s (default 0)",
+    )
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bars")
     r.add_argument("--dry-run", action="store_true", help="print the settings and the planned runs, run nothing")
     return p
@@ -1609,6 +1630,7 @@ def _settings_from_args(args: argparse.Namespace, command: str) -> Settings:
         "device": args.device,
         "eval_seed_base": args.eval_seed_base,
         "guard": args.guard,
+        "guard_horizon": args.guard_horizon,
         "progress": sys.stderr.isatty() if args.progress is None else args.progress,
         "command": command,
     }

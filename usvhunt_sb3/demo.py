@@ -59,6 +59,7 @@ def run_demo(
     frame_every: int = 1,
     size: int = 600,
     guard: float | None = None,
+    guard_horizon: float = 0.0,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
@@ -75,6 +76,8 @@ def run_demo(
     :param size: frame size in pixels.
     :param guard: with a distance R (m), the policy plays with the separation guard of
         :mod:`usvhunt_sb3.policies.guard` (pushed away from friends closer than R; files ``*_guardR``).
+    :param guard_horizon: the guard's look-ahead (s): friends count at their closest within it
+        (files ``*_guardRhT``); 0: as they are.
     :return: the episode metrics plus the written paths.
     """
     if video not in ("gif", "mp4"):
@@ -90,8 +93,8 @@ def run_demo(
     if guard is not None:
         from .policies.guard import add_separation_guard
 
-        episode_policy.actor.policy = add_separation_guard(episode_policy.actor.policy, config, guard)
-        name += f"_guard{guard:g}"
+        episode_policy.actor.policy = add_separation_guard(episode_policy.actor.policy, config, guard, guard_horizon)
+        name += f"_guard{guard:g}" + (f"h{guard_horizon:g}" if guard_horizon else "")
     env = USVHuntEnv(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,12 +139,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="R",
         help="play with the separation guard: pushed away from friends closer than R m (not learned)",
     )
+    p.add_argument(
+        "--guard-horizon",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
+    )
     args = p.parse_args(argv)
     if args.guard is not None:
-        from .policies.guard import check_separation
+        from .policies.guard import check_horizon, check_separation
 
         try:
             check_separation(args.guard, "--guard")
+            check_horizon(args.guard_horizon, "--guard-horizon")
         except ValueError as err:
             p.error(str(err))
     model = args.model
@@ -159,6 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             frame_every=args.frame_every,
             size=args.size,
             guard=args.guard,
+            guard_horizon=args.guard_horizon,
         )
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
