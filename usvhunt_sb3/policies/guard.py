@@ -11,6 +11,13 @@ from every friend it observes closer than ``separation``, linearly stronger towa
 reads only the USV's own observation (friends within ``d_comm``), so the guarded policy stays
 decentralised. It is not learned: a fleet run with it is "policy + guard", and results say so.
 
+With a look-ahead ``horizon`` T > 0 each friend counts at the closest it would come within T s at
+its present relative velocity (:func:`predicted_separation_push`): a friend on a collision course
+pushes early, one that keeps its distance only if already within R. R = 50 m with T = 10 s removes
+the collisions as well (0.00-0.01 per episode) and keeps the broken fleet's completions (0.49 with
+6 of 12 failing on 10000+, where 150 m gives 0.33), but is 14 s slower than 150 m on a whole fleet
+(docs/results.md, section 30).
+
 Usage::
 
     from usvhunt_sb3.evaluation import evaluate, load_model
@@ -20,7 +27,9 @@ Usage::
     model = add_separation_guard(load_model(pretrained_path(), config), config, separation=150.0)
     evaluate(model, config, seeds=range(10000, 10100))
 
-or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 150``.
+or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 150`` (``--guard 50
+--guard-horizon 10`` for the look-ahead guard; ``benchmarks/compare.py --guard R`` guards every
+trained method of a comparison).
 """
 
 from __future__ import annotations
