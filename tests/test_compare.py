@@ -289,6 +289,47 @@ def test_workers_run_trainings_in_parallel(tmp_path: Path) -> None:
     assert sorted(r["method"] for r in doc["records"]) == ["dpomh", "heuristic", "il"]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("whole_group", [True, False], ids=["terminal_ctrl_c", "sigint_to_main_only"])
+def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, whole_group: bool) -> None:
+    """Ctrl-C with --workers 2 and six queued runs: the two running runs are interrupted, no other
+    run starts, and the command ends with status 130 (resume with the same --out)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    root = Path(__file__).resolve().parents[1]
+    args = ["--methods", "dpomh,il", "--seeds", "0,1,2", "--workers", "2", "--timesteps", "200000"]
+    proc = subprocess.Popen(
+        [sys.executable, str(root / "benchmarks" / "compare.py"), *smoke_args(out, *args, methods="dpomh,il")],
+        cwd=root,
+        start_new_session=True,  # its own process group, as a terminal would give it
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while len(list((out / "runs").glob("*/*/tb"))) < 2:  # both runs are setting up PPO
+            assert proc.poll() is None and time.monotonic() < deadline, "the runs did not start"
+            time.sleep(0.5)
+        time.sleep(10)  # into their first rollouts (smoke PPO runs ~100 steps/s; a run takes minutes)
+        if whole_group:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=120) == 130
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    runs = sorted(p.parent.name for p in (out / "runs").glob("*/*/config.yml"))
+    assert len(runs) == 2, runs  # the four queued runs never started
+    for run in (out / "runs").glob("*/*/"):
+        assert not (run / "model.zip").exists()  # interrupted, not finished (train's checkpoint on Ctrl-C: test_train)
+
+
 def test_seed_gaps_pair_by_seed() -> None:
     from usvhunt_sb3.compare import GAP_METRICS, seed_gaps
 

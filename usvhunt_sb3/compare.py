@@ -748,11 +748,29 @@ def _save_error(folder: Path, name: str, stage: str) -> tuple[str, str, str]:
 def run_job(job: Job, settings: Settings, progress: bool = False) -> JobOutcome:
     """Train the job's model if needed, then run its missing evaluations; failures are caught.
 
+    Ctrl-C (KeyboardInterrupt) is not caught: the training saves a checkpoint and the interrupt
+    ends the comparison. In a worker process, a job handed to it after that is refused at once.
+
     :param job: the job.
     :param settings: the comparison.
     :param progress: show the training and evaluation progress bars.
     :return: what happened.
+    :raises KeyboardInterrupt: on Ctrl-C, or in a worker after an earlier run was interrupted.
     """
+    global _INTERRUPTED, _RUNNING
+    if _IN_WORKER and _INTERRUPTED:
+        raise KeyboardInterrupt("this worker was interrupted before the run started")
+    _RUNNING = True
+    try:
+        return _run_job(job, settings, progress)
+    except KeyboardInterrupt:
+        _INTERRUPTED = True
+        raise
+    finally:
+        _RUNNING = False
+
+
+def _run_job(job: Job, settings: Settings, progress: bool) -> JobOutcome:
     import torch
 
     torch.set_num_threads(settings.num_threads)
@@ -1012,12 +1030,14 @@ def _execute(jobs: list[Job], settings: Settings, desc: str) -> list[JobOutcome]
                 bar.update()
         else:
             # spawn: a clean interpreter per worker (no inherited torch thread pools or tqdm locks).
-            with ProcessPoolExecutor(
+            pool = ProcessPoolExecutor(
                 max_workers=min(settings.workers, len(jobs)),
                 mp_context=get_context("spawn"),
                 initializer=_init_worker,
                 initargs=(settings.num_threads,),
-            ) as pool:
+            )
+            futures: dict[Any, Job] = {}
+            try:
                 futures = {pool.submit(run_job, job, settings, False): job for job in jobs}
                 for future in as_completed(futures):
                     job = futures[future]
@@ -1029,12 +1049,58 @@ def _execute(jobs: list[Job], settings: Settings, desc: str) -> list[JobOutcome]
                         log.error("%s %s seed %d: worker failed: %s", job.method, job.train_scenario, job.seed, err)
                         outcomes.append(outcome)
                     bar.update()
+            except KeyboardInterrupt:
+                _stop_workers(pool, futures)
+                raise
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
     finally:
         bar.close()
     return outcomes
 
 
+def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Job]) -> None:
+    """After Ctrl-C in the main process: start no queued run, and interrupt the running ones.
+
+    The workers ignore SIGINT (a terminal's Ctrl-C reaches the whole process group, and an interrupt
+    inside the pool's queues can hang its shutdown); the main process sends them SIGUSR1 instead,
+    which interrupts a run in progress (it saves a checkpoint) and makes the worker refuse the job
+    queued to it (:func:`run_job`). Without this the pool's shutdown would wait for every queued
+    run to be trained.
+    """
+    import signal
+
+    for future in futures:
+        future.cancel()  # those not yet handed to a worker
+    for process in list(getattr(pool, "_processes", {}).values()):
+        if process.is_alive():
+            os.kill(process.pid, signal.SIGUSR1)
+
+
+#: True in a worker process of :func:`_execute` (set by its initializer).
+_IN_WORKER = False
+#: True in a worker process once it got Ctrl-C: it starts no further run.
+_INTERRUPTED = False
+#: True in a worker process while :func:`run_job` runs.
+_RUNNING = False
+
+
+def _worker_interrupt(signum: int, frame: Any) -> None:
+    """A worker's interrupt (SIGUSR1 from the main process): interrupt the run in progress (it
+    checkpoints), never the pool's own plumbing."""
+    global _INTERRUPTED
+    _INTERRUPTED = True
+    if _RUNNING:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _init_worker(num_threads: int) -> None:
+    global _IN_WORKER
+    import signal
+
+    _IN_WORKER = True
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process passes Ctrl-C on as SIGUSR1
+    signal.signal(signal.SIGUSR1, _worker_interrupt)
     import torch
 
     torch.set_num_threads(num_threads)
