@@ -14,8 +14,8 @@ decentralised. It is not learned: a fleet run with it is "policy + guard", and r
 With a look-ahead ``horizon`` T > 0 each friend counts at the closest it would come within T s at
 its present relative velocity (:func:`predicted_separation_push`): a friend on a collision course
 pushes early, one that keeps its distance only if already within R. R = 50 m with T = 10 s removes
-the collisions as well (0.00-0.01 per episode) and keeps the broken fleet's completions (0.49 with
-6 of 12 failing on 10000+, where 150 m gives 0.33), but is 14 s slower than 150 m on a whole fleet
+most collisions too (0.00-0.05 per episode) and keeps the broken fleet's completions (0.49 with
+6 of 12 failing on 10000+, where 150 m gives 0.33), but is 11 s slower than 150 m on a whole fleet
 (docs/results.md, section 30).
 
 Usage::
