@@ -1073,6 +1073,8 @@ def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Job]) -> None
 
     for future in futures:
         future.cancel()  # those not yet handed to a worker
+    if not hasattr(signal, "SIGUSR1"):
+        return
     for process in list(getattr(pool, "_processes", {}).values()):
         if process.is_alive():
             os.kill(process.pid, signal.SIGUSR1)
@@ -1100,8 +1102,9 @@ def _init_worker(num_threads: int) -> None:
     import signal
 
     _IN_WORKER = True
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process passes Ctrl-C on as SIGUSR1
-    signal.signal(signal.SIGUSR1, _worker_interrupt)
+    if hasattr(signal, "SIGUSR1"):  # POSIX; elsewhere a worker keeps the default Ctrl-C
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process passes Ctrl-C on as SIGUSR1
+        signal.signal(signal.SIGUSR1, _worker_interrupt)
     import torch
 
     torch.set_num_threads(num_threads)
