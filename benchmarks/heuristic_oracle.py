@@ -57,7 +57,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.guard import add_separation_guard, check_horizon, check_separation
+from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -128,12 +128,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--torch-threads={args.torch_threads} must be >= 1")
     if not (np.isfinite(args.action_gain) and args.action_gain > 0):
         parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
-    if args.guard is not None:
-        try:
-            check_separation(args.guard, "--guard")
-            check_horizon(args.guard_horizon, "--guard-horizon")
-        except ValueError as err:
-            parser.error(str(err))
+    try:
+        check_guard_options(args.guard, args.guard_horizon)
+    except ValueError as err:
+        parser.error(str(err))
     if args.episodes < 1:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:

@@ -149,6 +149,9 @@ def test_heuristic_oracle_guard_applies_to_learned_models_only(tmp_path, capsys)
     with pytest.raises(SystemExit):
         main(["--policies", "pretrained", "--guard", "80", "--guard-horizon", "-1", *argv])
     assert "--guard-horizon" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a look-ahead without a guard is refused, not ignored
+        main(["--policies", "pretrained", "--guard-horizon", "10", *argv])
+    assert "needs a guard: give --guard R" in capsys.readouterr().err
     for bad in ("0", "-1", "nan"):
         with pytest.raises(SystemExit):
             main(["--policies", "pretrained", "--guard", bad, *argv])

@@ -147,14 +147,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
     )
     args = p.parse_args(argv)
-    if args.guard is not None:
-        from .policies.guard import check_horizon, check_separation
+    from .policies.guard import check_guard_options
 
-        try:
-            check_separation(args.guard, "--guard")
-            check_horizon(args.guard_horizon, "--guard-horizon")
-        except ValueError as err:
-            p.error(str(err))
+    try:
+        check_guard_options(args.guard, args.guard_horizon)
+    except ValueError as err:
+        p.error(str(err))
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")

@@ -42,7 +42,14 @@ import numpy as np
 from ..config import HuntConfig
 from .scripted import separation_push
 
-__all__ = ["add_separation_guard", "check_horizon", "check_separation", "guard_actions", "predicted_separation_push"]
+__all__ = [
+    "add_separation_guard",
+    "check_guard_options",
+    "check_horizon",
+    "check_separation",
+    "guard_actions",
+    "predicted_separation_push",
+]
 
 
 def check_separation(separation: float, name: str = "separation") -> float:
@@ -67,6 +74,21 @@ def check_horizon(horizon: float, name: str = "horizon") -> float:
     if not (np.isfinite(horizon) and horizon >= 0):
         raise ValueError(f"{name}={horizon} is out of range: allowed [0, inf) seconds")
     return float(horizon)
+
+
+def check_guard_options(separation: float | None, horizon: float = 0.0) -> None:
+    """Check a command line's ``--guard R`` and ``--guard-horizon T`` (the demo, the oracle).
+
+    :param separation: ``--guard`` (m), or None for no guard.
+    :param horizon: ``--guard-horizon`` (s).
+    :raises ValueError: naming the option and its allowed range, or a horizon without a guard.
+    """
+    if separation is None:
+        if horizon:
+            raise ValueError(f"--guard-horizon={horizon} needs a guard: give --guard R as well")
+        return
+    check_separation(separation, "--guard")
+    check_horizon(horizon, "--guard-horizon")
 
 
 def predicted_separation_push(
