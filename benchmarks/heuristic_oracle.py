@@ -57,7 +57,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options
+from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options, guard_label
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 policy, method = scale_actions(policy, args.action_gain), f"{name}*{args.action_gain:g}"
             if args.guard is not None and heuristics[name] is None and name != "random":
                 policy = add_separation_guard(policy, config, args.guard, args.guard_horizon)
-                method += f"+guard{args.guard:g}" + (f"h{args.guard_horizon:g}" if args.guard_horizon else "")
+                method += "+" + guard_label(args.guard, args.guard_horizon)
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
                 "method": method,

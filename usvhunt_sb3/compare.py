@@ -112,7 +112,7 @@ import numpy as np
 from . import __version__
 from .config import HuntConfig, parse_scenario
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
-from .policies.guard import add_separation_guard, check_horizon
+from .policies.guard import add_separation_guard, check_horizon, guard_label
 from .provenance import run_metadata
 from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
@@ -376,9 +376,7 @@ class Settings:
     @property
     def suffix(self) -> str:
         """``_guard<R>`` (``_guard<R>h<T>``) for guarded evaluations (file names), else empty."""
-        if self.guard is None:
-            return ""
-        return f"_guard{self.guard:g}" + (f"h{self.guard_horizon:g}" if self.guard_horizon else "")
+        return "" if self.guard is None else "_" + guard_label(self.guard, self.guard_horizon)
 
     def world_kwargs(self) -> dict[str, Any]:
         """HuntConfig overrides shared by every training and evaluation world."""
@@ -804,12 +802,12 @@ def _run_job(job: Job, settings: Settings, progress: bool) -> JobOutcome:
         try:
             if method.trained:
                 if spec.scenario not in models:
-                    models[spec.scenario] = load_model(
-                        run_dir / "model.zip", _world(settings, spec.scenario), device=settings.device
-                    )
+                    world = _world(settings, spec.scenario)
+                    model = load_model(run_dir / "model.zip", world, device=settings.device)
+                    if settings.guard is not None:  # once per loaded model
+                        model = add_separation_guard(model, world, settings.guard, settings.guard_horizon)
+                    models[spec.scenario] = model
                 policy: Any = models[spec.scenario]
-                if settings.guard is not None:  # idempotent: the model's own predict is kept on it
-                    policy = _guarded(policy, _world(settings, spec.scenario), settings.guard, settings.guard_horizon)
             else:
                 policy = method.policy
             result = evaluate(
@@ -837,14 +835,6 @@ def _run_job(job: Job, settings: Settings, progress: bool) -> JobOutcome:
             outcome.errors.append(_save_error(run_dir, error_name, f"eval {spec.scenario} f{spec.failures}"))
             log.error("%s: evaluation on %s failed (%s)", label, spec.scenario, outcome.errors[-1][1])
     return outcome
-
-
-def _guarded(model: Any, config: HuntConfig, separation: float, horizon: float) -> Any:
-    """The model with the separation guard on its predictions, wrapped once however often it is used."""
-    if not getattr(model, "_compare_guarded", False):
-        add_separation_guard(model, config, separation, horizon)
-        model._compare_guarded = True
-    return model
 
 
 def _world(settings: Settings, spec: EvalSpec | str) -> HuntConfig:

@@ -91,10 +91,10 @@ def run_demo(
     config = episode_policy.actor.world_config(config)  # the evader memory, if the model observes it
     name = Path(str(policy)).stem if isinstance(policy, str | Path) else type(policy).__name__
     if guard is not None:
-        from .policies.guard import add_separation_guard
+        from .policies.guard import add_separation_guard, guard_label
 
         episode_policy.actor.policy = add_separation_guard(episode_policy.actor.policy, config, guard, guard_horizon)
-        name += f"_guard{guard:g}" + (f"h{guard_horizon:g}" if guard_horizon else "")
+        name += "_" + guard_label(guard, guard_horizon)
     env = USVHuntEnv(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

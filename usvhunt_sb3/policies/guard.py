@@ -48,6 +48,7 @@ __all__ = [
     "check_horizon",
     "check_separation",
     "guard_actions",
+    "guard_label",
     "predicted_separation_push",
 ]
 
@@ -74,6 +75,15 @@ def check_horizon(horizon: float, name: str = "horizon") -> float:
     if not (np.isfinite(horizon) and horizon >= 0):
         raise ValueError(f"{name}={horizon} is out of range: allowed [0, inf) seconds")
     return float(horizon)
+
+
+def guard_label(separation: float, horizon: float = 0.0) -> str:
+    """The guard's name in result names and file names: ``guard150``, ``guard50h10``.
+
+    :param separation: the guard's distance (m).
+    :param horizon: its look-ahead (s); 0 adds nothing.
+    """
+    return f"guard{separation:g}" + (f"h{horizon:g}" if horizon else "")
 
 
 def check_guard_options(separation: float | None, horizon: float = 0.0) -> None:
