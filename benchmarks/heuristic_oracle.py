@@ -37,6 +37,10 @@ hunt better faster; its records are named ``NAME*G``::
 to its actions; not learned), records named ``NAME+guardR``::
 
     python benchmarks/heuristic_oracle.py --policies pretrained,heuristic --guard 150 --seed-base 20000
+
+``--guard-sparse R:T:K`` switches, per USV and step, to the guard of R m with a T s look-ahead
+where the USV sees fewer than K friends (a broken fleet), e.g. ``--guard 150 --guard-sparse
+50:10:8`` (docs/results.md, section 32).
 """
 
 from __future__ import annotations
@@ -82,6 +86,21 @@ def scale_actions(model: Any, gain: float) -> Any:
     return model
 
 
+def parse_sparse_guard(text: str) -> tuple[float, float, int]:
+    """``--guard-sparse R:T:K`` as ``(R, T, K)``; the ranges are checked by ``check_guard_options``.
+
+    :param text: three numbers separated by colons, e.g. ``50:10:8``.
+    :raises argparse.ArgumentTypeError: on another form.
+    """
+    parts = text.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        return float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not R:T:K (metres, seconds, friends), e.g. 50:10:8") from None
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     """Run the scripted policies and return the result records.
 
@@ -117,6 +136,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
     )
     parser.add_argument(
+        "--guard-sparse",
+        type=parse_sparse_guard,
+        default=None,
+        metavar="R:T:K",
+        help="a USV that sees fewer than K friends gets the guard of R m with a T s look-ahead instead",
+    )
+    parser.add_argument(
         "--torch-threads",
         type=int,
         default=1,
@@ -129,7 +155,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if not (np.isfinite(args.action_gain) and args.action_gain > 0):
         parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
     try:
-        check_guard_options(args.guard, args.guard_horizon)
+        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
     except ValueError as err:
         parser.error(str(err))
     if args.episodes < 1:
@@ -164,8 +190,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             if args.action_gain != 1.0 and heuristics[name] is None and name != "random":
                 policy, method = scale_actions(policy, args.action_gain), f"{name}*{args.action_gain:g}"
             if args.guard is not None and heuristics[name] is None and name != "random":
-                policy = add_separation_guard(policy, config, args.guard, args.guard_horizon)
-                method += "+" + guard_label(args.guard, args.guard_horizon)
+                policy = add_separation_guard(policy, config, args.guard, args.guard_horizon, args.guard_sparse)
+                method += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
                 "method": method,

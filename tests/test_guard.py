@@ -8,7 +8,7 @@ import pytest
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import evaluate, load_model
 from usvhunt_sb3.policies import HeuristicPolicy, add_separation_guard, guard_actions, separation_push
-from usvhunt_sb3.policies.guard import predicted_separation_push
+from usvhunt_sb3.policies.guard import apply_push, check_guard_options, guard_label, predicted_separation_push
 from usvhunt_sb3.pretrained import pretrained_path
 
 
@@ -93,6 +93,33 @@ def test_predicted_push_acts_on_friends_that_close_in_and_only_on_them():
             guard_actions(actions, obs, cfg, 100.0, bad)
 
 
+def test_sparse_guard_takes_over_where_a_usv_sees_few_friends():
+    cfg = HuntConfig()
+    # Row 0 sees one friend 80 m ahead; row 1 that friend and two far ones (three in view).
+    obs = _obs(cfg, [[(80.0, 0.0)], [(80.0, 0.0), (900.0, 0.0), (0.0, 900.0)]])
+    actions = np.array([[0.5, 0.0], [0.5, 0.0]], dtype=np.float32)
+    dense = guard_actions(actions, obs, cfg, 150.0)
+    sparse = guard_actions(actions, obs, cfg, 50.0)  # 80 m is beyond 50 m: no push
+    assert np.array_equal(sparse, actions) and not np.allclose(dense, actions)
+    mixed = guard_actions(actions, obs, cfg, 150.0, 0.0, (50.0, 0.0, 3))
+    assert np.array_equal(mixed[0], sparse[0]) and np.array_equal(mixed[1], dense[1])
+    # Every USV sees at least K friends: bit for bit the one guard; apply_push is its core.
+    assert np.array_equal(guard_actions(actions, obs, cfg, 150.0, 0.0, (50.0, 0.0, 1)), dense)
+    assert np.array_equal(apply_push(actions, predicted_separation_push(obs, cfg, 150.0, 0.0)), dense)
+    assert guard_label(150, 0, (50.0, 10.0, 8)) == "guard150_below8_guard50h10"
+    for bad, match in (
+        ((50.0, 0.0, 0), "min_friends=0 is out of range"),
+        ((50.0, 0.0, 2.5), "min_friends=2.5 is out of range"),
+        ((-1.0, 0.0, 3), r"sparse separation=-1.0 is out of range"),
+        ((50.0, -1.0, 3), r"sparse horizon=-1.0 is out of range"),
+        ((50.0, 3), "must be \\(separation, horizon, min_friends\\)"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            guard_actions(actions, obs, cfg, 150.0, 0.0, bad)
+    with pytest.raises(ValueError, match="--guard-sparse needs a guard"):
+        check_guard_options(None, 0.0, (50.0, 10.0, 8))
+
+
 def test_guard_keeps_a_collapsing_fleet_apart():
     """A fleet that steers every USV at its friends' centroid collides; the guard prevents most of it."""
     cfg = HuntConfig.from_scenario("6v3", t_max=120.0)
@@ -156,3 +183,9 @@ def test_heuristic_oracle_guard_applies_to_learned_models_only(tmp_path, capsys)
         with pytest.raises(SystemExit):
             main(["--policies", "pretrained", "--guard", bad, *argv])
         assert "--guard" in capsys.readouterr().err
+    recs = main(["--policies", "pretrained", "--guard", "80", "--guard-sparse", "30:10:5", *argv])
+    assert [r["method"] for r in recs] == ["pretrained+guard80_below5_guard30h10"]
+    for bad, match in (("30:10", "is not R:T:K"), ("30:10:0", "min_friends=0 is out of range")):
+        with pytest.raises(SystemExit):
+            main(["--policies", "pretrained", "--guard", "80", "--guard-sparse", bad, *argv])
+        assert match in capsys.readouterr().err

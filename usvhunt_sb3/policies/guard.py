@@ -44,8 +44,10 @@ from .scripted import separation_push
 
 __all__ = [
     "add_separation_guard",
+    "apply_push",
     "check_guard_options",
     "check_horizon",
+    "check_sparse",
     "check_separation",
     "guard_actions",
     "guard_label",
@@ -77,28 +79,61 @@ def check_horizon(horizon: float, name: str = "horizon") -> float:
     return float(horizon)
 
 
-def guard_label(separation: float, horizon: float = 0.0) -> str:
-    """The guard's name in result names and file names: ``guard150``, ``guard50h10``.
+#: A second guard for USVs that see few friends: (separation m, horizon s, min_friends). A USV that
+#: observes fewer than ``min_friends`` friends is guarded by it instead of the first.
+SparseGuard = tuple[float, float, int]
+
+
+def check_sparse(sparse: SparseGuard | None, name: str = "sparse") -> SparseGuard | None:
+    """``sparse`` as ``(float, float, int)`` if each of its parts is in range, or None.
+
+    :param sparse: ``(separation, horizon, min_friends)`` or None.
+    :param name: the field named in the errors.
+    :raises ValueError: on a part out of range (``min_friends`` must be an integer >= 1), naming it.
+    """
+    if sparse is None:
+        return None
+    if len(sparse) != 3:
+        raise ValueError(f"{name}={sparse!r} must be (separation, horizon, min_friends)")
+    separation, horizon, min_friends = sparse
+    if isinstance(min_friends, bool) or int(min_friends) != min_friends or min_friends < 1:
+        raise ValueError(f"{name} min_friends={min_friends} is out of range: allowed integers >= 1")
+    separation = check_separation(separation, f"{name} separation")
+    return separation, check_horizon(horizon, f"{name} horizon"), int(min_friends)
+
+
+def guard_label(separation: float, horizon: float = 0.0, sparse: SparseGuard | None = None) -> str:
+    """The guard's name in result names and file names: ``guard150``, ``guard50h10``,
+    ``guard150_below8_guard50h10`` (with a ``sparse`` guard for USVs that see fewer than 8 friends).
 
     :param separation: the guard's distance (m).
     :param horizon: its look-ahead (s); 0 adds nothing.
+    :param sparse: the guard of USVs that see few friends, or None.
     """
-    return f"guard{separation:g}" + (f"h{horizon:g}" if horizon else "")
+    label = f"guard{separation:g}" + (f"h{horizon:g}" if horizon else "")
+    if sparse is not None:
+        label += f"_below{sparse[2]}_" + guard_label(sparse[0], sparse[1])
+    return label
 
 
-def check_guard_options(separation: float | None, horizon: float = 0.0) -> None:
-    """Check a command line's ``--guard R`` and ``--guard-horizon T`` (the demo, the oracle).
+def check_guard_options(separation: float | None, horizon: float = 0.0, sparse: SparseGuard | None = None) -> None:
+    """Check a command line's ``--guard R``, ``--guard-horizon T`` and ``--guard-sparse R:T:K``.
 
     :param separation: ``--guard`` (m), or None for no guard.
     :param horizon: ``--guard-horizon`` (s).
-    :raises ValueError: naming the option and its allowed range, or a horizon without a guard.
+    :param sparse: ``--guard-sparse`` as a tuple, or None.
+    :raises ValueError: naming the option and its allowed range, or a horizon or a sparse guard
+        without a guard.
     """
     if separation is None:
         if horizon:
             raise ValueError(f"--guard-horizon={horizon} needs a guard: give --guard R as well")
+        if sparse is not None:
+            raise ValueError("--guard-sparse needs a guard: give --guard R as well")
         return
     check_separation(separation, "--guard")
     check_horizon(horizon, "--guard-horizon")
+    check_sparse(sparse, "--guard-sparse")
 
 
 def predicted_separation_push(
@@ -138,12 +173,13 @@ def guard_actions(
     config: HuntConfig,
     separation: float,
     horizon: float = 0.0,
+    sparse: SparseGuard | None = None,
 ) -> np.ndarray:
     """``actions`` plus the separation push, the result kept in the unit disc.
 
-    A row with no friend within ``separation`` is returned unchanged (bit for bit); another is
-    first scaled to the speed the world would command (norm at most 1), pushed, then scaled back
-    into the unit disc if the push took it out.
+    A row with no friend within ``separation`` is returned unchanged (bit for bit); the others as
+    in :func:`apply_push`. With ``sparse = (R, T, K)`` a USV that observes fewer than K friends is
+    pushed by the guard of R m and T s instead (its push alone decides whether the row changes).
 
     :param actions: (B, 2) actions, desired velocities over v_max.
     :param obs: the batch-first observations the actions answer (keys ``friends``, ``friends_mask``).
@@ -151,14 +187,36 @@ def guard_actions(
     :param separation: distance (m) below which friends repel, > 0.
     :param horizon: look-ahead (s) of the friends' distances (:func:`predicted_separation_push`);
         0 (the default): their present distances (:func:`separation_push`).
+    :param sparse: ``(separation, horizon, min_friends)`` of the guard of USVs that see fewer than
+        ``min_friends`` friends, or None (one guard for all).
     :return: (B, 2) float32 actions.
-    :raises ValueError: on a ``separation`` that is not a positive finite number, or a negative
-        ``horizon``.
+    :raises ValueError: on a ``separation`` that is not a positive finite number, a negative
+        ``horizon``, or a ``sparse`` part out of range.
     """
     check_separation(separation)
     check_horizon(horizon)
-    actions = np.asarray(actions, dtype=np.float32)
+    sparse = check_sparse(sparse)
     push = predicted_separation_push(obs, config, separation, horizon)
+    if sparse is not None:
+        few = (obs["friends_mask"] > 0.5).sum(-1) < sparse[2]
+        if few.any():
+            push = np.where(few[:, None], predicted_separation_push(obs, config, sparse[0], sparse[1]), push)
+    return apply_push(actions, push)
+
+
+def apply_push(actions: np.ndarray, push: np.ndarray) -> np.ndarray:
+    """``actions`` plus a separation ``push``, the result kept in the unit disc (the core of
+    :func:`guard_actions`, for guards that compute their push another way).
+
+    A row whose push is zero is returned unchanged (bit for bit); another is first scaled to the
+    speed the world would command (norm at most 1), pushed, then scaled back into the unit disc if
+    the push took it out.
+
+    :param actions: (B, 2) actions, desired velocities over v_max.
+    :param push: (B, 2) push vectors in units of v_max, e.g. from :func:`predicted_separation_push`.
+    :return: (B, 2) float32 actions.
+    """
+    actions = np.asarray(actions, dtype=np.float32)
     pushed = np.any(push != 0.0, axis=1)
     if not pushed.any():
         return actions
@@ -171,7 +229,9 @@ def guard_actions(
     return out
 
 
-def add_separation_guard(policy: Any, config: HuntConfig, separation: float, horizon: float = 0.0) -> Any:
+def add_separation_guard(
+    policy: Any, config: HuntConfig, separation: float, horizon: float = 0.0, sparse: SparseGuard | None = None
+) -> Any:
     """Guard a policy: an SB3 model (its ``predict`` is wrapped, in place) or a batched callable.
 
     :param policy: an SB3 model whose ``predict(obs, ...)`` takes batch-first Dict observations,
@@ -179,23 +239,26 @@ def add_separation_guard(policy: Any, config: HuntConfig, separation: float, hor
     :param config: the world's parameters.
     :param separation: distance (m) below which friends repel, > 0 (the heuristic's is 250).
     :param horizon: look-ahead (s) of the friends' distances, >= 0 (0: their present distances).
+    :param sparse: ``(separation, horizon, min_friends)``: the guard of USVs that see fewer than
+        ``min_friends`` friends (:func:`guard_actions`), or None.
     :return: the model (changed in place), or a new callable for a callable.
-    :raises ValueError: on a ``separation`` or ``horizon`` out of range.
+    :raises ValueError: on a ``separation``, ``horizon`` or ``sparse`` out of range.
     :raises TypeError: on a policy that is neither.
     """
     check_separation(separation)
     check_horizon(horizon)
+    sparse = check_sparse(sparse)
     if hasattr(policy, "predict"):
         original = policy.predict
 
         def predict(obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
             actions, state = original(obs, *args, **kwargs)
-            return guard_actions(actions, obs, config, separation, horizon), state
+            return guard_actions(actions, obs, config, separation, horizon, sparse), state
 
         policy.predict = predict
         return policy
     if callable(policy):
-        return _GuardedCallable(policy, config, separation, horizon)
+        return _GuardedCallable(policy, config, separation, horizon, sparse)
     raise TypeError(f"policy must be an SB3 model or a callable obs -> actions, got {type(policy).__name__}")
 
 
@@ -203,13 +266,20 @@ class _GuardedCallable:
     """A batched callable policy with the guard on its actions (keeps ``reset`` working)."""
 
     def __init__(
-        self, policy: Callable[..., np.ndarray], config: HuntConfig, separation: float, horizon: float = 0.0
+        self,
+        policy: Callable[..., np.ndarray],
+        config: HuntConfig,
+        separation: float,
+        horizon: float = 0.0,
+        sparse: SparseGuard | None = None,
     ) -> None:
         self.policy, self.config, self.separation, self.horizon = policy, config, separation, horizon
+        self.sparse = sparse
 
     def reset(self, *args: Any, **kwargs: Any) -> None:
         if hasattr(self.policy, "reset"):
             self.policy.reset(*args, **kwargs)
 
     def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
-        return guard_actions(self.policy(obs, *args, **kwargs), obs, self.config, self.separation, self.horizon)
+        actions = self.policy(obs, *args, **kwargs)
+        return guard_actions(actions, obs, self.config, self.separation, self.horizon, self.sparse)
