@@ -61,7 +61,7 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options, guard_label
+from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options, guard_label, parse_sparse_guard
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -84,21 +84,6 @@ def scale_actions(model: Any, gain: float) -> Any:
 
     model.predict = predict
     return model
-
-
-def parse_sparse_guard(text: str) -> tuple[float, float, int]:
-    """``--guard-sparse R:T:K`` as ``(R, T, K)``; the ranges are checked by ``check_guard_options``.
-
-    :param text: three numbers separated by colons, e.g. ``50:10:8``.
-    :raises argparse.ArgumentTypeError: on another form.
-    """
-    parts = text.split(":")
-    try:
-        if len(parts) != 3:
-            raise ValueError
-        return float(parts[0]), float(parts[1]), int(parts[2])
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not R:T:K (metres, seconds, friends), e.g. 50:10:8") from None
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

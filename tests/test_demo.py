@@ -42,3 +42,8 @@ def test_demo_cli_with_the_guard(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*args, "--guard", "50", "--guard-horizon", "-2"])
     assert "--guard-horizon" in capsys.readouterr().err
+    assert main([*args, "--guard", "150", "--guard-sparse", "50:10:8"]) == 0
+    assert (tmp_path / "dpomh_12v6_guard150_below8_guard50h10_3v1_seed0.png").exists()
+    with pytest.raises(SystemExit):  # a sparse guard needs the guard itself
+        main([*args, "--guard-sparse", "50:10:8"])
+    assert "--guard-sparse needs a guard" in capsys.readouterr().err

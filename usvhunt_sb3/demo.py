@@ -60,6 +60,7 @@ def run_demo(
     size: int = 600,
     guard: float | None = None,
     guard_horizon: float = 0.0,
+    guard_sparse: tuple[float, float, int] | None = None,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
@@ -78,6 +79,8 @@ def run_demo(
         :mod:`usvhunt_sb3.policies.guard` (pushed away from friends closer than R; files ``*_guardR``).
     :param guard_horizon: the guard's look-ahead (s): friends count at their closest within it
         (files ``*_guardRhT``); 0: as they are.
+    :param guard_sparse: ``(R, T, K)``: a USV that sees fewer than K friends gets the guard of R m
+        with a T s look-ahead instead (files ``*_guardR_belowK_guardRhT``), or None.
     :return: the episode metrics plus the written paths.
     """
     if video not in ("gif", "mp4"):
@@ -93,8 +96,10 @@ def run_demo(
     if guard is not None:
         from .policies.guard import add_separation_guard, guard_label
 
-        episode_policy.actor.policy = add_separation_guard(episode_policy.actor.policy, config, guard, guard_horizon)
-        name += "_" + guard_label(guard, guard_horizon)
+        episode_policy.actor.policy = add_separation_guard(
+            episode_policy.actor.policy, config, guard, guard_horizon, guard_sparse
+        )
+        name += "_" + guard_label(guard, guard_horizon, guard_sparse)
     env = USVHuntEnv(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -146,11 +151,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="T",
         help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
     )
-    args = p.parse_args(argv)
-    from .policies.guard import check_guard_options
+    from .policies.guard import check_guard_options, parse_sparse_guard
 
+    p.add_argument(
+        "--guard-sparse",
+        type=parse_sparse_guard,
+        default=None,
+        metavar="R:T:K",
+        help="a USV that sees fewer than K friends gets the guard of R m with a T s look-ahead instead",
+    )
+    args = p.parse_args(argv)
     try:
-        check_guard_options(args.guard, args.guard_horizon)
+        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
     except ValueError as err:
         p.error(str(err))
     model = args.model
@@ -169,6 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             size=args.size,
             guard=args.guard,
             guard_horizon=args.guard_horizon,
+            guard_sparse=args.guard_sparse,
         )
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))

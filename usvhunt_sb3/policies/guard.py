@@ -51,6 +51,7 @@ __all__ = [
     "check_separation",
     "guard_actions",
     "guard_label",
+    "parse_sparse_guard",
     "predicted_separation_push",
 ]
 
@@ -100,6 +101,23 @@ def check_sparse(sparse: SparseGuard | None, name: str = "sparse") -> SparseGuar
         raise ValueError(f"{name} min_friends={min_friends} is out of range: allowed integers >= 1")
     separation = check_separation(separation, f"{name} separation")
     return separation, check_horizon(horizon, f"{name} horizon"), int(min_friends)
+
+
+def parse_sparse_guard(text: str) -> SparseGuard:
+    """``--guard-sparse R:T:K`` as ``(R, T, K)``; the ranges are checked by :func:`check_sparse`.
+
+    :param text: three numbers separated by colons, e.g. ``50:10:8``.
+    :raises argparse.ArgumentTypeError: on another form (argparse reports it as a usage error).
+    """
+    import argparse
+
+    parts = text.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        return float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not R:T:K (metres, seconds, friends), e.g. 50:10:8") from None
 
 
 def guard_label(separation: float, horizon: float = 0.0, sparse: SparseGuard | None = None) -> str:
