@@ -304,8 +304,8 @@ PRESETS["warm"] = dataclasses.replace(
 # PPO with the BC term) at about a fifth of its budget: 192,000 teacher/DAgger transitions (the shipped
 # policy: 480,000) fitted for 10 epochs (20), then 491,520 PPO timesteps (2,002,944); 100 evaluation
 # episodes. Measured on 2 shared cores: dpomh, il and hist over 3 seeds in 77 min (2 workers, a third job
-# beside them); one minimap run took 6,759 s (docs/results.md, section 16). On 2026-12-16 one dpomh or hist
-# run took about 55 minutes there, with three or four jobs side by side (section 31).
+# beside them); one minimap run took 6,759 s (docs/results.md, section 16). On 2026-12-17 (250 m teacher,
+# 2 workers, at times a third job) 811-1,497 s per run, 96 min for the nine (section 33).
 PRESETS["mid"] = dataclasses.replace(
     PRESETS["warm"],
     description="12v6 with the evader memory, the shipped recipe at ~1/5 of its budget "
