@@ -110,6 +110,7 @@ def test_sparse_guard_takes_over_where_a_usv_sees_few_friends():
     for bad, match in (
         ((50.0, 0.0, 0), "min_friends=0 is out of range"),
         ((50.0, 0.0, 2.5), "min_friends=2.5 is out of range"),
+        ((50.0, 0.0, float("nan")), "min_friends=nan is out of range"),
         ((-1.0, 0.0, 3), r"sparse separation=-1.0 is out of range"),
         ((50.0, -1.0, 3), r"sparse horizon=-1.0 is out of range"),
         ((50.0, 3), "must be \\(separation, horizon, min_friends\\)"),

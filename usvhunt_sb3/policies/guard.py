@@ -99,7 +99,11 @@ def check_sparse(sparse: SparseGuard | None, name: str = "sparse") -> SparseGuar
     if len(sparse) != 3:
         raise ValueError(f"{name}={sparse!r} must be (separation, horizon, min_friends)")
     separation, horizon, min_friends = sparse
-    if isinstance(min_friends, bool) or int(min_friends) != min_friends or min_friends < 1:
+    try:
+        whole = not isinstance(min_friends, bool) and int(min_friends) == min_friends
+    except (TypeError, ValueError, OverflowError):  # NaN, inf, a string
+        whole = False
+    if not whole or min_friends < 1:
         raise ValueError(f"{name} min_friends={min_friends} is out of range: allowed integers >= 1")
     separation = check_separation(separation, f"{name} separation")
     return separation, check_horizon(horizon, f"{name} horizon"), int(min_friends)
