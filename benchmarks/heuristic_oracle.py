@@ -40,7 +40,7 @@ to its actions; not learned), records named ``NAME+guardR``::
 
 ``--guard-sparse R:T:K`` switches, per USV and step, to the guard of R m with a T s look-ahead
 where the USV sees fewer than K friends (a broken fleet), e.g. ``--guard 150 --guard-sparse
-50:10:8`` (docs/results.md, section 32).
+50:10:11`` for 12v6 (docs/results.md, section 32).
 """
 
 from __future__ import annotations

@@ -17,8 +17,9 @@ pushes early, one that keeps its distance only if already within R. R = 50 m wit
 most collisions too (0.00-0.05 per episode) and keeps the broken fleet's completions (0.49 with
 6 of 12 failing on 10000+, where 150 m gives 0.33), but is 11 s slower than 150 m on a whole fleet
 (docs/results.md, section 30). ``sparse = (R, T, K)`` gives a USV that sees fewer than K friends
-the guard of R m with a T s look-ahead instead: ``(50, 10, 8)`` under a 150 m guard is level with the
-150 m guard on whole fleets and +0.03 (not resolved) with 6 of 12 failing (section 32).
+the guard of R m with a T s look-ahead instead: ``(50, 10, 11)`` under a 150 m guard (12v6) is level
+with the 150 m guard on whole fleets and with the look-ahead guard with 6 of 12 failing, +0.07
+success over the 150 m guard there (section 32).
 
 Usage::
 
