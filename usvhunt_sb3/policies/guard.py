@@ -18,7 +18,7 @@ most collisions too (0.00-0.05 per episode) and keeps the broken fleet's complet
 6 of 12 failing on 10000+, where 150 m gives 0.33), but is 11 s slower than 150 m on a whole fleet
 (docs/results.md, section 30). ``sparse = (R, T, K)`` gives a USV that sees fewer than K friends
 the guard of R m with a T s look-ahead instead: ``(50, 10, 11)`` under a 150 m guard (12v6) is level
-with the 150 m guard on whole fleets and with the look-ahead guard with 6 of 12 failing, +0.07
+with the 150 m guard on whole fleets and with the look-ahead guard with 6 of 12 failing, +0.08
 success over the 150 m guard there (section 32).
 
 Usage::
