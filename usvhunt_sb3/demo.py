@@ -18,13 +18,16 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .config import HuntConfig
 from .envs.rendering import record_episode
 from .envs.usv_hunt import USVHuntEnv
+
+if TYPE_CHECKING:
+    from .policies.guard import SparseGuard
 from .evaluation import _Actor
 
 __all__ = ["run_demo", "main"]
@@ -60,7 +63,7 @@ def run_demo(
     size: int = 600,
     guard: float | None = None,
     guard_horizon: float = 0.0,
-    guard_sparse: tuple[float, float, int] | None = None,
+    guard_sparse: SparseGuard | None = None,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
