@@ -145,6 +145,24 @@ def test_guard_evaluates_the_same_models_into_their_own_files(smoke_out: Path, t
     assert results(out)["stats"]["evaluated"] == 0
 
 
+def test_sparse_guard_takes_over_for_usvs_that_see_few_friends(smoke_out: Path, tmp_path: Path) -> None:
+    out = copy_of(smoke_out, tmp_path)
+    # 3v1: a USV sees at most 2 friends, so with K = 3 the sparse guard (1000 m) is every USV's guard
+    # and the episodes must be those of a plain 1000 m guard; the 1 m main guard never acts.
+    assert main(smoke_args(out, "--guard", "1000", methods="dpomh")) == 0
+    assert main(smoke_args(out, "--guard", "1", "--guard-sparse", "1000:0:3", methods="dpomh")) == 0
+    doc = json.loads((out / "results_guard1_below3_guard1000.json").read_text())
+    assert doc["failed"] == [] and doc["stats"]["train_skipped"] == 1
+    assert [(r["guard"], r["guard_sparse"]) for r in doc["records"]] == [(1.0, [1000.0, 0.0, 3])]
+    assert "fewer than 3 friends gets the guard of 1000 m" in (out / "results_guard1_below3_guard1000.md").read_text()
+
+    def episodes(suffix: str) -> list:
+        return json.loads((out / "records" / "dpomh" / f"3v1_seed0__3v1_f0{suffix}.json").read_text())["episodes"]
+
+    assert episodes("_guard1_below3_guard1000") == episodes("_guard1000")
+    assert episodes("_guard1_below3_guard1000") != episodes("")
+
+
 def test_more_timesteps_continue_training_and_other_hyperparams_are_refused(smoke_out: Path, tmp_path: Path) -> None:
     out = copy_of(smoke_out, tmp_path)
     assert main(smoke_args(out, "--timesteps", "240", methods="dpomh,heuristic")) == 0
@@ -264,6 +282,10 @@ def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) 
         (["--guard", "-5"], "guard: expected a number > 0"),
         (["--guard", "100", "--guard-horizon", "-1"], "guard_horizon=-1.0 is out of range: allowed [0, inf)"),
         (["--guard-horizon", "5"], "guard_horizon: needs a guard (--guard R)"),
+        (["--guard", "150", "--guard-sparse", "50:10"], "is not R:T:K"),
+        (["--guard-sparse", "50:10:11"], "guard_sparse: needs a guard (--guard R)"),
+        (["--guard", "150", "--guard-sparse", "50:10:0"], "min_friends=0 is out of range: allowed integers >= 1"),
+        (["--guard", "150", "--guard-sparse=-1:10:11"], "guard_sparse separation"),
     ],
 )
 def test_bad_arguments_name_the_field(args: list[str], message: str, capsys: pytest.CaptureFixture) -> None:

@@ -5,7 +5,7 @@ Command line (``benchmarks/compare.py`` is a thin wrapper around :func:`main`)::
     python benchmarks/compare.py [--preset quick] [--methods dpomh,il,hist,minimap,heuristic,random]
         [--experiment training|scaling|generalization|robustness|all] [--out results/<timestamp>]
         [--scenarios 12v6] [--timesteps N] [--seeds 0,1,2] [--episodes 20] [--t-max 400] ...
-        [--workers K] [--guard R [--guard-horizon T]] [--dry-run]
+        [--workers K] [--guard R [--guard-horizon T] [--guard-sparse R:T:K]] [--dry-run]
 
 Methods (one trainer, one environment, one part swapped; see :data:`METHODS`):
 
@@ -79,6 +79,11 @@ heuristic has its own separation term). Guarded evaluations go to their own file
 plain and the guarded results of the same trained models: run the command twice, with and without
 ``--guard``; the second reuses every training. ``--guard-horizon T`` counts each friend at the
 closest it would come within T s at its present relative velocity (suffix ``_guard<R>h<T>``).
+``--guard-sparse R:T:K`` switches a USV that sees fewer than K friends to the guard of R m with a
+T s look-ahead (suffix e.g. ``_guard150_below11_guard50h10``; docs/results.md, section 32: with
+``--guard 150 --guard-sparse 50:10:11`` the shipped 12v6 policy keeps the 150 m guard's whole-fleet
+results and gains +0.08 success with 6 of 12 USVs failing). K is a count of friends, not a share:
+a fleet of another size needs its own K.
 
 Resume: every finished training and evaluation is saved as it ends; running the same command with
 the same ``--out`` skips those whose recorded settings match (a changed ``--timesteps`` continues
@@ -112,7 +117,14 @@ import numpy as np
 from . import __version__
 from .config import HuntConfig, parse_scenario
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
-from .policies.guard import add_separation_guard, check_horizon, guard_label
+from .policies.guard import (
+    SparseGuard,
+    add_separation_guard,
+    check_horizon,
+    check_sparse,
+    guard_label,
+    parse_sparse_guard,
+)
 from .provenance import run_metadata
 from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
@@ -346,6 +358,9 @@ class Settings:
         evaluation (:mod:`usvhunt_sb3.policies.guard`); its records and reports get a ``_guard<R>``
         suffix. None: no guard.
     :param guard_horizon: the guard's look-ahead T (s), >= 0; with T > 0 the suffix is ``_guard<R>h<T>``.
+    :param guard_sparse: ``(R, T, K)``: a USV that sees fewer than K friends gets the guard of R m with a
+        T s look-ahead instead (:func:`usvhunt_sb3.policies.guard.guard_actions`); needs ``guard``.
+        None: one guard for every USV.
     """
 
     preset: str
@@ -372,11 +387,12 @@ class Settings:
     command: str = ""
     guard: float | None = None
     guard_horizon: float = 0.0
+    guard_sparse: SparseGuard | None = None
 
     @property
     def suffix(self) -> str:
-        """``_guard<R>`` (``_guard<R>h<T>``) for guarded evaluations (file names), else empty."""
-        return "" if self.guard is None else "_" + guard_label(self.guard, self.guard_horizon)
+        """``_guard<R>`` (``_guard<R>h<T>``, ``_guard<R>_below<K>_guard<R'>h<T'>``) when guarded, else empty."""
+        return "" if self.guard is None else "_" + guard_label(self.guard, self.guard_horizon, self.guard_sparse)
 
     def world_kwargs(self) -> dict[str, Any]:
         """HuntConfig overrides shared by every training and evaluation world."""
@@ -520,6 +536,20 @@ def build_settings(
     values["guard_horizon"] = check_horizon(horizon, "guard_horizon")
     if values["guard_horizon"] and values["guard"] is None:
         raise ValueError("guard_horizon: needs a guard (--guard R)")
+    sparse = values.get("guard_sparse")
+    if isinstance(sparse, str):
+        try:
+            sparse = parse_sparse_guard(sparse)
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(f"guard_sparse: {exc}") from None
+    elif sparse is not None and not isinstance(sparse, tuple):
+        try:
+            sparse = tuple(sparse)
+        except TypeError:
+            raise ValueError(f"guard_sparse: expected R:T:K or (R, T, K), got {sparse!r}") from None
+    values["guard_sparse"] = check_sparse(sparse, "guard_sparse")
+    if values["guard_sparse"] is not None and values["guard"] is None:
+        raise ValueError("guard_sparse: needs a guard (--guard R)")
     if out is None:
         out = Path("results") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     settings = Settings(preset=preset, methods=methods_t, experiments=experiments_t, out=Path(out), **values)
@@ -679,6 +709,7 @@ def _eval_key(settings: Settings, job: Job, spec: EvalSpec, hp: Mapping[str, Any
                 # only when guarded, so the records of an unguarded comparison stay valid
                 **({} if settings.guard is None or hp is None else {"guard": settings.guard}),
                 **({"guard_horizon": settings.guard_horizon} if settings.guard_horizon and hp is not None else {}),
+                **({"guard_sparse": list(settings.guard_sparse)} if settings.guard_sparse and hp is not None else {}),
             }
         )
     )
@@ -805,7 +836,9 @@ def _run_job(job: Job, settings: Settings, progress: bool) -> JobOutcome:
                     world = _world(settings, spec.scenario)
                     model = load_model(run_dir / "model.zip", world, device=settings.device)
                     if settings.guard is not None:  # once per loaded model
-                        model = add_separation_guard(model, world, settings.guard, settings.guard_horizon)
+                        model = add_separation_guard(
+                            model, world, settings.guard, settings.guard_horizon, settings.guard_sparse
+                        )
                     models[spec.scenario] = model
                 policy: Any = models[spec.scenario]
             else:
@@ -975,6 +1008,9 @@ def _record(
             "eval_seed_base": settings.eval_seed_base,
             "guard": settings.guard if METHODS[job.method].trained else None,
             "guard_horizon": settings.guard_horizon if METHODS[job.method].trained and settings.guard else None,
+            "guard_sparse": (
+                list(settings.guard_sparse) if METHODS[job.method].trained and settings.guard_sparse else None
+            ),
             "deterministic": True,
             "difficulty": 1.0,
             "command": settings.command,
@@ -1563,7 +1599,14 @@ def render_markdown(
             f"**Separation guard {settings.guard:g} m**: every trained method's actions pass through the "
             f"guard of `usvhunt_sb3.policies.guard` (a push away from friends closer than {settings.guard:g} m"
             + (f" within the next {settings.guard_horizon:g} s" if settings.guard_horizon else "")
-            + ", not learned); the scripted methods run unchanged.",
+            + ", not learned)"
+            + (
+                f"; a USV that sees fewer than {settings.guard_sparse[2]} friends gets the guard of "
+                f"{settings.guard_sparse[0]:g} m within the next {settings.guard_sparse[1]:g} s instead"
+                if settings.guard_sparse
+                else ""
+            )
+            + "; the scripted methods run unchanged.",
         ]
     if not document.get("complete", True):
         parts += ["", "**Partial results: the comparison is still running.**"]
@@ -1670,6 +1713,14 @@ def _parser() -> argparse.ArgumentParser:
         metavar="T",
         help="the guard's look-ahead: friends count at their closest within T s (default 0)",
     )
+    r.add_argument(
+        "--guard-sparse",
+        default=None,
+        metavar="R:T:K",
+        type=parse_sparse_guard,
+        help="a USV that sees fewer than K friends gets the guard of R m with a T s look-ahead instead "
+        "(e.g. 50:10:11 for 12v6; needs --guard)",
+    )
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bars")
     r.add_argument("--dry-run", action="store_true", help="print the settings and the planned runs, run nothing")
     return p
@@ -1691,6 +1742,7 @@ def _settings_from_args(args: argparse.Namespace, command: str) -> Settings:
         "eval_seed_base": args.eval_seed_base,
         "guard": args.guard,
         "guard_horizon": args.guard_horizon,
+        "guard_sparse": args.guard_sparse,
         "progress": sys.stderr.isatty() if args.progress is None else args.progress,
         "command": command,
     }
