@@ -41,6 +41,13 @@ to its actions; not learned), records named ``NAME+guardR``::
 ``--guard-sparse R:T:K`` switches, per USV and step, to the guard of R m with a T s look-ahead
 where the USV sees fewer than K friends (a broken fleet), e.g. ``--guard 150 --guard-sparse
 50:10:11`` for 12v6 (docs/results.md, section 32).
+
+``--env-kwargs KEY=VALUE ...`` changes every world's parameters (``HuntConfig`` fields, YAML values;
+the fleet size comes from ``--scenarios`` and the failures from ``--failures``), e.g. to ask what a
+heuristic that sees everything, or has twice the time, would make of a broken fleet; records carry
+``env_kwargs``::
+
+    python benchmarks/heuristic_oracle.py --policies heuristic --failures 6 --env-kwargs d_obs=1e6 d_comm=1e6
 """
 
 from __future__ import annotations
@@ -65,6 +72,7 @@ from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
+from usvhunt_sb3.zoo import parse_overrides
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
 
@@ -133,6 +141,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=1,
         help="torch.set_num_threads (default: %(default)s; more threads do not speed up these small networks)",
     )
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="HuntConfig overrides of every world (YAML values), e.g. d_obs=1e6 t_max=800",
+    )
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
     args = parser.parse_args(argv)
     if args.torch_threads < 1:
@@ -147,6 +162,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:
         parser.error(f"--seed-base={args.seed_base} must be >= 0")
+    try:
+        env_kwargs = parse_overrides(args.env_kwargs)
+    except ValueError as err:
+        parser.error(f"--env-kwargs: {err}")
+    fixed = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
+    for key in sorted(set(env_kwargs) & set(fixed)):
+        parser.error(f"--env-kwargs {key}: set it with {fixed[key]}")
+    scenarios = [scenario.strip() for scenario in args.scenarios.split(",")]
+    try:  # every world before the first episode, so that a bad value fails at once, by name
+        configs = [HuntConfig.from_scenario(s, max_failures=args.failures, **env_kwargs) for s in scenarios]
+    except (TypeError, ValueError) as err:
+        parser.error(f"--scenarios / --env-kwargs: {err}")
     seeds = eval_seeds(args.episodes, base=args.seed_base)
     import torch
 
@@ -159,8 +186,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     policies = list(heuristics)
 
     records = []
-    for scenario in args.scenarios.split(","):
-        config = HuntConfig.from_scenario(scenario.strip(), max_failures=args.failures)
+    for config in configs:
         first = None
         for name in policies:
             start = time.perf_counter()
@@ -185,6 +211,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 "timesteps": 0,
                 "episodes": args.episodes,
                 "failures": args.failures,
+                "env_kwargs": env_kwargs,
                 "eval_seeds": [seeds[0], seeds[-1]],
                 "seconds": time.perf_counter() - start,
             }

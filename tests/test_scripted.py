@@ -170,6 +170,31 @@ def test_heuristic_oracle_action_gain_scales_learned_models_only(tmp_path, capsy
         assert "--action-gain" in capsys.readouterr().err
 
 
+def test_heuristic_oracle_env_kwargs_change_every_world(tmp_path, capsys):
+    import pathlib
+    import runpy
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    main = runpy.run_path(str(script), run_name="bench_oracle")["main"]
+    argv = ["--policies", "heuristic", "--scenarios", "3v1,6v3", "--episodes", "2", "--out", str(tmp_path / "o.json")]
+    plain = main(argv)
+    short = main([*argv, "--env-kwargs", "t_max=20", "d_obs=800"])
+    assert [r["env_kwargs"] for r in short] == [{"t_max": 20, "d_obs": 800}] * 2 and plain[0]["env_kwargs"] == {}
+    # 20 s is too short to capture anything: every episode of both scenarios times out at 20 s.
+    assert all(e["completion_time_s"] == 20.0 and not e["is_success"] for r in short for e in r["episode_records"])
+    assert plain[0]["episode_records"] != short[0]["episode_records"]
+    for bad, message in (
+        (["d_obz=5"], "d_obz"),
+        (["d_obs=-1"], "d_obs"),
+        (["t_max"], "must have the form key=value"),
+        (["max_failures=2"], "--env-kwargs max_failures: set it with --failures"),
+        (["n_usvs=4"], "--env-kwargs n_usvs: set it with --scenarios"),
+    ):
+        with pytest.raises(SystemExit):
+            main([*argv, "--env-kwargs", *bad])
+        assert message in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [
