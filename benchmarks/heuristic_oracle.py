@@ -45,7 +45,8 @@ where the USV sees fewer than K friends (a broken fleet), e.g. ``--guard 150 --g
 ``--env-kwargs KEY=VALUE ...`` changes every world's parameters (``HuntConfig`` fields, YAML values;
 the fleet size comes from ``--scenarios`` and the failures from ``--failures``), e.g. to ask what a
 heuristic that sees everything, or has twice the time, would make of a broken fleet; records carry
-``env_kwargs``::
+``env_kwargs`` and are named ``NAME@KEY=VALUE,...`` (the same seeds start from the same state, so
+``paired_diff.py`` pairs them with the default world's)::
 
     python benchmarks/heuristic_oracle.py --policies heuristic --failures 6 --env-kwargs d_obs=1e6 d_comm=1e6
 """
@@ -203,6 +204,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             if args.guard is not None and heuristics[name] is None and name != "random":
                 policy = add_separation_guard(policy, config, args.guard, args.guard_horizon, args.guard_sparse)
                 method += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
+            if env_kwargs:  # another world: its own name, so that paired_diff.py can pair it with the default one
+                method += "@" + ",".join(f"{key}={value}" for key, value in env_kwargs.items())
             result = evaluate(policy, config, seeds=seeds, progress=True)
             rec = {
                 "method": method,

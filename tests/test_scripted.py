@@ -180,6 +180,7 @@ def test_heuristic_oracle_env_kwargs_change_every_world(tmp_path, capsys):
     plain = main(argv)
     short = main([*argv, "--env-kwargs", "t_max=20", "d_obs=800"])
     assert [r["env_kwargs"] for r in short] == [{"t_max": 20, "d_obs": 800}] * 2 and plain[0]["env_kwargs"] == {}
+    assert [r["method"] for r in short] == ["heuristic@t_max=20,d_obs=800"] * 2 and plain[0]["method"] == "heuristic"
     # 20 s is too short to capture anything: every episode of both scenarios times out at 20 s.
     assert all(e["completion_time_s"] == 20.0 and not e["is_success"] for r in short for e in r["episode_records"])
     assert plain[0]["episode_records"] != short[0]["episode_records"]
