@@ -312,10 +312,11 @@ def test_workers_run_trainings_in_parallel(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("whole_group", [True, False], ids=["terminal_ctrl_c", "sigint_to_main_only"])
-def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, whole_group: bool) -> None:
+@pytest.mark.parametrize("how", ["terminal_ctrl_c", "sigint_to_main_only", "sigterm_with_sigint_ignored"])
+def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, how: str) -> None:
     """Ctrl-C with --workers 2 and six queued runs: the two running runs are interrupted, no other
-    run starts, and the command ends with status 130 (resume with the same --out)."""
+    run starts, and the command ends with status 130 (resume with the same --out). SIGTERM does the
+    same, also in a process that ignores SIGINT (as `nohup ... &` from a script starts it)."""
     import os
     import signal
     import subprocess
@@ -331,6 +332,7 @@ def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, w
         start_new_session=True,  # its own process group, as a terminal would give it
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if how.startswith("sigterm") else None,
     )
     try:
         deadline = time.monotonic() + 240
@@ -338,10 +340,12 @@ def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, w
             assert proc.poll() is None and time.monotonic() < deadline, "the runs did not start"
             time.sleep(0.5)
         time.sleep(10)  # into their first rollouts (smoke PPO runs ~100 steps/s; a run takes minutes)
-        if whole_group:
+        if how == "terminal_ctrl_c":
             os.killpg(proc.pid, signal.SIGINT)
-        else:
+        elif how == "sigint_to_main_only":
             proc.send_signal(signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 130
     finally:
         if proc.poll() is None:

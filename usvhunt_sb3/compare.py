@@ -1773,9 +1773,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point (``benchmarks/compare.py``).
 
     :param argv: arguments (default ``sys.argv[1:]``).
-    :return: 0 if every run finished, 1 if some failed (see results.md), 130 after Ctrl-C; bad
-        arguments exit with status 2 and a message naming the field and the valid values.
+    :return: 0 if every run finished, 1 if some failed (see results.md), 130 after Ctrl-C or SIGTERM;
+        bad arguments exit with status 2 and a message naming the field and the valid values.
     """
+    import signal
+    import threading
+
+    # SIGTERM (`kill PID`, a scheduler's preemption) stops like Ctrl-C: the running runs checkpoint.
+    # It is also the only way to stop a comparison started with `nohup ... &` from a script, which
+    # starts with SIGINT ignored. Restored on return (main also runs inside other programs, e.g. tests).
+    if threading.current_thread() is not threading.main_thread():
+        return _main(argv)
+    previous = signal.signal(signal.SIGTERM, _sigterm_interrupt)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _sigterm_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     argv_list = list(sys.argv[1:] if argv is None else argv)
