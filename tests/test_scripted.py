@@ -230,6 +230,35 @@ def test_group_radius_changes_the_hunt():
     assert np.abs(wide - narrow).max() > 0.05
 
 
+def test_search_outward_leaves_the_centroid_only_where_a_usv_has_nothing_to_follow():
+    cfg = HuntConfig(n_usvs=4, n_evaders=2)
+    # Row 0: friends 600 m east, at rest, no evader. Row 1: no friend in view, moving north.
+    # Row 2: an evader in sight (hunted, the search does not apply).
+    friends = np.zeros((3, 3, 8), dtype=np.float32)
+    mask = np.zeros((3, 3), dtype=np.float32)
+    friends[0, :2, 0], friends[0, :2, 1], mask[0, :2] = 600 / cfg.d_comm, 600 / cfg.d_comm, 1.0
+    evaders = np.zeros((3, 2, 9), dtype=np.float32)
+    ev_mask = np.zeros((3, 2), dtype=np.float32)
+    evaders[2, 0, :3], ev_mask[2, 0] = (200 / cfg.d_obs, 0.0, 200 / cfg.d_obs), 1.0
+    own = np.zeros((3, 4), dtype=np.float32)
+    own[1, 1] = 0.5  # moving north at half speed
+    obs = {
+        "friends": friends,
+        "friends_mask": mask,
+        "evaders": evaders,
+        "evaders_mask": ev_mask,
+        "self": own,
+        "encircle": np.zeros((3, 2), dtype=np.float32),
+    }
+    gather = HeuristicPolicy(cfg)(obs)
+    search = HeuristicPolicy(cfg, search_outward=0.8)(obs)
+    assert gather[0, 0] > 0.9 and search[0, 0] == pytest.approx(-0.8) and abs(search[0, 1]) < 1e-6  # away, east -> west
+    assert np.allclose(gather[1], 0.0) and search[1] == pytest.approx([0.0, 0.8])  # on along its heading
+    assert np.allclose(gather[2], search[2])  # hunting: unchanged
+    with pytest.raises(ValueError, match=r"search_outward=1.5 is out of range: allowed \[0, 1\]"):
+        HeuristicPolicy(cfg, search_outward=1.5)
+
+
 def test_parse_heuristic_spec():
     from usvhunt_sb3.policies import parse_heuristic_spec
 

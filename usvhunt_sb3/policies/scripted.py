@@ -100,6 +100,11 @@ class HeuristicPolicy:
     :param memory_s: a remembered spot is forgotten after this many seconds.
     :param chase_speed: a distant friend faster than this (m/s) is taken to be on a hunt.
     :param herd_arc: width (rad) of the arc that herding hunters spread over on the far side.
+    :param search_outward: a USV with no evader in sight, no memory and no chasing friend in view
+        heads away from the friends' centroid (or on along its heading, with no friend in view) at
+        this fraction of v_max, instead of gathering at the centroid (0, the default: gather). A
+        probe of docs/results.md section 34's finding that broken fleets lose the evaders they
+        cannot see.
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -115,6 +120,7 @@ class HeuristicPolicy:
         "memory_s": (0.0, float("inf"), True),
         "chase_speed": (0.0, float("inf"), False),
         "herd_arc": (0.0, 2 * np.pi, False),
+        "search_outward": (0.0, 1.0, False),
     }
 
     def __init__(
@@ -130,6 +136,7 @@ class HeuristicPolicy:
         memory_s: float = float("inf"),
         chase_speed: float = 3.0,
         herd_arc: float = 2.0,
+        search_outward: float = 0.0,
     ) -> None:
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
@@ -144,6 +151,7 @@ class HeuristicPolicy:
         self.memory_s = memory_s
         self.chase_speed = chase_speed
         self.herd_arc = herd_arc
+        self.search_outward = search_outward
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -293,6 +301,13 @@ class HeuristicPolicy:
         goal = np.where(has_mem[:, None], mem_xy[rows, near_mem], goal)
         speed = np.where(has_mem | has_chaser, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
         v_search = speed[:, None] * goal / np.maximum(np.hypot(goal[:, 0], goal[:, 1]), 1e-6)[:, None]
+        if self.search_outward > 0.0:
+            # Away from the friends' centroid: a broken fleet's lost evaders fled outwards, and packed
+            # together its USVs' views overlap. With no friend in view, on along my own heading.
+            heading = np.where(own_speed[:, None] > 1e-6, own_v, np.array([1.0, 0.0]))
+            out = np.where(fr_mask.any(axis=1)[:, None] & (c_dist[:, None] > 1e-6), -centroid, heading)
+            out = self.search_outward * vmax * out / np.maximum(np.hypot(out[:, 0], out[:, 1]), 1e-6)[:, None]
+            v_search = np.where((has_mem | has_chaser)[:, None], v_search, out)
         v_des = np.where(has_tgt[:, None], v_hunt, v_search)
 
         # Separation from friends that are too close.
