@@ -82,8 +82,9 @@ closest it would come within T s at its present relative velocity (suffix ``_gua
 ``--guard-sparse R:T:K`` switches a USV that sees fewer than K friends to the guard of R m with a
 T s look-ahead (suffix e.g. ``_guard150_below11_guard50h10``; docs/results.md, section 32: with
 ``--guard 150 --guard-sparse 50:10:11`` the shipped 12v6 policy keeps the 150 m guard's whole-fleet
-results and gains +0.08 success with 6 of 12 USVs failing). K is a count of friends, not a share:
-a fleet of another size needs its own K.
+results and gains +0.08 success with 6 of 12 USVs failing). K counts friends in view, not a share
+of the fleet: 11 keeps the 150 m guard's results at 24v12 and 48v24 too, 23 at 24v12 does not
+(section 35).
 
 Resume: every finished training and evaluation is saved as it ends; running the same command with
 the same ``--out`` skips those whose recorded settings match (a changed ``--timesteps`` continues

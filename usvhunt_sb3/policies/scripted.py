@@ -104,7 +104,7 @@ class HeuristicPolicy:
         heads away from the friends' centroid (or on along its heading, with no friend in view) at
         this fraction of v_max, instead of gathering at the centroid (0, the default: gather). A
         probe of docs/results.md section 34's finding that broken fleets lose the evaders they
-        cannot see.
+        cannot see; it changed nothing measurable there (idle USVs are rare).
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
