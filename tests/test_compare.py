@@ -348,8 +348,10 @@ def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, h
             proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=120) == 130
     finally:
-        if proc.poll() is None:
+        try:  # the whole group: workers outlive a main process that died of the signal
             os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
     runs = sorted(p.parent.name for p in (out / "runs").glob("*/*/config.yml"))
     assert len(runs) == 2, runs  # the four queued runs never started
     for run in (out / "runs").glob("*/*/"):
