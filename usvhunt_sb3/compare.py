@@ -127,6 +127,7 @@ from .policies.guard import (
     parse_sparse_guard,
 )
 from .provenance import run_metadata
+from .train import _interrupt as _raise_interrupt  # the training CLI's SIGTERM handler
 from .train import resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
 
@@ -1785,15 +1786,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # starts with SIGINT ignored. Restored on return (main also runs inside other programs, e.g. tests).
     if threading.current_thread() is not threading.main_thread():
         return _main(argv)
-    previous = signal.signal(signal.SIGTERM, _sigterm_interrupt)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         return _main(argv)
     finally:
         signal.signal(signal.SIGTERM, previous)
-
-
-def _sigterm_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _main(argv: Sequence[str] | None) -> int:
