@@ -358,6 +358,15 @@ def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, h
         assert not (run / "model.zip").exists()  # interrupted, not finished (train's checkpoint on Ctrl-C: test_train)
 
 
+def test_guard_sparse_is_read_from_a_string_or_a_sequence() -> None:
+    kw = {"methods": "dpomh", "out": "x", "guard": 150}
+    assert build_settings("smoke", guard_sparse="50:10:11", **kw).guard_sparse == (50.0, 10.0, 11)
+    assert build_settings("smoke", guard_sparse=[50, 10, 11], **kw).suffix == "_guard150_below11_guard50h10"
+    for bad, message in (("50:10", "guard_sparse: '50:10' is not R:T:K"), (11, "guard_sparse=11 must be")):
+        with pytest.raises(ValueError, match=message):
+            build_settings("smoke", guard_sparse=bad, **kw)
+
+
 def test_seed_gaps_pair_by_seed() -> None:
     from usvhunt_sb3.compare import GAP_METRICS, seed_gaps
 

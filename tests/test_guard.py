@@ -114,6 +114,7 @@ def test_sparse_guard_takes_over_where_a_usv_sees_few_friends():
         ((-1.0, 0.0, 3), r"sparse separation=-1.0 is out of range"),
         ((50.0, -1.0, 3), r"sparse horizon=-1.0 is out of range"),
         ((50.0, 3), "must be \\(separation, horizon, min_friends\\)"),
+        (8, "sparse=8 must be \\(separation, horizon, min_friends\\)"),  # a number, not a triple
     ):
         with pytest.raises(ValueError, match=match):
             guard_actions(actions, obs, cfg, 150.0, 0.0, bad)

@@ -544,11 +544,6 @@ def build_settings(
             sparse = parse_sparse_guard(sparse)
         except argparse.ArgumentTypeError as exc:
             raise ValueError(f"guard_sparse: {exc}") from None
-    elif sparse is not None and not isinstance(sparse, tuple):
-        try:
-            sparse = tuple(sparse)
-        except TypeError:
-            raise ValueError(f"guard_sparse: expected R:T:K or (R, T, K), got {sparse!r}") from None
     values["guard_sparse"] = check_sparse(sparse, "guard_sparse")
     if values["guard_sparse"] is not None and values["guard"] is None:
         raise ValueError("guard_sparse: needs a guard (--guard R)")

@@ -25,10 +25,10 @@ import numpy as np
 from .config import HuntConfig
 from .envs.rendering import record_episode
 from .envs.usv_hunt import USVHuntEnv
+from .evaluation import _Actor
 
 if TYPE_CHECKING:
     from .policies.guard import SparseGuard
-from .evaluation import _Actor
 
 __all__ = ["run_demo", "main"]
 

@@ -97,7 +97,11 @@ def check_sparse(sparse: SparseGuard | None, name: str = "sparse") -> SparseGuar
     """
     if sparse is None:
         return None
-    if len(sparse) != 3:
+    try:
+        parts = len(sparse)
+    except TypeError:  # a number, not a triple
+        parts = -1
+    if parts != 3:
         raise ValueError(f"{name}={sparse!r} must be (separation, horizon, min_friends)")
     separation, horizon, min_friends = sparse
     try:
