@@ -309,7 +309,10 @@ def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, m
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=3)
     with pytest.raises(ValueError, match=r"differs in \['seed'\]"):
         pretrain(model, config, venv, seed=1, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
-    with pytest.raises(ValueError, match=r"differs in \['settings'"):  # another teacher: another warm start
+    # Another teacher: another warm start; the message names the parameter and both values.
+    with pytest.raises(
+        ValueError, match=r"differs in \['settings', 'pretrain.teacher_params.gain \(saved 0.08, now 0.05\)'\]"
+    ):
         pretrain(
             model, config, venv, state_dir=tmp_path, teacher_kwargs={"gain": 0.05}, steps=20, dagger_rounds=0, epochs=2
         )
@@ -320,6 +323,44 @@ def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, m
     (tmp_path / "state.pt").write_bytes(b"truncated")
     with pytest.raises(ValueError, match="cannot read the saved warm start"):
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+
+
+def test_pretrain_state_of_an_older_teacher_resumes_at_its_neutral_parameters(tmp_path, monkeypatch):
+    # A warm start saved before a teacher parameter existed (search_outward) must resume with the
+    # parameter at the value that reproduces the old teacher, and be refused at any other value.
+    config = HuntConfig(**SMALL)
+    model, venv = _model(config)
+    with monkeypatch.context() as patch:
+        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
+        with pytest.raises(KeyboardInterrupt):
+            pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    file = tmp_path / "state.pt"
+    state = th.load(file, map_location="cpu", weights_only=True)
+    assert set(HeuristicPolicy.NEUTRAL) <= set(state["key"]["settings"]["teacher_params"])
+    for name in HeuristicPolicy.NEUTRAL:
+        del state["key"]["settings"]["teacher_params"][name]
+    th.save(state, file)
+    with pytest.raises(ValueError, match=r"teacher_params.search_outward \(saved 0.0, now 0.5\)"):
+        pretrain(
+            model,
+            config,
+            venv,
+            state_dir=tmp_path,
+            teacher_kwargs={"search_outward": 0.5},
+            steps=20,
+            dagger_rounds=0,
+            epochs=2,
+        )
+    result = pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    assert result["resumed"] == 1
+
+
+def test_heuristic_neutral_parameters_give_the_default_policy():
+    # NEUTRAL must hold each parameter's default, the value that keeps the policy of before it existed.
+    defaults = HeuristicPolicy(HuntConfig()).params
+    assert HeuristicPolicy.NEUTRAL and all(defaults[k] == v for k, v in HeuristicPolicy.NEUTRAL.items())
+    assert HeuristicPolicy.complete_params({"gain": 0.1}) == {**HeuristicPolicy.NEUTRAL, "gain": 0.1}
+    assert HeuristicPolicy.complete_params({"search_outward": 0.3})["search_outward"] == 0.3
 
 
 def test_pretrain_without_a_state_drops_stale_recordings(tmp_path):

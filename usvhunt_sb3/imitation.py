@@ -556,10 +556,27 @@ class _WarmStartState:
             state = th.load(file, map_location="cpu", weights_only=True)
         except Exception as err:  # a truncated or foreign file
             raise ValueError(f"pretrain: cannot read the saved warm start {file} ({err}); delete {self.path}") from err
-        differ = sorted(k for k in set(self.key) | set(state["key"]) if self.key.get(k) != state["key"].get(k))
+        saved_key = dict(state["key"])
+        saved_settings = dict(saved_key.get("settings", {}))
+        if isinstance(saved_settings.get("teacher_params"), dict):
+            # A teacher parameter added since the state was saved reads at the value it had then.
+            saved_settings["teacher_params"] = HeuristicPolicy.complete_params(saved_settings["teacher_params"])
+            saved_key["settings"] = saved_settings
+        differ = sorted(k for k in set(self.key) | set(saved_key) if self.key.get(k) != saved_key.get(k))
         if "settings" in differ:
-            a, b = self.key["settings"], state["key"].get("settings", {})
-            differ += [f"pretrain.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+            a, b = self.key["settings"], saved_settings
+            for k in sorted(set(a) | set(b)):
+                if a.get(k) == b.get(k):
+                    continue
+                ta, tb = a.get(k), b.get(k)
+                if k == "teacher_params" and isinstance(ta, dict) and isinstance(tb, dict):
+                    differ += [
+                        f"pretrain.teacher_params.{p} (saved {tb.get(p, 'absent')}, now {ta.get(p, 'absent')})"
+                        for p in sorted(set(ta) | set(tb))
+                        if ta.get(p) != tb.get(p)
+                    ]
+                else:
+                    differ.append(f"pretrain.{k}")
         if differ:
             raise ValueError(
                 f"pretrain: the saved warm start in {self.path} differs in {differ}; resume with the "

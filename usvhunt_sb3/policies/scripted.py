@@ -123,6 +123,10 @@ class HeuristicPolicy:
         "search_outward": (0.0, 1.0, False),
     }
 
+    #: Parameters added after the first release, at the value that gives the policy from before
+    #: they existed: a record that lacks one (a warm start saved by an older version) read it so.
+    NEUTRAL: dict[str, float] = {"search_outward": 0.0}
+
     def __init__(
         self,
         config: HuntConfig,
@@ -153,6 +157,15 @@ class HeuristicPolicy:
         self.herd_arc = herd_arc
         self.search_outward = search_outward
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def complete_params(cls, params: Mapping[str, float]) -> dict[str, float]:
+        """Fill the parameters a record lacks with their :attr:`NEUTRAL` values.
+
+        :param params: recorded parameters, e.g. the ``teacher_params`` of a saved warm start.
+        :return: a copy with every :attr:`NEUTRAL` parameter it lacked added.
+        """
+        return {**cls.NEUTRAL, **params}
 
     @classmethod
     def check_params(cls, params: Mapping[str, float]) -> dict[str, float]:
