@@ -1,15 +1,23 @@
-"""Behaviour-cloning fit with and without length buckets, side by side in one run.
+"""Behaviour-cloning fit: padding encoded or skipped, and length buckets, side by side in one run.
 
 Records the heuristic on a scenario (default 12v6, 4 worlds, the tuned recipe's network from
-``zoo_configs/dpomh_tuned.yml``), then times :func:`usvhunt_sb3.imitation.fit` epochs with random
-minibatches (``bucket=False``, the recipe's) and with minibatches of similar episode lengths
-(``bucket=True``), alternating, each from the same initial weights. Prints the CPU time per epoch,
-the padded share of the computed steps, the ratio, and each variant's BC loss after its epochs
-(measured on the training recording; a speed-up that learns worse would show there).
+``zoo_configs/dpomh_tuned.yml``, with ``--method``'s encoder), then times
+:func:`usvhunt_sb3.imitation.fit` epochs, alternating, each from the same initial weights, in three
+variants:
+
+- ``padded``: random minibatches whose padding is encoded too (``skip_padding=False``, the fit
+  before 2026-12-17);
+- ``random``: the same minibatches, only their real steps encoded (the default);
+- ``bucketed``: minibatches of similar episode lengths (``bucket=True``), real steps only.
+
+Prints the CPU time per epoch, the padded share of the minibatch steps, the ratios, and each
+variant's BC loss after its epochs (measured on the training recording; a speed-up that learns
+worse would show there).
 
 Usage::
 
     python benchmarks/imitation_fit.py                          # 2000 teacher steps, 2 x 2 epochs
+    python benchmarks/imitation_fit.py --method minimap         # the minimap baseline's network
     python benchmarks/imitation_fit.py --steps 400 --epochs 1   # smoke run
 
 Results: a table on stdout and a JSON record (``--out``, default ``results/imitation_fit.json``).
@@ -33,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="12v6", help="NvM (default: 12v6)")
+    parser.add_argument(
+        "--method", default="dpomh", help="whose network: a registered algo, e.g. dpomh, il, hist, minimap"
+    )
     parser.add_argument("--n-envs", type=int, default=4, help="world copies (default: 4)")
     parser.add_argument("--steps", type=int, default=2000, help="VecEnv steps of teacher play (default: 2000)")
     parser.add_argument("--epochs", type=int, default=2, help="fit epochs per timing (default: 2)")
@@ -51,8 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     from usvhunt_sb3.config import HuntConfig, parse_scenario
     from usvhunt_sb3.imitation import collect, fit
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
+    from usvhunt_sb3.train import ALGOS, resolve_hyperparams
     from usvhunt_sb3.vec_env import make_vec_env
-    from usvhunt_sb3.zoo import algo_kwargs, default_conf_path, load_hyperparams
+    from usvhunt_sb3.zoo import algo_kwargs, default_conf_path
+
+    if args.method not in ALGOS:
+        parser.error(f"--method must be one of {sorted(ALGOS)}, got {args.method!r}")
 
     th.set_num_threads(args.torch_threads)
     env_id = f"usv_hunt-{args.scenario}"
@@ -60,39 +75,46 @@ def main(argv: list[str] | None = None) -> int:
     config = HuntConfig(n_usvs=n_usvs, n_evaders=n_evaders)
     # Only the network matters here; one minibatch per rollout keeps batch_size valid on any scenario.
     rollout = {"n_envs": args.n_envs, "n_steps": 128, "batch_size": 128 * args.n_envs * n_usvs}
-    hp = load_hyperparams(default_conf_path("dpomh_tuned"), env_id, algo="dpomh", overrides=rollout)
+    hp = resolve_hyperparams(args.method, env_id, conf=default_conf_path("dpomh_tuned"), hyperparams=rollout)
     venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
     model = DPOMHPPO(env=venv, seed=args.seed, **algo_kwargs(hp))
     demo = collect(venv, HeuristicPolicy(config), args.steps)
     start_weights = copy.deepcopy(model.policy.state_dict())
     fit_kw = dict(epochs=args.epochs, batch_episodes=hp["pretrain"]["batch_episodes"], seed=args.seed)
 
-    rows: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
+    variants = {"padded": (False, False), "random": (False, True), "bucketed": (True, True)}  # bucket, skip
+    rows: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
     for _ in range(args.repeats):
-        for bucket in (False, True):
+        for name, (bucket, skip) in variants.items():
             model.policy.load_state_dict(start_weights)
             cpu = time.process_time()
-            history = fit(model.policy, demo, bucket=bucket, **fit_kw)
-            rows[bucket].append({"cpu_s_per_epoch": (time.process_time() - cpu) / args.epochs, **history})
+            history = fit(model.policy, demo, bucket=bucket, skip_padding=skip, **fit_kw)
+            rows[name].append({"cpu_s_per_epoch": (time.process_time() - cpu) / args.epochs, **history})
     venv.close()
 
-    def mean(bucket: bool, key: str) -> float:
-        return sum(r[key] for r in rows[bucket]) / len(rows[bucket])
+    def mean(name: str, key: str) -> float:
+        return sum(r[key] for r in rows[name]) / len(rows[name])
 
-    print(f"{demo.n_transitions} transitions ({args.steps} steps x {demo.starts.shape[1]} slots), {args.epochs} epochs")
+    print(
+        f"{args.method}: {demo.n_transitions} transitions ({args.steps} steps x {demo.starts.shape[1]} slots),"
+        f" {args.epochs} epochs"
+    )
     print(f"{'minibatches':<12} {'CPU s / epoch':>14} {'padded':>8} {'bc_loss':>9}")
-    for bucket, name in ((False, "random"), (True, "bucketed")):
+    for name in variants:
         print(
-            f"{name:<12} {mean(bucket, 'cpu_s_per_epoch'):>14.2f} {mean(bucket, 'padded_fraction'):>8.3f}"
-            f" {mean(bucket, 'bc_loss'):>9.4f}"
+            f"{name:<12} {mean(name, 'cpu_s_per_epoch'):>14.2f} {mean(name, 'padded_fraction'):>8.3f}"
+            f" {mean(name, 'bc_loss'):>9.4f}"
         )
-    ratio = mean(True, "cpu_s_per_epoch") / mean(False, "cpu_s_per_epoch")
+    skip_ratio = mean("random", "cpu_s_per_epoch") / mean("padded", "cpu_s_per_epoch")
+    ratio = mean("bucketed", "cpu_s_per_epoch") / mean("random", "cpu_s_per_epoch")
+    print(f"padding skipped / encoded CPU time per epoch: {skip_ratio:.3f}")
     print(f"bucketed / random CPU time per epoch: {ratio:.3f}")
     write_results(
         args.out,
         settings=vars(args),
         transitions=demo.n_transitions,
-        records={"random": rows[False], "bucketed": rows[True]},
+        records=rows,
+        cpu_ratio_skipped_over_padded=skip_ratio,
         cpu_ratio_bucketed_over_random=ratio,
     )
     return 0

@@ -176,6 +176,67 @@ def test_bucketed_fit_imitates_with_less_padding():
     assert later["bc_loss"] < 0.5 * first["bc_loss"]
 
 
+def _fit_twice(extractor_kwargs: dict, extractor_class=None) -> tuple[DPOMHPPO, Demonstrations, list[dict]]:
+    """Fit one start without and with skip_padding: per run the weights, buffers, rows seen, history."""
+    config = HuntConfig(**SMALL)
+    venv = make_vec_env(config, n_envs=3, seed=0)
+    kwargs = dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=extractor_kwargs)
+    if extractor_class is not None:
+        kwargs["features_extractor_class"] = extractor_class
+    model = DPOMHPPO(env=venv, n_steps=8, batch_size=24, seed=0, policy_kwargs=kwargs)
+    demo = collect(venv, HeuristicPolicy(config), steps=50)  # 20 s episodes: cut ones are shorter, so padding
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    runs = []
+    for skip in (False, True):
+        rows: list[int] = []
+        hook = model.policy.pi_features_extractor.register_forward_pre_hook(
+            lambda _m, args, rows=rows: rows.append(next(iter(args[0].values())).shape[0])
+        )
+        model.policy.load_state_dict(start)
+        th.manual_seed(7)
+        history = fit(model.policy, demo, epochs=2, batch_episodes=4, learning_rate=3e-3, skip_padding=skip)
+        hook.remove()
+        state = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        runs.append({"state": state, "rows": rows, "history": history})
+    return model, demo, runs
+
+
+@pytest.mark.parametrize("extractor", ["feb", "minimap"])
+def test_fit_skipping_padding_is_the_same_fit_for_stateless_encoders(extractor):
+    from usvhunt_sb3.extractors.minimap import MinimapExtractor
+
+    no_stats = {"standardize": False}  # the running standardisers are what padding changed (next test)
+    cls, kw = (
+        (None, {"embed_dim": 8, **no_stats})
+        if extractor == "feb"
+        else (MinimapExtractor, {"size": 5, "conv_channels": [4], "global_extractor_kwargs": no_stats})
+    )
+    _, _, (full, skip) = _fit_twice(kw, cls)
+    padded = full["history"]["padded_fraction"]
+    assert skip["history"]["padded_fraction"] == padded > 0.1
+    # Only the real steps are encoded: the rows seen shrink by the padded fraction.
+    assert sum(skip["rows"]) == pytest.approx((1 - padded) * sum(full["rows"]), rel=1e-6)
+    # Padding reaches no loss term, so the fit is the same up to float rounding.
+    assert skip["history"]["bc_loss"] == pytest.approx(full["history"]["bc_loss"], rel=1e-4)
+    for key, value in full["state"].items():
+        th.testing.assert_close(skip["state"][key], value, rtol=1e-4, atol=1e-5, msg=key)
+
+
+def test_fit_skipping_padding_keeps_it_out_of_the_running_statistics():
+    # Padding repeats each episode's first observation; the FEB's standardisers must count real steps only.
+    model, demo, (full, skip) = _fit_twice({"embed_dim": 8, "dropout": 0.2})
+    assert sum(skip["rows"]) < sum(full["rows"])
+    key = "evaders"
+    items, mask = demo.obs[key], demo.obs[key + "_mask"] > 0.5  # (T, S, K, F), (T, S, K)
+    real = items[mask]
+    name = f"features_extractor.extractor.set_embeddings.{model.policy.pi_features_extractor.extractor._set_index[key]}"
+    for run, want in ((skip, True), (full, False)):
+        mean = run["state"][f"{name}.norm.running_mean"].numpy()
+        count = float(run["state"][f"{name}.norm.count"])
+        assert (count == 2 * len(real)) is want  # two epochs over every real row, and nothing else
+        assert np.allclose(mean, real.mean(axis=0), rtol=1e-4, atol=1e-4) is want
+
+
 def test_pretrain_runs_dagger_and_sets_log_std():
     config = HuntConfig(**SMALL)
     model, venv = _model(config)
@@ -616,6 +677,7 @@ def test_train_gives_teacher_kwargs_to_the_warm_start_and_the_bc_term(tmp_path):
     model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
     report = json.loads((run_dir / "pretrain.json").read_text())
     assert report["teacher_kwargs"] == {"group_radius": 2.5} and report["teacher_params"]["group_radius"] == 2.5
+    assert report["skip_padding"] is True
     assert model.teacher.group_radius == 2.5
     record = yaml.safe_load((run_dir / "config.yml").read_text())
     assert record["teacher_params"] == HeuristicPolicy(HuntConfig(), group_radius=2.5).params

@@ -219,14 +219,42 @@ def _minibatches(lengths: np.ndarray, batch_episodes: int, rng: np.random.Genera
     return batches
 
 
-def _sequence_outputs(policy: Any, obs: dict[str, th.Tensor], t_len: int, n_seq: int) -> tuple[th.Tensor, th.Tensor]:
-    """Mean actions and values of a padded ``(T, n_seq)`` time-major batch, RNNs from zero states."""
+def _features(
+    extractor: th.nn.Module, flat_obs: dict[str, th.Tensor], idx: th.Tensor, valid: th.Tensor | None
+) -> th.Tensor:
+    """Features of the rows ``idx`` of ``flat_obs``; with ``valid`` (the positions in ``idx`` of real
+    steps) only those rows are encoded and the padding gets zeros.
+
+    Padding follows every real step of its sequence and is masked out of the losses, so its features
+    reach no loss term; but an encoder also *learns* from what it sees in training mode (the FEB's
+    running standardisers), and padding repeats each episode's first observation. It is about 40 %
+    of a warm start's minibatch steps (``padded_fraction``), and the minimap's CNN is ~90 % of its fit.
+    """
+    if valid is None:
+        return extractor({k: v[idx] for k, v in flat_obs.items()})
+    part = extractor({k: v[idx[valid]] for k, v in flat_obs.items()})
+    return part.new_zeros((idx.numel(), part.shape[1])).index_copy(0, valid, part)
+
+
+def _sequence_outputs(
+    policy: Any,
+    flat_obs: dict[str, th.Tensor],
+    idx: th.Tensor,
+    t_len: int,
+    n_seq: int,
+    valid: th.Tensor | None = None,
+) -> tuple[th.Tensor, th.Tensor]:
+    """Mean actions and values of a padded ``(T, n_seq)`` time-major batch, RNNs from zero states.
+
+    ``idx`` picks the batch's ``T * n_seq`` rows of ``flat_obs``; ``valid``, the positions among them
+    that are real steps (see :func:`_features`).
+    """
     out = []
     for extractor, rnn, head in (
         (policy.pi_features_extractor, policy.lstm_actor, "pi"),
         (policy.vf_features_extractor, policy.lstm_critic, "vf"),
     ):
-        feats = extractor(obs)
+        feats = _features(extractor, flat_obs, idx, valid)
         if rnn is not None:
             inputs = feats.reshape(t_len, n_seq, -1)
             zeros = th.zeros(rnn.num_layers, n_seq, rnn.hidden_size, device=feats.device)
@@ -259,6 +287,7 @@ def _batch_losses(
     flat_obs: dict[str, th.Tensor],
     flat_act: th.Tensor,
     flat_ret: th.Tensor,
+    skip_padding: bool = True,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
     """BC and value losses of one minibatch of episodes (padded to the longest), and their masks."""
     device = flat_act.device
@@ -268,8 +297,8 @@ def _batch_losses(
     valid = steps < np.array([seg[2] for seg in batch])[None, :]
     idx = np.where(valid, t_idx, 0) * n + np.array([seg[0] for seg in batch])[None, :]
     idx_t = th.as_tensor(idx.reshape(-1), device=device)
-    obs = {k: v[idx_t] for k, v in flat_obs.items()}
-    mean, value = _sequence_outputs(policy, obs, longest, len(batch))
+    valid_t = th.as_tensor(np.flatnonzero(valid.reshape(-1)), device=device) if skip_padding else None
+    mean, value = _sequence_outputs(policy, flat_obs, idx_t, longest, len(batch), valid_t)
     mask = th.as_tensor(valid.reshape(-1), device=device, dtype=th.float32)
     vmask = mask * th.as_tensor(np.array([seg[3] for seg in batch] * longest), dtype=th.float32, device=device)
     bc = (((mean - flat_act[idx_t]) ** 2).sum(-1) * mask).sum() / mask.sum()
@@ -321,6 +350,7 @@ def fit(
     bucket: bool = False,
     resume_state: Mapping[str, Any] | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    skip_padding: bool = True,
 ) -> dict[str, float]:
     """Behaviour cloning of the actor's mean and Monte-Carlo regression of the critic.
 
@@ -346,8 +376,12 @@ def fit(
         and dropout draws (restoring the policy's parameters is the caller's part).
     :param on_epoch: called after every epoch with the state to resume from (``epoch``,
         ``optimiser``, ``rng``, ``torch_rng``, ``history``).
+    :param skip_padding: encode only the real steps of a minibatch, not its padding: faster (the
+        minimap's CNN is most of its fit), and the FEB's running standardisers no longer count the
+        padding, copies of each episode's first observation, as data. False: encode every step, the
+        fit of versions before 2026-12-17 (bit for bit, for reproducing their results).
     :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means),
-        and ``padded_fraction``, the share of the last epoch's computed steps that were padding.
+        and ``padded_fraction``, the share of the last epoch's minibatch steps that were padding.
     """
     segments, returns = _episodes(demo, gamma)
     lengths = np.array([seg[2] for seg in segments])
@@ -374,7 +408,7 @@ def fit(
         computed = 0
         for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
             batch = [segments[i] for i in chosen]
-            bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret)
+            bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret, skip_padding)
             loss = bc + vf_coef * vf
             optimiser.zero_grad()
             loss.backward()
@@ -449,8 +483,10 @@ def pretrain(
         is (the DAgger fine-tuning of a trained policy on its own states).
     :return: ``env_steps`` (transitions played, all slots, interrupted plays not counted twice),
         ``wall_time_s`` (summed over the interrupted parts), ``resumed`` (how many times it was
-        resumed), per fit the losses (``fits``), the settings used, ``teacher_kwargs`` and
-        ``teacher_params`` (every parameter of the teacher, its defaults included).
+        resumed), per fit the losses (``fits``), the settings used, ``teacher_kwargs``,
+        ``teacher_params`` (every parameter of the teacher, its defaults included) and
+        ``skip_padding`` (True: the fits encode real steps only, see :func:`fit`; absent in the
+        reports of versions before that change).
     :raises ValueError: on a bad setting, naming it, or a ``state_dir`` of other settings or seed.
     """
     settings = validate_pretrain(settings)
@@ -536,6 +572,7 @@ def pretrain(
         policy.log_std.fill_(settings["log_std"])
     wall = earlier_s + time.perf_counter() - start
     out = {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
+    out["skip_padding"] = True  # which fit (see fit); runs of earlier versions lack the key
     return {**out, "teacher_kwargs": teacher_kwargs, "teacher_params": expert.params}
 
 
