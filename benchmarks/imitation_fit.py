@@ -12,12 +12,14 @@ variants:
 
 Prints the CPU time per epoch, the padded share of the minibatch steps, the ratios, and each
 variant's BC loss after its epochs (measured on the training recording; a speed-up that learns
-worse would show there).
+worse would show there), and with ``--held-out N`` its BC and value losses on N steps of teacher
+play in other worlds (:func:`usvhunt_sb3.imitation.evaluate_bc`).
 
 Usage::
 
     python benchmarks/imitation_fit.py                          # 2000 teacher steps, 2 x 2 epochs
     python benchmarks/imitation_fit.py --method minimap         # the minimap baseline's network
+    python benchmarks/imitation_fit.py --held-out 500           # and each fit on unseen worlds
     python benchmarks/imitation_fit.py --steps 400 --epochs 1   # smoke run
 
 Results: a table on stdout and a JSON record (``--out``, default ``results/imitation_fit.json``).
@@ -47,11 +49,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-envs", type=int, default=4, help="world copies (default: 4)")
     parser.add_argument("--steps", type=int, default=2000, help="VecEnv steps of teacher play (default: 2000)")
     parser.add_argument("--epochs", type=int, default=2, help="fit epochs per timing (default: 2)")
+    parser.add_argument(
+        "--held-out",
+        type=int,
+        default=0,
+        help="VecEnv steps of teacher play on other worlds to measure each fit on (default: 0, none)",
+    )
     parser.add_argument("--repeats", type=int, default=2, help="alternating timings per variant (default: 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
     parser.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads (default: 1)")
     parser.add_argument("--out", default="results/imitation_fit.json", help="JSON output")
     args = parser.parse_args(argv)
+    if args.held_out < 0:
+        parser.error(f"--held-out must be >= 0, got {args.held_out}")
     for name in ("n_envs", "steps", "epochs", "repeats", "torch_threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -60,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from usvhunt_sb3.algos import DPOMHPPO
     from usvhunt_sb3.config import HuntConfig, parse_scenario
-    from usvhunt_sb3.imitation import collect, fit
+    from usvhunt_sb3.imitation import collect, evaluate_bc, fit
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
     from usvhunt_sb3.train import ALGOS, resolve_hyperparams
     from usvhunt_sb3.vec_env import make_vec_env
@@ -79,6 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
     model = DPOMHPPO(env=venv, seed=args.seed, **algo_kwargs(hp))
     demo = collect(venv, HeuristicPolicy(config), args.steps)
+    held_out = None
+    if args.held_out:
+        other = make_vec_env(config, n_envs=args.n_envs, seed=args.seed + 1_000_003)  # worlds the fit never saw
+        held_out = collect(other, HeuristicPolicy(config), args.held_out)
+        other.close()
     start_weights = copy.deepcopy(model.policy.state_dict())
     fit_kw = dict(epochs=args.epochs, batch_episodes=hp["pretrain"]["batch_episodes"], seed=args.seed)
 
@@ -89,7 +104,10 @@ def main(argv: list[str] | None = None) -> int:
             model.policy.load_state_dict(start_weights)
             cpu = time.process_time()
             history = fit(model.policy, demo, bucket=bucket, skip_padding=skip, **fit_kw)
-            rows[name].append({"cpu_s_per_epoch": (time.process_time() - cpu) / args.epochs, **history})
+            cpu_s = time.process_time() - cpu
+            if held_out is not None:
+                history.update({f"held_out_{k}": v for k, v in evaluate_bc(model.policy, held_out).items()})
+            rows[name].append({"cpu_s_per_epoch": cpu_s / args.epochs, **history})
     venv.close()
 
     def mean(name: str, key: str) -> float:
@@ -99,12 +117,16 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.method}: {demo.n_transitions} transitions ({args.steps} steps x {demo.starts.shape[1]} slots),"
         f" {args.epochs} epochs"
     )
-    print(f"{'minibatches':<12} {'CPU s / epoch':>14} {'padded':>8} {'bc_loss':>9}")
+    held = " held-out bc / value" if held_out is not None else ""
+    print(f"{'minibatches':<12} {'CPU s / epoch':>14} {'padded':>8} {'bc_loss':>9}{held}")
     for name in variants:
-        print(
+        line = (
             f"{name:<12} {mean(name, 'cpu_s_per_epoch'):>14.2f} {mean(name, 'padded_fraction'):>8.3f}"
             f" {mean(name, 'bc_loss'):>9.4f}"
         )
+        if held_out is not None:
+            line += f" {mean(name, 'held_out_bc_loss'):>9.4f} / {mean(name, 'held_out_value_loss'):.4f}"
+        print(line)
     skip_ratio = mean("random", "cpu_s_per_epoch") / mean("padded", "cpu_s_per_epoch")
     ratio = mean("bucketed", "cpu_s_per_epoch") / mean("random", "cpu_s_per_epoch")
     print(f"padding skipped / encoded CPU time per epoch: {skip_ratio:.3f}")

@@ -151,3 +151,102 @@ def test_grid_baselines_place_the_memory_too():
         assert "evader_memory" in extractor.channels and extractor.n_channels == without.n_channels + 1
         assert extractor(obs).shape == (6, extractor.features_dim)
     venv.close()
+
+
+def _relay_world(share: bool, gap: float = 700.0, evader_x: float = SPOT) -> USVHuntEnv:
+    """USV 0 at the origin sees an evader 380 m east (``evader_x``); USV 1 is ``gap`` m west, out of its view."""
+    env = USVHuntEnv(HuntConfig(n_usvs=3, n_evaders=1, evader_memory=True, share_sightings=share))
+    env.reset(
+        seed=0,
+        options={
+            "usv_xy": [[0.0, 0.0], [-gap, 0.0], [-5000.0, 0.0]],  # USV 2: out of everyone's d_comm
+            "usv_v": [0.0, 0.0, 0.0],
+            "evader_xy": [[evader_x, 0.0]],
+            "evader_psi": [0.0],
+            "evader_v": [3.0],
+        },
+    )
+    return env
+
+
+def test_shared_sightings_reach_friends_in_range_only():
+    obs = _observe(_relay_world(share=False))
+    assert obs["evader_memory_mask"][:, 0].tolist() == [0.0, 0.0, 0.0]
+    env = _relay_world(share=True)
+    obs = _observe(env)
+    # USV 0 sees it (evaders set, not memory); USV 1 hears it at its true spot, age 0; USV 2 is out of range.
+    assert obs["evaders_mask"][0, 0] == 1 and obs["evaders_mask"][1, 0] == 0
+    assert obs["evader_memory_mask"][:, 0].tolist() == [0.0, 1.0, 0.0]
+    d_comm = env.config.d_comm
+    rel = SPOT + 700.0  # under d_comm: the memory features saturate beyond it
+    np.testing.assert_allclose(
+        obs["evader_memory"][1, 0], [rel / d_comm, rel / d_comm, 0, 3.0 / (2 * env.config.usv_v_max), 0, 0], atol=1e-6
+    )
+    # Once nobody in range sees it, the relayed sighting is dead-reckoned like my own memory.
+    env.evader.xy[:] = [[5000.0, 3000.0]]
+    env._t += 10
+    obs = _observe(env)
+    assert obs["evader_memory_mask"][:, 0].tolist() == [1.0, 1.0, 0.0]
+    assert obs["evader_memory"][1, 0, 1] == pytest.approx((rel + 30.0) / d_comm, abs=1e-6)
+    assert obs["evader_memory"][1, 0, 5] == pytest.approx(10 / env.config.t_max, abs=1e-6)
+
+
+def test_a_failed_friend_relays_nothing():
+    env = _relay_world(share=True, evader_x=3000.0)  # nobody sees it at the start
+    env.usv_active[0] = False
+    env.evader.xy[:] = [[SPOT, 0.0]]  # in what was USV 0's view
+    assert _observe(env)["evader_memory_mask"].sum() == 0
+
+
+def test_shared_sightings_need_the_memory_and_a_bool():
+    with pytest.raises(ValueError, match="share_sightings=true needs evader_memory=true"):
+        HuntConfig(share_sightings=True)
+    with pytest.raises(ValueError, match="share_sightings must be a bool"):
+        HuntConfig(evader_memory=True, share_sightings="yes")
+
+
+def test_shared_sightings_same_seed_same_episode():
+    cfg = HuntConfig(n_usvs=6, n_evaders=3, evader_memory=True, share_sightings=True)
+
+    def trace(seed: int) -> list[np.ndarray]:
+        env, policy = USVHuntEnv(cfg), HeuristicPolicy(cfg)
+        obs, _ = env.reset(seed=seed)
+        out = []
+        for _ in range(40):
+            batch = stack_observations(obs, env.possible_agents)
+            out.append(np.concatenate([batch["evader_memory"].ravel(), batch["evader_memory_mask"].ravel()]))
+            action = policy(batch)
+            obs, *_ = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
+        return out
+
+    a, b = trace(4), trace(4)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert sum(float(x[-18:].sum()) for x in a) > 0  # something was remembered or relayed
+
+
+@pytest.mark.parametrize("share", [False, True])
+def test_heuristic_searches_an_observed_relayed_sighting(share):
+    env = USVHuntEnv(HuntConfig(n_usvs=3, n_evaders=1, evader_memory=True, share_sightings=share))
+    obs, _ = env.reset(
+        seed=0,
+        options={
+            "usv_xy": [[0.0, 0.0], [-700.0, 0.0], [-5000.0, 0.0]],
+            "usv_v": [0.0, 0.0, 0.0],
+            "evader_xy": [[0.0, SPOT]],  # north of USV 0, 1,080 m from nobody else's view
+            "evader_psi": [0.0],
+            "evader_v": [0.0],
+        },
+    )
+    batch = stack_observations(obs, env.possible_agents)
+    plain = HeuristicPolicy(env.config)(batch)[1]
+    observed = HeuristicPolicy(env.config, observed_memory=1)(batch)[1]
+    # Without the relay (or without reading it) USV 1 closes on its friend, due east.
+    assert np.arctan2(plain[1], plain[0]) == pytest.approx(0.0, abs=1e-6)
+    want = np.arctan2(SPOT, 700.0) if share else 0.0  # with it, on the spot USV 0 sees
+    assert np.arctan2(observed[1], observed[0]) == pytest.approx(want, abs=1e-4)
+
+
+def test_heuristic_observed_memory_is_a_switch():
+    with pytest.raises(ValueError, match="observed_memory must be 0 or 1"):
+        HeuristicPolicy(HuntConfig(), observed_memory=0.5)
+    assert HeuristicPolicy(HuntConfig(), observed_memory=1).params["observed_memory"] == 1.0

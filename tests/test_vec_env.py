@@ -224,12 +224,26 @@ def test_extractor_throughput_rejects_an_unknown_method(tmp_path):
 
 @pytest.mark.parametrize("method", ["dpomh", "minimap"])
 def test_imitation_fit_benchmark_quick(tmp_path, method):
-    argv = ["--scenario", "3v1", "--n-envs", "2", "--steps", "40", "--epochs", "1", "--repeats", "1"]
+    argv = [
+        "--scenario",
+        "3v1",
+        "--n-envs",
+        "2",
+        "--steps",
+        "40",
+        "--epochs",
+        "1",
+        "--repeats",
+        "1",
+        "--held-out",
+        "20",
+    ]
     data = _run_benchmark("imitation_fit", [*argv, "--method", method, "--out", str(tmp_path / "fit.json")])
     assert data["transitions"] == 40 * 2 * 3 and data["settings"]["method"] == method
     padded, random, bucketed = (data["records"][k][0] for k in ("padded", "random", "bucketed"))
     assert bucketed["padded_fraction"] <= random["padded_fraction"] == padded["padded_fraction"]
     assert data["cpu_ratio_bucketed_over_random"] > 0 and data["cpu_ratio_skipped_over_padded"] > 0
+    assert all(np.isfinite(r["held_out_bc_loss"]) for r in (padded, random, bucketed))
     assert data["package_version"]
 
 

@@ -81,6 +81,7 @@ class HuntConfig:
     ``d_cap_range``              (2.0, 1.0) d_cap factor at d = 0 and d = 1
     ``evader_strategy``          "apf"      name of a registered evader strategy
     ``evader_memory``            False      add each USV's memory of evaders out of sight [extension, below]
+    ``share_sightings``          False      with the memory: friends in d_comm relay what they see [below]
     ===========================  =========  ==========================================================
 
     Start state: the USVs stand line-abreast, at rest, sharing one random heading; the
@@ -110,6 +111,14 @@ class HuntConfig:
     while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60 success when
     its memory is cut to 60 s (section 13). With it, the tuned recipe's success at 12v6 rose from
     0.49 to 0.78 after the warm start (same seed); the shipped policy observes it.
+
+    Shared sightings (a further extension, off by default): with ``share_sightings`` (which needs
+    ``evader_memory``) a USV's memory also takes, at every step, the sightings of the active friends
+    within ``d_comm`` (one hop, the same links as the ``friends`` set): an evader that a friend sees
+    now enters my memory set at its true position and velocity, with age 0, and dead-reckons from
+    there once nobody in my range sees it. Why: with 6 of 12 USVs failing the hunt loses the
+    evaders that leave the 400 m view (docs/results.md, section 34), and USVs that can talk over
+    1,200 m could tell each other what they see.
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """
@@ -158,6 +167,7 @@ class HuntConfig:
     d_cap_range: tuple[float, float] = (2.0, 1.0)
     evader_strategy: str = "apf"
     evader_memory: bool = False
+    share_sightings: bool = False
     _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -200,9 +210,11 @@ class HuntConfig:
                 raise ValueError(f"{name} must be a pair (value at d=0, value at d=1), got {value!r}")
             for i, v in enumerate(value):
                 _check_float(f"{name}[{i}]", v, low=0.0, low_open=True)
-        for name in ("shared_reward", "evader_memory", "failures_uniform"):
+        for name in ("shared_reward", "evader_memory", "failures_uniform", "share_sightings"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool (true or false), got {getattr(self, name)!r}")
+        if self.share_sightings and not self.evader_memory:
+            raise ValueError("share_sightings=true needs evader_memory=true (relayed sightings enter the memory set)")
         _check_float("team_spirit", self.team_spirit, low=0.0, high=1.0)
         if not self.shared_reward and self.team_spirit != 1.0:
             # Two knobs for one thing would leave a reader guessing which wins.

@@ -30,7 +30,9 @@ key                shape        content (i-centred, world-aligned axes, scaled t
 ``evader_memory``  (M, 6)       only with ``HuntConfig.evader_memory`` (an extension): evaders seen
                                 before and now out of sight, at their last seen spot dead-reckoned
                                 with their last seen velocity: d, x, y / d_comm, velocity
-                                difference / (2 v_max), seconds since seen / t_max
+                                difference / (2 v_max), seconds since seen / t_max; with
+                                ``HuntConfig.share_sightings`` also those seen now only by an
+                                active friend within d_comm (age 0)
 ``evader_memory_mask`` (M,)
 ================== ============ ================================================================
 
@@ -848,7 +850,7 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
         e_feat.reshape(w_count * n, m, -1), ue_dist.reshape(w_count * n, m), e_ok.reshape(w_count * n, m), m
     )
 
-    memory = _remember(envs, e_ok, vel_e, vel_u) if cfg.evader_memory else {}
+    memory = _remember(envs, e_ok, vel_e, vel_u, f_ok if cfg.share_sightings else None) if cfg.evader_memory else {}
 
     own = np.empty((w_count, n, 4), f32)
     own[..., :2] = vel_u / vmax
@@ -892,7 +894,11 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
 
 
 def _remember(
-    envs: Sequence[USVHuntEnv], e_ok: np.ndarray, vel_e: np.ndarray, vel_u: np.ndarray
+    envs: Sequence[USVHuntEnv],
+    e_ok: np.ndarray,
+    vel_e: np.ndarray,
+    vel_u: np.ndarray,
+    links: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Update every USV's evader memory with what it sees now; the ``evader_memory`` set.
 
@@ -905,6 +911,8 @@ def _remember(
     :param e_ok: (W, N, M) which USV sees which evader now.
     :param vel_e: (W, M, 2) evader velocities.
     :param vel_u: (W, N, 2) USV velocities.
+    :param links: (W, N, N) who hears whom (``HuntConfig.share_sightings``: active friends within
+        d_comm); a sighting of a linked friend counts as mine for the memory. None: my own only.
     :return: ``{"evader_memory": (W, N, M, 6), "evader_memory_mask": (W, N, M)}``.
     """
     cfg = envs[0].config
@@ -915,14 +923,16 @@ def _remember(
     for w, env in enumerate(envs):
         t = env._t * cfg.dt
         seen = e_ok[w]
-        env._mem_xy[seen] = np.broadcast_to(env.evader.xy[None], (n, m, 2))[seen]
-        env._mem_vel[seen] = np.broadcast_to(vel_e[w][None], (n, m, 2))[seen]
-        env._mem_t[seen] = t
+        # Relayed sightings are current, so they are stored exactly like my own.
+        known = seen if links is None else seen | ((links[w].astype(np.int32) @ seen.astype(np.int32)) > 0)
+        env._mem_xy[known] = np.broadcast_to(env.evader.xy[None], (n, m, 2))[known]
+        env._mem_vel[known] = np.broadcast_to(vel_e[w][None], (n, m, 2))[known]
+        env._mem_t[known] = t
         age = t - env._mem_t
         rel = env._mem_xy + env._mem_vel * age[..., None] - env.usv.xy[:, None, :]
         d = np.hypot(rel[..., 0], rel[..., 1])
-        env._mem_ok |= seen
-        env._mem_ok &= seen | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
+        env._mem_ok |= known
+        env._mem_ok &= known | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
         shown[w] = env._mem_ok & ~seen & env.usv_active[:, None]
         dist[w] = d
         feats[w, ..., 0] = d / cfg.d_comm

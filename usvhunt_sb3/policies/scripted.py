@@ -105,6 +105,10 @@ class HeuristicPolicy:
         this fraction of v_max, instead of gathering at the centroid (0, the default: gather). A
         probe of docs/results.md section 34's finding that broken fleets lose the evaders they
         cannot see; it changed nothing measurable there (idle USVs are rare).
+    :param observed_memory: 1: with no evader in sight, also search the spots of the observation's
+        ``evader_memory`` set (the world's memory, with ``HuntConfig.share_sightings`` the friends'
+        current sightings too), whichever spot is nearest, mine or the observed ones; 0 (the
+        default): my own memory only. Ignored where the observation has no such set.
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -121,11 +125,12 @@ class HeuristicPolicy:
         "chase_speed": (0.0, float("inf"), False),
         "herd_arc": (0.0, 2 * np.pi, False),
         "search_outward": (0.0, 1.0, False),
+        "observed_memory": (0.0, 1.0, False),
     }
 
     #: Parameters added after the first release, at the value that gives the policy from before
     #: they existed: a record that lacks one (a warm start saved by an older version) read it so.
-    NEUTRAL: dict[str, float] = {"search_outward": 0.0}
+    NEUTRAL: dict[str, float] = {"search_outward": 0.0, "observed_memory": 0.0}
 
     def __init__(
         self,
@@ -141,7 +146,10 @@ class HeuristicPolicy:
         chase_speed: float = 3.0,
         herd_arc: float = 2.0,
         search_outward: float = 0.0,
+        observed_memory: float = 0.0,
     ) -> None:
+        if observed_memory not in (0, 1):
+            raise ValueError(f"observed_memory must be 0 or 1 (a switch), got {observed_memory!r}")
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
         self.config = config
@@ -156,6 +164,7 @@ class HeuristicPolicy:
         self.chase_speed = chase_speed
         self.herd_arc = herd_arc
         self.search_outward = search_outward
+        self.observed_memory = float(observed_memory)
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -301,6 +310,14 @@ class HeuristicPolicy:
         mem_d = np.where(out_of_sight, np.hypot(mem_xy[..., 0], mem_xy[..., 1]), np.inf)
         near_mem = np.argmin(mem_d, axis=1)
         has_mem = np.isfinite(mem_d[rows, near_mem])
+        mem_goal = mem_xy[rows, near_mem]
+        if self.observed_memory and "evader_memory" in obs:
+            seen_xy = obs["evader_memory"][..., 1:3] * cfg.d_comm  # saturates beyond d_comm: direction only
+            seen_d = np.where(obs["evader_memory_mask"] > 0.5, np.hypot(seen_xy[..., 0], seen_xy[..., 1]), np.inf)
+            near_seen = np.argmin(seen_d, axis=1)
+            use_seen = seen_d[rows, near_seen] < mem_d[rows, near_mem]
+            mem_goal = np.where(use_seen[:, None], seen_xy[rows, near_seen], mem_goal)
+            has_mem = has_mem | use_seen
         # No memory: follow the nearest friend that is far and on the move (likely tailing an
         # evader I cannot see), else gather near the friends' centroid.
         fr_speed = own_speed[:, None] + fr[..., 3] * vmax
@@ -311,7 +328,7 @@ class HeuristicPolicy:
         centroid = np.where(fr_mask[..., None], fr_xy, 0.0).sum(1) / np.maximum(fr_mask.sum(1), 1)[:, None]
         c_dist = np.hypot(centroid[:, 0], centroid[:, 1])
         goal = np.where(has_chaser[:, None], fr_xy[rows, near_chaser], centroid)
-        goal = np.where(has_mem[:, None], mem_xy[rows, near_mem], goal)
+        goal = np.where(has_mem[:, None], mem_goal, goal)
         speed = np.where(has_mem | has_chaser, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
         v_search = speed[:, None] * goal / np.maximum(np.hypot(goal[:, 0], goal[:, 1]), 1e-6)[:, None]
         if self.search_outward > 0.0:
