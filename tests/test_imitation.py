@@ -359,13 +359,19 @@ def test_pretrain_resumed_between_fits_plays_fresh_worlds(tmp_path, monkeypatch)
         assert learner["actions"].shape == (10, 6, 2)
 
 
-def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, monkeypatch):
+def _interrupted_in_its_fit(tmp_path, monkeypatch) -> tuple[HuntConfig, DPOMHPPO, object]:
+    """A warm start (20 teacher steps, 2 epochs) saved in ``tmp_path`` and interrupted in its fit."""
     config = HuntConfig(**SMALL)
     model, venv = _model(config)
     with monkeypatch.context() as patch:
         _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
         with pytest.raises(KeyboardInterrupt):
             pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    return config, model, venv
+
+
+def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, monkeypatch):
+    config, model, venv = _interrupted_in_its_fit(tmp_path, monkeypatch)
     with pytest.raises(ValueError, match=r"differs in \['settings', 'pretrain.epochs'\]"):
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=3)
     with pytest.raises(ValueError, match=r"differs in \['seed'\]"):
@@ -389,12 +395,7 @@ def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, m
 def test_pretrain_state_of_an_older_teacher_resumes_at_its_neutral_parameters(tmp_path, monkeypatch):
     # A warm start saved before a teacher parameter existed (search_outward) must resume with the
     # parameter at the value that reproduces the old teacher, and be refused at any other value.
-    config = HuntConfig(**SMALL)
-    model, venv = _model(config)
-    with monkeypatch.context() as patch:
-        _interrupt_after(patch, lambda stage, fit_state: fit_state is not None)
-        with pytest.raises(KeyboardInterrupt):
-            pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
+    config, model, venv = _interrupted_in_its_fit(tmp_path, monkeypatch)
     file = tmp_path / "state.pt"
     state = th.load(file, map_location="cpu", weights_only=True)
     assert set(HeuristicPolicy.NEUTRAL) <= set(state["key"]["settings"]["teacher_params"])
