@@ -68,7 +68,6 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch as th
 
-    from usvhunt_sb3.algos import DPOMHPPO
     from usvhunt_sb3.config import HuntConfig, parse_scenario
     from usvhunt_sb3.imitation import collect, evaluate_bc, fit
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
@@ -87,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     rollout = {"n_envs": args.n_envs, "n_steps": 128, "batch_size": 128 * args.n_envs * n_usvs}
     hp = resolve_hyperparams(args.method, env_id, conf=default_conf_path("dpomh_tuned"), hyperparams=rollout)
     venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
-    model = DPOMHPPO(env=venv, seed=args.seed, **algo_kwargs(hp))
+    model = ALGOS[args.method].cls(env=venv, seed=args.seed, **algo_kwargs(hp))
     demo = collect(venv, HeuristicPolicy(config), args.steps)
     held_out = None
     if args.held_out:

@@ -223,7 +223,7 @@ def test_fit_skipping_padding_is_the_same_fit_for_stateless_encoders(extractor):
 
 
 def test_fit_skipping_padding_keeps_it_out_of_the_running_statistics():
-    # Padding repeats each episode's first observation; the FEB's standardisers must count real steps only.
+    # Padding repeats the first recorded step of its slot; the FEB's standardisers must count real steps only.
     model, demo, (full, skip) = _fit_twice({"embed_dim": 8, "dropout": 0.2})
     assert sum(skip["rows"]) < sum(full["rows"])
     key = "evaders"
@@ -386,7 +386,7 @@ def test_pretrain_state_of_other_settings_seed_or_teacher_is_refused(tmp_path, m
     # Keyed on the teacher's parameters, not on how they were given: the defaults spelled out resume.
     same = {"separation": HeuristicPolicy(config).params["separation"]}
     result = pretrain(model, config, venv, state_dir=tmp_path, teacher_kwargs=same, steps=20, dagger_rounds=0, epochs=2)
-    assert result["resumed"] == 1
+    assert result["resumed"] == 1 and result["skip_padding"] is True
     (tmp_path / "state.pt").write_bytes(b"truncated")
     with pytest.raises(ValueError, match="cannot read the saved warm start"):
         pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
@@ -401,6 +401,7 @@ def test_pretrain_state_of_an_older_teacher_resumes_at_its_neutral_parameters(tm
     assert set(HeuristicPolicy.NEUTRAL) <= set(state["key"]["settings"]["teacher_params"])
     for name in HeuristicPolicy.NEUTRAL:
         del state["key"]["settings"]["teacher_params"][name]
+    assert state.pop("skip_padding") is True  # that version's fits encoded the padding
     th.save(state, file)
     with pytest.raises(ValueError, match=r"teacher_params.search_outward \(saved 0.0, now 0.5\)"):
         pretrain(
@@ -414,7 +415,7 @@ def test_pretrain_state_of_an_older_teacher_resumes_at_its_neutral_parameters(tm
             epochs=2,
         )
     result = pretrain(model, config, venv, state_dir=tmp_path, steps=20, dagger_rounds=0, epochs=2)
-    assert result["resumed"] == 1
+    assert result["resumed"] == 1 and result["skip_padding"] == "mixed"
 
 
 def test_heuristic_neutral_parameters_give_the_default_policy():

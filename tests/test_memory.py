@@ -247,6 +247,29 @@ def test_heuristic_searches_an_observed_relayed_sighting(share):
 
 
 def test_heuristic_observed_memory_is_a_switch():
-    with pytest.raises(ValueError, match="observed_memory must be 0 or 1"):
+    from usvhunt_sb3.policies.scripted import parse_heuristic_spec
+
+    with pytest.raises(ValueError, match=r"observed_memory=0.5 is a switch: allowed 0 or 1"):
         HeuristicPolicy(HuntConfig(), observed_memory=0.5)
+    with pytest.raises(ValueError, match="is a switch"):  # the paths that check a spec or teacher_kwargs
+        parse_heuristic_spec("heuristic:observed_memory=0.5")
     assert HeuristicPolicy(HuntConfig(), observed_memory=1).params["observed_memory"] == 1.0
+
+
+def test_a_failed_friend_hears_nothing():
+    env = _relay_world(share=True, evader_x=3000.0)
+    env.usv_active[1] = False  # the would-be receiver fails; USV 0 sees the evader
+    env.evader.xy[:] = [[SPOT, 0.0]]
+    obs = _observe(env)
+    assert obs["evaders_mask"][0, 0] == 1 and obs["evader_memory_mask"].sum() == 0
+    assert env._mem_ok[1, 0] == 0  # nor is it stored for later: a failed USV hears nothing
+
+
+def test_a_model_without_the_memory_refuses_a_relay_world(tmp_path):
+    from usvhunt_sb3.evaluation import _with_memory
+
+    relay = HuntConfig(evader_memory=True, share_sightings=True)
+    assert _with_memory(relay, True) is relay
+    with pytest.raises(ValueError, match="share_sightings=true relays sightings into the evader memory"):
+        _with_memory(relay, False)
+    assert _with_memory(HuntConfig(), True).evader_memory

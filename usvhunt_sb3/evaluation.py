@@ -249,6 +249,21 @@ def observes_evader_memory(space: Any) -> bool:
     return isinstance(space, spaces.Dict) and "evader_memory" in space.spaces
 
 
+def _with_memory(config: HuntConfig, memory: bool) -> HuntConfig:
+    """``config`` with ``evader_memory`` as a model's observation needs it.
+
+    :raises ValueError: if the model lacks the memory but ``config`` relays sightings into it.
+    """
+    if memory == config.evader_memory:
+        return config
+    if not memory and config.share_sightings:
+        raise ValueError(
+            "share_sightings=true relays sightings into the evader memory, which this model does not observe "
+            "(trained without HuntConfig.evader_memory); drop share_sightings or use a model with the memory"
+        )
+    return config.replace(evader_memory=memory)
+
+
 def load_model(
     path: str | Path,
     config: HuntConfig | str | None = None,
@@ -280,7 +295,7 @@ def load_model(
     data, _, _ = load_from_zip_file(zip_path, device="cpu", load_data=True)
     saved_space = (data or {}).get("observation_space")
     if isinstance(saved_space, spaces.Dict):
-        cfg = cfg.replace(evader_memory=observes_evader_memory(saved_space))
+        cfg = _with_memory(cfg, observes_evader_memory(saved_space))
     env = USVHuntEnv(cfg)
     space = env.observation_space(env.possible_agents[0])
     env.close()
@@ -331,8 +346,7 @@ class _Actor:
         """``config`` with the evader memory on if, and only if, the model observes it."""
         if not self.is_model:
             return config
-        memory = observes_evader_memory(self.policy.observation_space)
-        return config if memory == config.evader_memory else config.replace(evader_memory=memory)
+        return _with_memory(config, observes_evader_memory(self.policy.observation_space))
 
     def check_space(self, env: USVHuntEnv) -> None:
         if not self.is_model:

@@ -227,7 +227,7 @@ def _features(
 
     Padding follows every real step of its sequence and is masked out of the losses, so its features
     reach no loss term; but an encoder also *learns* from what it sees in training mode (the FEB's
-    running standardisers), and padding repeats each episode's first observation. It is about 40 %
+    running standardisers), and padding repeats the first recorded step of its slot. It is about 40 %
     of a warm start's minibatch steps (``padded_fraction``), and the minimap's CNN is ~90 % of its fit.
     """
     if valid is None:
@@ -378,7 +378,7 @@ def fit(
         ``optimiser``, ``rng``, ``torch_rng``, ``history``).
     :param skip_padding: encode only the real steps of a minibatch, not its padding: faster (the
         minimap's CNN is most of its fit), and the FEB's running standardisers no longer count the
-        padding, copies of each episode's first observation, as data. False: encode every step, the
+        padding, copies of the first recorded step of each slot, as data. False: encode every step, the
         fit of versions before 2026-12-17 (bit for bit, for reproducing their results).
     :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means),
         and ``padded_fraction``, the share of the last epoch's minibatch steps that were padding.
@@ -485,8 +485,9 @@ def pretrain(
         ``wall_time_s`` (summed over the interrupted parts), ``resumed`` (how many times it was
         resumed), per fit the losses (``fits``), the settings used, ``teacher_kwargs``,
         ``teacher_params`` (every parameter of the teacher, its defaults included) and
-        ``skip_padding`` (True: the fits encode real steps only, see :func:`fit`; absent in the
-        reports of versions before that change).
+        ``skip_padding`` (True: the fits encode real steps only, see :func:`fit`; ``"mixed"``:
+        resumed from a state saved by a version before that change, whose fits so far encoded the
+        padding; absent in the reports of those versions).
     :raises ValueError: on a bad setting, naming it, or a ``state_dir`` of other settings or seed.
     """
     settings = validate_pretrain(settings)
@@ -572,7 +573,8 @@ def pretrain(
         policy.log_std.fill_(settings["log_std"])
     wall = earlier_s + time.perf_counter() - start
     out = {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
-    out["skip_padding"] = True  # which fit (see fit); runs of earlier versions lack the key
+    # Which fit (see fit): a state saved by a version before the change resumed with the new one.
+    out["skip_padding"] = True if store is None or store.all_new_fit else "mixed"
     return {**out, "teacher_kwargs": teacher_kwargs, "teacher_params": expert.params}
 
 
@@ -584,6 +586,8 @@ class _WarmStartState:
     def __init__(self, path: Path, settings: Mapping[str, Any], seed: int) -> None:
         self.path = path
         self.key = {"version": _STATE_VERSION, "seed": int(seed), "settings": dict(settings)}
+        #: False once resumed from a state saved before fits skipped padding (its fits: the old fit).
+        self.all_new_fit = True
 
     def load(self) -> dict[str, Any] | None:
         file = self.path / "state.pt"
@@ -619,6 +623,7 @@ class _WarmStartState:
                 f"pretrain: the saved warm start in {self.path} differs in {differ}; resume with the "
                 f"settings it was started with, or delete {self.path} to start over"
             )
+        self.all_new_fit = bool(state.get("skip_padding", False))
         return state
 
     def save(
@@ -643,6 +648,7 @@ class _WarmStartState:
             "resumed": int(resumed),
             "wall_time_s": float(wall_time_s),
             "torch_rng": th.get_rng_state(),
+            "skip_padding": self.all_new_fit,
         }
         self.path.mkdir(parents=True, exist_ok=True)
         tmp = self.path / "state.pt.partial"

@@ -107,8 +107,9 @@ class HeuristicPolicy:
         cannot see; it changed nothing measurable there (idle USVs are rare).
     :param observed_memory: 1: with no evader in sight, also search the spots of the observation's
         ``evader_memory`` set (the world's memory, with ``HuntConfig.share_sightings`` the friends'
-        current sightings too), whichever spot is nearest, mine or the observed ones; 0 (the
-        default): my own memory only. Ignored where the observation has no such set.
+        current sightings too), whichever spot is nearest, mine or the observed ones (an observed
+        spot's coordinates saturate at +-d_comm; older than ``memory_s``: ignored); 0 (the default):
+        my own memory only. Ignored where the observation has no such set. A switch: 0 or 1.
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -127,6 +128,9 @@ class HeuristicPolicy:
         "search_outward": (0.0, 1.0, False),
         "observed_memory": (0.0, 1.0, False),
     }
+
+    #: Parameters that are switches: 0 or 1 only.
+    SWITCHES: frozenset[str] = frozenset({"observed_memory"})
 
     #: Parameters added after the first release, at the value that gives the policy from before
     #: they existed: a record that lacks one (a warm start saved by an older version) read it so.
@@ -148,8 +152,6 @@ class HeuristicPolicy:
         search_outward: float = 0.0,
         observed_memory: float = 0.0,
     ) -> None:
-        if observed_memory not in (0, 1):
-            raise ValueError(f"observed_memory must be 0 or 1 (a switch), got {observed_memory!r}")
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
         self.config = config
@@ -198,6 +200,8 @@ class HeuristicPolicy:
                 raise ValueError(
                     f"HeuristicPolicy {name}={v!r} is out of range: allowed {left}{low:g}, {high:g}{right}"
                 )
+            if name in cls.SWITCHES and v not in (0.0, 1.0):
+                raise ValueError(f"HeuristicPolicy {name}={v!r} is a switch: allowed 0 or 1")
         return {name: float(value) for name, value in params.items()}
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -312,8 +316,11 @@ class HeuristicPolicy:
         has_mem = np.isfinite(mem_d[rows, near_mem])
         mem_goal = mem_xy[rows, near_mem]
         if self.observed_memory and "evader_memory" in obs:
-            seen_xy = obs["evader_memory"][..., 1:3] * cfg.d_comm  # saturates beyond d_comm: direction only
-            seen_d = np.where(obs["evader_memory_mask"] > 0.5, np.hypot(seen_xy[..., 0], seen_xy[..., 1]), np.inf)
+            # Each coordinate saturates at +-d_comm: a spot beyond it is nearer and turned towards a
+            # diagonal, so the choice leans to far observed spots (as measured in docs/results.md 36).
+            seen_xy = obs["evader_memory"][..., 1:3] * cfg.d_comm
+            fresh = (obs["evader_memory_mask"] > 0.5) & (obs["evader_memory"][..., 5] * cfg.t_max <= self.memory_s)
+            seen_d = np.where(fresh, np.hypot(seen_xy[..., 0], seen_xy[..., 1]), np.inf)
             near_seen = np.argmin(seen_d, axis=1)
             use_seen = seen_d[rows, near_seen] < mem_d[rows, near_mem]
             mem_goal = np.where(use_seen[:, None], seen_xy[rows, near_seen], mem_goal)
