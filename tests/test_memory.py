@@ -96,8 +96,8 @@ def test_a_spot_found_empty_is_forgotten_for_good():
     assert _observe(env)["evader_memory_mask"][0, 0] == 1
 
 
-def _memory_trace(seed: int, steps: int = 60) -> list[np.ndarray]:
-    cfg = HuntConfig(n_usvs=6, n_evaders=3, evader_memory=True)
+def _memory_trace(seed: int, steps: int = 60, **config: bool) -> list[np.ndarray]:
+    cfg = HuntConfig(n_usvs=6, n_evaders=3, evader_memory=True, **config)
     env, policy = USVHuntEnv(cfg), HeuristicPolicy(cfg)
     obs, _ = env.reset(seed=seed)
     trace = []
@@ -153,17 +153,19 @@ def test_grid_baselines_place_the_memory_too():
     venv.close()
 
 
-def _relay_world(share: bool, gap: float = 700.0, evader_x: float = SPOT) -> USVHuntEnv:
-    """USV 0 at the origin sees an evader 380 m east (``evader_x``); USV 1 is ``gap`` m west, out of its view."""
+def _relay_world(
+    share: bool, gap: float = 700.0, evader_xy: tuple[float, float] = (SPOT, 0.0), evader_v: float = 3.0
+) -> USVHuntEnv:
+    """USV 0 at the origin sees an evader 380 m east (``evader_xy``); USV 1 is ``gap`` m west, out of its view."""
     env = USVHuntEnv(HuntConfig(n_usvs=3, n_evaders=1, evader_memory=True, share_sightings=share))
     env.reset(
         seed=0,
         options={
             "usv_xy": [[0.0, 0.0], [-gap, 0.0], [-5000.0, 0.0]],  # USV 2: out of everyone's d_comm
             "usv_v": [0.0, 0.0, 0.0],
-            "evader_xy": [[evader_x, 0.0]],
+            "evader_xy": [list(evader_xy)],
             "evader_psi": [0.0],
-            "evader_v": [3.0],
+            "evader_v": [evader_v],
         },
     )
     return env
@@ -192,7 +194,7 @@ def test_shared_sightings_reach_friends_in_range_only():
 
 
 def test_a_failed_friend_relays_nothing():
-    env = _relay_world(share=True, evader_x=3000.0)  # nobody sees it at the start
+    env = _relay_world(share=True, evader_xy=(3000.0, 0.0))  # nobody sees it at the start
     env.usv_active[0] = False
     env.evader.xy[:] = [[SPOT, 0.0]]  # in what was USV 0's view
     assert _observe(env)["evader_memory_mask"].sum() == 0
@@ -206,38 +208,16 @@ def test_shared_sightings_need_the_memory_and_a_bool():
 
 
 def test_shared_sightings_same_seed_same_episode():
-    cfg = HuntConfig(n_usvs=6, n_evaders=3, evader_memory=True, share_sightings=True)
-
-    def trace(seed: int) -> list[np.ndarray]:
-        env, policy = USVHuntEnv(cfg), HeuristicPolicy(cfg)
-        obs, _ = env.reset(seed=seed)
-        out = []
-        for _ in range(40):
-            batch = stack_observations(obs, env.possible_agents)
-            out.append(np.concatenate([batch["evader_memory"].ravel(), batch["evader_memory_mask"].ravel()]))
-            action = policy(batch)
-            obs, *_ = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
-        return out
-
-    a, b = trace(4), trace(4)
+    a, b = _memory_trace(4, steps=40, share_sightings=True), _memory_trace(4, steps=40, share_sightings=True)
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     assert sum(float(x[-18:].sum()) for x in a) > 0  # something was remembered or relayed
 
 
 @pytest.mark.parametrize("share", [False, True])
 def test_heuristic_searches_an_observed_relayed_sighting(share):
-    env = USVHuntEnv(HuntConfig(n_usvs=3, n_evaders=1, evader_memory=True, share_sightings=share))
-    obs, _ = env.reset(
-        seed=0,
-        options={
-            "usv_xy": [[0.0, 0.0], [-700.0, 0.0], [-5000.0, 0.0]],
-            "usv_v": [0.0, 0.0, 0.0],
-            "evader_xy": [[0.0, SPOT]],  # north of USV 0, 1,080 m from nobody else's view
-            "evader_psi": [0.0],
-            "evader_v": [0.0],
-        },
-    )
-    batch = stack_observations(obs, env.possible_agents)
+    # The evader is north of USV 0, 1,080 m from USV 1 and out of its view.
+    env = _relay_world(share, evader_xy=(0.0, SPOT), evader_v=0.0)
+    batch = _observe(env)
     plain = HeuristicPolicy(env.config)(batch)[1]
     observed = HeuristicPolicy(env.config, observed_memory=1)(batch)[1]
     # Without the relay (or without reading it) USV 1 closes on its friend, due east.
@@ -257,7 +237,7 @@ def test_heuristic_observed_memory_is_a_switch():
 
 
 def test_a_failed_friend_hears_nothing():
-    env = _relay_world(share=True, evader_x=3000.0)
+    env = _relay_world(share=True, evader_xy=(3000.0, 0.0))
     env.usv_active[1] = False  # the would-be receiver fails; USV 0 sees the evader
     env.evader.xy[:] = [[SPOT, 0.0]]
     obs = _observe(env)
