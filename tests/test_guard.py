@@ -191,3 +191,73 @@ def test_heuristic_oracle_guard_applies_to_learned_models_only(tmp_path, capsys)
         with pytest.raises(SystemExit):
             main(["--policies", "pretrained", "--guard", "80", "--guard-sparse", bad, *argv])
         assert match in capsys.readouterr().err
+
+
+def test_action_guard_vec_env_steps_with_the_guarded_actions():
+    """The guard in the loop: the wrapped VecEnv plays exactly what a plain one plays when it is given
+    ``guard_actions`` of the same observations, and not what it plays unguarded."""
+    from usvhunt_sb3.policies.guard import ActionGuardVecEnv
+    from usvhunt_sb3.vec_env import make_vec_env
+
+    cfg = HuntConfig.from_scenario("6v3", t_max=30.0)
+    sparse = (50.0, 10.0, 4)
+    guarded = ActionGuardVecEnv(make_vec_env(cfg, n_envs=2, seed=3), cfg, 400.0, 0.0, sparse)
+    plain, raw = make_vec_env(cfg, n_envs=2, seed=3), make_vec_env(cfg, n_envs=2, seed=3)
+    rng = np.random.default_rng(0)
+    obs_g, obs_p, obs_r = guarded.reset(), plain.reset(), raw.reset()
+    changed = 0
+    for _ in range(40):
+        actions = rng.uniform(-1.0, 1.0, size=(guarded.num_envs, 2)).astype(np.float32)
+        pushed = guard_actions(actions, obs_p, cfg, 400.0, 0.0, sparse)
+        changed += int(np.any(pushed != actions))
+        obs_g, _, dones_g, _ = guarded.step(actions)
+        obs_p, _, dones_p, _ = plain.step(pushed)
+        obs_r, _, _, _ = raw.step(actions)
+        for key in obs_g:
+            np.testing.assert_array_equal(obs_g[key], obs_p[key])
+        np.testing.assert_array_equal(dones_g, dones_p)
+    assert changed > 20  # the guard acted on most steps (USVs start within 400 m of each other)
+    assert not np.array_equal(obs_g["self"], obs_r["self"])  # so the guarded fleet went elsewhere
+    for env in (guarded, plain, raw):
+        env.close()
+
+
+def test_action_guard_vec_env_needs_a_reset_first():
+    from usvhunt_sb3.policies.guard import ActionGuardVecEnv
+    from usvhunt_sb3.vec_env import make_vec_env
+
+    cfg = HuntConfig.from_scenario("3v1")
+    env = ActionGuardVecEnv(make_vec_env(cfg, seed=0), cfg, 150.0)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step_async(np.zeros((env.num_envs, 2), dtype=np.float32))
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("section", "message"),
+    [
+        ({"horizon": 10}, r"action_guard.separation is required"),
+        ({"separation": 0}, r"action_guard.separation=0.0 is out of range: allowed \(0, inf\)"),
+        ({"separation": "far"}, r"action_guard.separation must be a number"),
+        ({"separation": 150, "horizon": -1}, r"action_guard.horizon=-1.0 is out of range"),
+        ({"separation": 150, "sparse": [50, 10]}, r"action_guard.sparse=.* must be \(separation, horizon"),
+        ({"separation": 150, "sparse": [50, 10, 0]}, r"action_guard.sparse min_friends=0 is out of range"),
+        ({"separation": 150, "sparse": "50:10:11"}, r"action_guard.sparse must be \[separation"),
+        ({"separation": 150, "radius": 3}, r"action_guard: unknown key\(s\) \['radius'\]"),
+        (150, r"action_guard must be a mapping"),
+    ],
+)
+def test_check_action_guard_names_the_field(section, message):
+    from usvhunt_sb3.policies.guard import check_action_guard
+
+    with pytest.raises(ValueError, match=message):
+        check_action_guard(section)
+
+
+def test_check_action_guard_fills_the_defaults():
+    from usvhunt_sb3.policies.guard import check_action_guard
+
+    assert check_action_guard(None) is None
+    assert check_action_guard({"separation": 150}) == {"separation": 150.0, "horizon": 0.0, "sparse": None}
+    full = check_action_guard({"separation": 150, "horizon": 2, "sparse": [50, 10, 11]})
+    assert full == {"separation": 150.0, "horizon": 2.0, "sparse": [50.0, 10.0, 11]}

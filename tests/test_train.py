@@ -149,6 +149,8 @@ def test_unknown_keys_are_rejected_with_the_valid_ones(tmp_path):
         ("teacher_model", 3, r"teacher_model=3 is invalid"),
         ("teacher_guard", 0, r"teacher_guard=0 is out of range: allowed \(0, inf\]"),
         ("teacher_guard", "far", r"teacher_guard must be a number"),
+        ("action_guard", {"separation": -1}, r"action_guard.separation=-1.0 is out of range: allowed \(0, inf\)"),
+        ("action_guard", 150, r"action_guard must be a mapping"),
     ],
 )
 def test_bad_values_name_the_field(tmp_path, key, value, message):
@@ -443,6 +445,30 @@ def test_a_saved_model_with_the_guard_teaches_the_bc_term(tmp_path):
     record = yaml.safe_load((run_dir / "config.yml").read_text())
     assert record["bc_teacher"]["model"] == str(tmp_path / "source.zip") and record["bc_teacher"]["guard"] == 100.0
     assert len(record["bc_teacher"]["sha256"]) == 64
+
+
+def test_action_guard_puts_the_guard_in_the_training_loop(tmp_path):
+    guard = {"separation": 150, "sparse": [50, 10, 4]}
+    common = dict(log_folder=tmp_path, env_kwargs=SHORT, hyperparams={**TINY, "action_guard": guard}, verbose=0)
+    model, run_dir = train("dpomh", "6v3", n_timesteps=96, **common)
+    wrapper = _guard_of(model.get_env())
+    assert (wrapper.separation, wrapper.horizon, wrapper.sparse) == (150.0, 0.0, (50.0, 10.0, 4))
+    record = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert record["hyperparams"]["action_guard"] == {"separation": 150.0, "horizon": 0.0, "sparse": [50.0, 10.0, 4]}
+    # Resumed, the run keeps its guard; without the section, no guard.
+    model, _ = train("dpomh", "6v3", n_timesteps=192, resume=True, **common)
+    assert _guard_of(model.get_env()).separation == 150.0
+    model, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "plain", env_kwargs=SHORT, hyperparams=TINY,
+                     verbose=0)  # fmt: skip
+    assert _guard_of(model.get_env()) is None
+
+
+def _guard_of(venv):
+    from usvhunt_sb3.policies.guard import ActionGuardVecEnv
+
+    while venv is not None and not isinstance(venv, ActionGuardVecEnv):
+        venv = getattr(venv, "venv", None)
+    return venv
 
 
 def test_init_from_with_on_init_fine_tunes_by_dagger(tmp_path):

@@ -537,7 +537,7 @@ def train(
     n_timesteps_total = hp["n_timesteps"]
 
     if last is None:
-        venv = make_vec_env(hunt_config, n_envs=n_envs, seed=seed)
+        venv = _guarded(make_vec_env(hunt_config, n_envs=n_envs, seed=seed), hunt_config, hp)
         model = spec.cls(env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp))
         state: dict[str, Any] = {}
         pretrain_section = hp.get("pretrain")
@@ -552,7 +552,7 @@ def train(
         # Fresh episodes rather than a replay of the first run's: offset the seeds by the step count,
         # above 2**20 to stay clear of the evaluation seeds (10_000 + k).
         resume_seed = seed + _RESUME_SEED_OFFSET + steps
-        venv = make_vec_env(hunt_config, n_envs=n_envs, seed=resume_seed)
+        venv = _guarded(make_vec_env(hunt_config, n_envs=n_envs, seed=resume_seed), hunt_config, hp)
         model = spec.cls.load(zip_path, env=venv, device=device, tensorboard_log=tb_dir, verbose=verbose)
         model.set_random_seed(resume_seed)
         if verbose >= 1:
@@ -673,6 +673,16 @@ def _pretrain(
             f"pretrain: {result['env_steps']} teacher/DAgger transitions in {result['wall_time_s']:.0f} s "
             f"(not counted in num_timesteps); saved {saved}"
         )
+
+
+def _guarded(venv: Any, config: HuntConfig, hp: Mapping[str, Any]) -> Any:
+    """``venv`` with the separation guard in the loop if the hyperparameters ask for one (``action_guard``)."""
+    guard = hp.get("action_guard")
+    if guard is None:
+        return venv
+    from .policies.guard import ActionGuardVecEnv
+
+    return ActionGuardVecEnv(venv, config, guard["separation"], guard["horizon"], guard["sparse"])
 
 
 def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:

@@ -52,6 +52,11 @@ Keys (all optional in a section; the merged result is validated):
                         (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`; not ``pretrain``)
 ``teacher_guard``       null or > 0 (m): add the separation guard of
                         :mod:`usvhunt_sb3.policies.guard` to the ``bc_coef`` teacher's actions
+``action_guard``        null (off) or ``{separation: R, horizon: T, sparse: [R2, T2, K]}``: the
+                        separation guard of :mod:`usvhunt_sb3.policies.guard` in the loop, on
+                        every action the training worlds step with
+                        (:class:`~usvhunt_sb3.policies.guard.ActionGuardVecEnv`; ``horizon`` 0
+                        and ``sparse`` null by default)
 ``env_kwargs``          :class:`~usvhunt_sb3.config.HuntConfig` overrides (not ``n_usvs`` /
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
@@ -133,13 +138,14 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
+    "action_guard",
     "env_kwargs",
     "curriculum",
     "pretrain",
 )
-_MAPPING_KEYS = ("policy_kwargs", "teacher_kwargs", "env_kwargs", "curriculum", "pretrain")
+_MAPPING_KEYS = ("policy_kwargs", "teacher_kwargs", "action_guard", "env_kwargs", "curriculum", "pretrain")
 #: Mapping keys that may be null (the feature is off).
-_OPTIONAL_MAPPINGS = ("curriculum", "pretrain")
+_OPTIONAL_MAPPINGS = ("action_guard", "curriculum", "pretrain")
 #: Keys that drive the run itself (the worlds, the warm start, the teacher) ...
 _RUN_KEYS = (
     "n_timesteps",
@@ -150,6 +156,7 @@ _RUN_KEYS = (
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
+    "action_guard",
 )
 #: ... and the keys passed to the algorithm's constructor.
 _ALGO_KEYS = tuple(k for k in HYPERPARAM_KEYS if k not in _RUN_KEYS)
@@ -388,6 +395,10 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
             raise ValueError(f"teacher_model={model!r} is invalid: allowed null, 'pretrained' or a saved model's path")
     if out.get("teacher_guard") is not None:
         out["teacher_guard"] = _as_float("teacher_guard", out["teacher_guard"], 0.0, low_open=True)
+    if out.get("action_guard") is not None:
+        from .policies.guard import check_action_guard
+
+        out["action_guard"] = check_action_guard(out["action_guard"])
     if out.get("curriculum") is not None:
         _check_curriculum(out["curriculum"])
     if out.get("pretrain") is not None:

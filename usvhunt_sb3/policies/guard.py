@@ -33,6 +33,13 @@ Usage::
 or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 150`` (``--guard 50
 --guard-horizon 10`` for the look-ahead guard; ``benchmarks/compare.py --guard R`` guards every
 trained method of a comparison).
+
+**In the loop.** :class:`ActionGuardVecEnv` guards every action a VecEnv steps with, so that PPO
+trains on the guarded fleet's episodes (the ``action_guard`` hyperparameter of
+:mod:`usvhunt_sb3.zoo`). The guard is a deterministic function of the USV's observation and its
+action, so to the policy it is part of the world's dynamics: the action PPO samples, and its
+log-probability, stay the policy's own, and the training stays on-policy. A policy trained so
+should be evaluated with the same guard (its run's ``config.yml`` records it).
 """
 
 from __future__ import annotations
@@ -41,13 +48,17 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from ..config import HuntConfig
 from .scripted import separation_push
 
 __all__ = [
+    "ActionGuardVecEnv",
     "add_separation_guard",
     "apply_push",
+    "check_action_guard",
     "check_guard_options",
     "check_horizon",
     "check_sparse",
@@ -312,3 +323,93 @@ class _GuardedCallable:
     def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
         actions = self.policy(obs, *args, **kwargs)
         return guard_actions(actions, obs, self.config, self.separation, self.horizon, self.sparse)
+
+
+#: The keys of an ``action_guard`` section and their defaults (``separation`` has none).
+ACTION_GUARD_KEYS = ("separation", "horizon", "sparse")
+
+
+def check_action_guard(section: Mapping[str, Any] | None, name: str = "action_guard") -> dict[str, Any] | None:
+    """An ``action_guard`` section, checked and completed: ``{"separation": R, "horizon": T,
+    "sparse": [R2, T2, K] or None}``, or None for no guard.
+
+    :param section: a mapping with ``separation`` (m, > 0) and optionally ``horizon`` (s, >= 0; 0 by
+        default) and ``sparse`` (``[R, T, K]`` or null), as the arguments of :func:`guard_actions`.
+    :param name: the section's name in the errors.
+    :raises ValueError: on an unknown key, a missing ``separation`` or a value out of range, naming
+        the field and its allowed range.
+    """
+    if section is None:
+        return None
+    if not isinstance(section, Mapping):
+        raise ValueError(f"{name} must be a mapping with the keys {list(ACTION_GUARD_KEYS)} or null, got {section!r}")
+    unknown = sorted(set(section) - set(ACTION_GUARD_KEYS))
+    if unknown:
+        raise ValueError(f"{name}: unknown key(s) {unknown}; valid keys: {list(ACTION_GUARD_KEYS)}")
+    if section.get("separation") is None:
+        raise ValueError(f"{name}.separation is required: the guard's distance (m), allowed (0, inf)")
+
+    def number(key: str, value: Any) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name}.{key} must be a number, got {value!r}")
+        return float(value)
+
+    separation = check_separation(number("separation", section["separation"]), f"{name}.separation")
+    horizon = check_horizon(number("horizon", section.get("horizon", 0.0)), f"{name}.horizon")
+    sparse = section.get("sparse")
+    if sparse is not None:
+        if isinstance(sparse, str) or not isinstance(sparse, list | tuple):
+            raise ValueError(f"{name}.sparse must be [separation, horizon, min_friends] or null, got {sparse!r}")
+        sparse = list(check_sparse(tuple(sparse), f"{name}.sparse"))
+    return {"separation": separation, "horizon": horizon, "sparse": sparse}
+
+
+class ActionGuardVecEnv(VecEnvWrapper):
+    """The separation guard in the loop: each step's actions are guarded (:func:`guard_actions`)
+    with the observations they answer, the last ones this VecEnv returned.
+
+    :param venv: a VecEnv of hunting worlds whose observations have ``friends`` and ``friends_mask``
+        (e.g. :func:`~usvhunt_sb3.vec_env.make_vec_env`).
+    :param config: the worlds' parameters.
+    :param separation: the guard's distance (m), > 0.
+    :param horizon: its look-ahead (s), >= 0.
+    :param sparse: ``(separation, horizon, min_friends)`` of the guard of USVs that see fewer than
+        ``min_friends`` friends, or None.
+    :raises ValueError: on a value out of range.
+    """
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        config: HuntConfig,
+        separation: float,
+        horizon: float = 0.0,
+        sparse: SparseGuard | None = None,
+    ) -> None:
+        super().__init__(venv)
+        self.config = config
+        self.separation = check_separation(separation)
+        self.horizon = check_horizon(horizon)
+        self.sparse = check_sparse(None if sparse is None else tuple(sparse))
+        self._obs: Any = None
+
+    def reset(self) -> VecEnvObs:
+        """Reset the worlds and keep their observations for the first step's guard."""
+        self._obs = self.venv.reset()
+        return self._obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Step with the guarded ``actions``.
+
+        :param actions: (num_envs, 2) actions answering the last observations.
+        :raises RuntimeError: before the first :meth:`reset`.
+        """
+        if self._obs is None:
+            raise RuntimeError("ActionGuardVecEnv: reset() must come before the first step")
+        self.venv.step_async(guard_actions(actions, self._obs, self.config, self.separation, self.horizon, self.sparse))
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Finish the step and keep its observations (those of the next episode where one ended)."""
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self._obs = obs
+        return obs, rewards, dones, infos
