@@ -461,6 +461,11 @@ def test_action_guard_puts_the_guard_in_the_training_loop(tmp_path):
     model, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "plain", env_kwargs=SHORT, hyperparams=TINY,
                      verbose=0)  # fmt: skip
     assert _guard_of(model.get_env()) is None
+    # The warm start plays the guarded worlds too (it resets them before its first step).
+    hp = {**TINY, "action_guard": guard, "pretrain": {"steps": 4, "dagger_rounds": 1, "dagger_steps": 4, "epochs": 1}}
+    model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "warm", env_kwargs=SHORT,
+                           hyperparams=hp, verbose=0)  # fmt: skip
+    assert (run_dir / "pretrain.json").is_file() and _guard_of(model.get_env()) is not None
 
 
 def _guard_of(venv):
