@@ -325,7 +325,7 @@ class _GuardedCallable:
         return guard_actions(actions, obs, self.config, self.separation, self.horizon, self.sparse)
 
 
-#: The keys of an ``action_guard`` section and their defaults (``separation`` has none).
+#: The keys of an ``action_guard`` section (``separation`` is required; ``horizon`` defaults to 0, ``sparse`` to null).
 ACTION_GUARD_KEYS = ("separation", "horizon", "sparse")
 
 
