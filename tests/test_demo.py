@@ -47,3 +47,15 @@ def test_demo_cli_with_the_guard(tmp_path, capsys):
     with pytest.raises(SystemExit):  # a sparse guard needs the guard itself
         main([*args, "--guard-sparse", "50:10:8"])
     assert "--guard-sparse needs a guard" in capsys.readouterr().err
+
+
+def test_demo_cli_with_env_kwargs(tmp_path, capsys):
+    args = ["--model", "pretrained", "--scenario", "3v1", "--failures", "1", "--max-steps", "4", "--size", "120"]
+    assert main([*args, "--out", str(tmp_path), "--env-kwargs", "evader_memory=true", "share_captures=true"]) == 0
+    assert (tmp_path / "dpomh_12v6_3v1_seed0_f1_evader_memory-True_share_captures-True.png").exists()
+    with pytest.raises(SystemExit):  # the news needs the memory: named in the error
+        main([*args, "--out", str(tmp_path), "--env-kwargs", "share_captures=true"])
+    assert "share_captures=true needs evader_memory=true" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args, "--out", str(tmp_path), "--env-kwargs", "max_failures=2"])
+    assert "set it with the scenario or failures" in capsys.readouterr().err

@@ -253,3 +253,109 @@ def test_a_model_without_the_memory_refuses_a_relay_world(tmp_path):
     with pytest.raises(ValueError, match="share_sightings=true relays sightings into the evader memory"):
         _with_memory(relay, False)
     assert _with_memory(HuntConfig(), True).evader_memory
+
+
+def _news_world(share: bool) -> USVHuntEnv:
+    """A chain of USVs 700 m apart (0, 1, 2; each hears its neighbours only) and USV 3 far off.
+
+    USV 1 saw the evader at the start; the evader is then 380 m east of USV 0, in its view only.
+    """
+    env = USVHuntEnv(HuntConfig(n_usvs=4, n_evaders=1, evader_memory=True, share_captures=share))
+    env.reset(
+        seed=0,
+        options={
+            "usv_xy": [[0.0, 0.0], [-700.0, 0.0], [-1400.0, 0.0], [-9000.0, 0.0]],
+            "usv_v": [0.0] * 4,
+            "evader_xy": [[-320.0, 0.0]],  # 320 m from USV 0, 380 m from USV 1
+            "evader_psi": [0.0],
+            "evader_v": [0.0],
+        },
+    )
+    _observe(env)
+    env.evader.xy[:] = [[SPOT, 0.0]]
+    env._t = 1
+    return env
+
+
+@pytest.mark.parametrize("share", [False, True])
+def test_capture_news_spreads_one_hop_per_step(share):
+    env = _news_world(share)
+    assert _observe(env)["evader_memory_mask"][:, 0].tolist() == [0.0, 1.0, 0.0, 0.0]  # USV 1 remembers it
+    env.captured[0], env.capture_time[0], env._t = True, 2.0, 2  # captured at step 2 beside USV 0
+    heard = []
+    for t in (2, 3, 4, 5):
+        env._t = t
+        mask = _observe(env)["evader_memory_mask"][:, 0]
+        heard.append(env._news[:, 0].tolist() if share else [])
+        # USV 1 keeps the ghost until the news reaches it, one hop from the witness, at step 3.
+        assert mask[1] == (1.0 if (not share or t < 3) else 0.0)
+    if share:
+        assert heard == [
+            [True, False, False, False],  # the witness: it had the evader in view
+            [True, True, False, False],
+            [True, True, True, False],  # USV 2 is 1,400 m from USV 0: two hops
+            [True, True, True, False],  # USV 3 is out of every link
+        ]
+
+
+def test_capture_news_skips_failed_usvs():
+    env = _news_world(share=True)
+    _observe(env)
+    env.usv_active[1] = False  # the only link between USV 0 and USV 2
+    env.captured[0], env.capture_time[0], env._t = True, 2.0, 2
+    for t in (2, 3, 4, 5):
+        env._t = t
+        _observe(env)
+    assert env._news[:, 0].tolist() == [True, False, False, False]
+
+
+def test_capture_news_needs_the_memory_and_a_bool():
+    with pytest.raises(ValueError, match="share_captures=true needs evader_memory=true"):
+        HuntConfig(share_captures=True)
+    with pytest.raises(ValueError, match="share_captures must be a bool"):
+        HuntConfig(evader_memory=True, share_captures=1)
+
+
+def test_capture_news_same_seed_same_episode_and_off_changes_nothing():
+    a, b = _memory_trace(4, steps=120, share_captures=True), _memory_trace(4, steps=120, share_captures=True)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    # Off, the world is the one of before: the same trace as without the field.
+    off, plain = _memory_trace(4, steps=60, share_captures=False), _memory_trace(4, steps=60)
+    assert all(np.array_equal(x, y) for x, y in zip(off, plain, strict=True))
+
+
+def test_a_model_without_the_memory_refuses_a_news_world():
+    from usvhunt_sb3.evaluation import _with_memory
+
+    news = HuntConfig(evader_memory=True, share_captures=True)
+    with pytest.raises(ValueError, match="share_captures=true spreads capture news into the evader memory"):
+        _with_memory(news, False)
+
+
+def test_heuristic_without_its_own_memory_obeys_the_news():
+    env = USVHuntEnv(HuntConfig(n_usvs=4, n_evaders=1, evader_memory=True, share_captures=True))
+    usv_xy = [[0.0, 0.0], [-700.0, 0.0], [-1400.0, 0.0], [-9000.0, 0.0]]
+    evader = {"evader_xy": [[-320.0, 0.0]], "evader_psi": [0.0], "evader_v": [0.0]}
+    env.reset(seed=0, options={"usv_xy": usv_xy, "usv_v": [0.0] * 4, **evader})
+    own, world_only = (
+        HeuristicPolicy(env.config, observed_memory=1),
+        HeuristicPolicy(env.config, observed_memory=1, own_memory=0),
+    )
+    for t in range(4):  # USV 1 sees the evader at step 0; it then sits beside USV 0, captured at step 2
+        env._t = t
+        if t == 1:
+            env.evader.xy[:] = [[SPOT, 0.0]]
+        if t == 2:
+            env.captured[0], env.capture_time[0] = True, 2.0
+        batch = _observe(env)
+        a_own, a_world = own(batch)[1], world_only(batch)[1]
+    assert batch["evader_memory_mask"][1].sum() == 0  # by step 3 USV 1 has heard of the capture
+    # With its own memory USV 1 still heads for the ghost, east; reading the world's only, it idles
+    # between its two friends (their centroid is where it is).
+    assert a_own[0] > 0.9 and abs(a_own[1]) < 1e-6
+    assert np.hypot(a_world[0], a_world[1]) < 1e-6
+
+
+def test_heuristic_own_memory_is_a_switch():
+    with pytest.raises(ValueError, match=r"own_memory=0.5 is a switch: allowed 0 or 1"):
+        HeuristicPolicy(HuntConfig(), own_memory=0.5)

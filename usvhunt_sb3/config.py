@@ -82,6 +82,7 @@ class HuntConfig:
     ``evader_strategy``          "apf"      name of a registered evader strategy
     ``evader_memory``            False      add each USV's memory of evaders out of sight [extension, below]
     ``share_sightings``          False      with the memory: friends in d_comm relay what they see [below]
+    ``share_captures``           False      with the memory: the news of a capture spreads over the links [below]
     ===========================  =========  ==========================================================
 
     Start state: the USVs stand line-abreast, at rest, sharing one random heading; the
@@ -119,6 +120,16 @@ class HuntConfig:
     there once nobody in my range sees it. Why: with 6 of 12 USVs failing the hunt loses the
     evaders that leave the 400 m view (docs/results.md, section 34), and USVs that can talk over
     1,200 m could tell each other what they see.
+
+    Shared captures (an extension, off by default; needs ``evader_memory``): with
+    ``share_captures`` the news of a capture spreads over the radio links: at the step of the
+    capture the active USVs that had the evader within ``d_obs`` see it vanish, and at every later
+    step every active USV within ``d_comm`` of one that knows learns it (one hop per step); a USV
+    that knows forgets that evader. Without it a USV that did not watch a capture keeps chasing the
+    dead-reckoned spot of the captured evader (the memory's rule above). Why: a broken fleet spends
+    its few free USVs on those ghosts; the news alone raised the shipped policy's success with 6 of
+    12 USVs failing (docs/results.md, section 38). Much less than ``share_sightings``: one bit per
+    evader, no positions.
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """
@@ -168,6 +179,7 @@ class HuntConfig:
     evader_strategy: str = "apf"
     evader_memory: bool = False
     share_sightings: bool = False
+    share_captures: bool = False
     _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -210,11 +222,13 @@ class HuntConfig:
                 raise ValueError(f"{name} must be a pair (value at d=0, value at d=1), got {value!r}")
             for i, v in enumerate(value):
                 _check_float(f"{name}[{i}]", v, low=0.0, low_open=True)
-        for name in ("shared_reward", "evader_memory", "failures_uniform", "share_sightings"):
+        for name in ("shared_reward", "evader_memory", "failures_uniform", "share_sightings", "share_captures"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool (true or false), got {getattr(self, name)!r}")
         if self.share_sightings and not self.evader_memory:
             raise ValueError("share_sightings=true needs evader_memory=true (relayed sightings enter the memory set)")
+        if self.share_captures and not self.evader_memory:
+            raise ValueError("share_captures=true needs evader_memory=true (the news clears the memory set)")
         _check_float("team_spirit", self.team_spirit, low=0.0, high=1.0)
         if not self.shared_reward and self.team_spirit != 1.0:
             # Two knobs for one thing would leave a reader guessing which wins.

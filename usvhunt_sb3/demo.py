@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -64,6 +64,7 @@ def run_demo(
     guard: float | None = None,
     guard_horizon: float = 0.0,
     guard_sparse: SparseGuard | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
@@ -84,11 +85,16 @@ def run_demo(
         (files ``*_guardRhT``); 0: as they are.
     :param guard_sparse: ``(R, T, K)``: a USV that sees fewer than K friends gets the guard of R m
         with a T s look-ahead instead (files ``*_guardR_belowK_guardRhT``), or None.
+    :param env_kwargs: :class:`~usvhunt_sb3.config.HuntConfig` overrides of the world, e.g.
+        ``{"evader_memory": True, "share_captures": True}`` (files ``*_KEY-VALUE``).
     :return: the episode metrics plus the written paths.
     """
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
-    config = HuntConfig.from_scenario(scenario, max_failures=failures)
+    env_kwargs = dict(env_kwargs or {})
+    for key in sorted(set(env_kwargs) & {"n_usvs", "n_evaders", "max_failures"}):
+        raise ValueError(f"env_kwargs {key}: set it with the scenario or failures argument")
+    config = HuntConfig.from_scenario(scenario, max_failures=failures, **env_kwargs)
     if isinstance(policy, str) and policy == "pretrained":
         from .pretrained import pretrained_path
 
@@ -106,7 +112,11 @@ def run_demo(
     env = USVHuntEnv(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = out / (f"{name}_{config.scenario}_seed{seed}" + (f"_f{failures}" if failures else ""))
+    stem = out / (
+        f"{name}_{config.scenario}_seed{seed}"
+        + (f"_f{failures}" if failures else "")
+        + "".join(f"_{key}-{value}" for key, value in sorted(env_kwargs.items()))
+    )
     return record_episode(
         env,
         episode_policy,
@@ -163,7 +173,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="R:T:K",
         help="a USV that sees fewer than K friends gets the guard of R m with a T s look-ahead instead",
     )
+    p.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="HuntConfig overrides of the world (YAML values), e.g. evader_memory=true share_captures=true",
+    )
     args = p.parse_args(argv)
+    from .zoo import parse_overrides
+
+    try:
+        env_kwargs = parse_overrides(args.env_kwargs)
+    except ValueError as err:
+        p.error(f"--env-kwargs: {err}")
     try:
         check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
     except ValueError as err:
@@ -185,8 +208,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             guard=args.guard,
             guard_horizon=args.guard_horizon,
             guard_sparse=args.guard_sparse,
+            env_kwargs=env_kwargs,
         )
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, TypeError, FileNotFoundError) as err:
         p.error(str(err))
     status = "all captured" if result["is_success"] else f"{result['captures']} captured"
     print(f"{status} in {result['episode_steps']} s; wrote {result['path_video']} and {result['path_png']}")

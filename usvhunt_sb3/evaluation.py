@@ -252,7 +252,7 @@ def observes_evader_memory(space: Any) -> bool:
 def _with_memory(config: HuntConfig, memory: bool) -> HuntConfig:
     """``config`` with ``evader_memory`` as a model's observation needs it.
 
-    :raises ValueError: if the model lacks the memory but ``config`` relays sightings into it.
+    :raises ValueError: if the model lacks the memory but ``config`` relays sightings or captures into it.
     """
     if memory == config.evader_memory:
         return config
@@ -260,6 +260,11 @@ def _with_memory(config: HuntConfig, memory: bool) -> HuntConfig:
         raise ValueError(
             "share_sightings=true relays sightings into the evader memory, which this model does not observe "
             "(trained without HuntConfig.evader_memory); drop share_sightings or use a model with the memory"
+        )
+    if not memory and config.share_captures:
+        raise ValueError(
+            "share_captures=true spreads capture news into the evader memory, which this model does not observe "
+            "(trained without HuntConfig.evader_memory); drop share_captures or use a model with the memory"
         )
     return config.replace(evader_memory=memory)
 

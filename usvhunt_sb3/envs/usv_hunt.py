@@ -32,7 +32,9 @@ key                shape        content (i-centred, world-aligned axes, scaled t
                                 with their last seen velocity: d, x, y / d_comm, velocity
                                 difference / (2 v_max), seconds since seen / t_max; with
                                 ``HuntConfig.share_sightings`` also those seen now only by an
-                                active friend within d_comm (age 0)
+                                active friend within d_comm (age 0); with
+                                ``HuntConfig.share_captures`` without the evaders I have heard
+                                were captured
 ``evader_memory_mask`` (M,)
 ================== ============ ================================================================
 
@@ -249,6 +251,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._mem_vel = np.zeros((n, m, 2))
         self._mem_t = np.zeros((n, m))
         self._mem_ok = np.zeros((n, m), dtype=bool)
+        # share_captures: who has heard of which capture, and the step the news has spread to.
+        self._news = np.zeros((n, m), dtype=bool)
+        self._news_step = 0
         self._failures = 0
         # Drawn after the spawn so that the layouts of a seed do not depend on this option.
         cap = cfg.max_failures
@@ -933,6 +938,8 @@ def _remember(
         d = np.hypot(rel[..., 0], rel[..., 1])
         env._mem_ok |= known
         env._mem_ok &= known | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
+        if cfg.share_captures:
+            env._mem_ok &= ~_spread_news(env)
         shown[w] = env._mem_ok & ~seen & env.usv_active[:, None]
         dist[w] = d
         feats[w, ..., 0] = d / cfg.d_comm
@@ -945,6 +952,26 @@ def _remember(
     mem = mem.reshape(w_count, n, m, -1)
     np.minimum(np.maximum(mem, -1.0, out=mem), 1.0, out=mem)
     return {"evader_memory": mem, "evader_memory_mask": mem_mask.reshape(w_count, n, m)}
+
+
+def _spread_news(env: USVHuntEnv) -> np.ndarray:
+    """``HuntConfig.share_captures``: who has heard of which capture, brought up to the current step.
+
+    At the step of a capture the active USVs that had the evader within ``d_obs`` saw it vanish; at
+    every later step the news goes one hop further over the radio links (active friends within
+    ``d_comm``, the ``friends`` set's links). Updated once per world step.
+
+    :return: (N, M) bool, USV i has heard that evader m is captured.
+    """
+    cfg = env.config
+    act = env.usv_active
+    while env._news_step < env._t:
+        env._news_step += 1
+        links = (env._uu_dist <= cfg.d_comm) & act[:, None] & act[None, :]
+        env._news |= (links.astype(np.int32) @ env._news.astype(np.int32)) > 0
+        witness = (env.capture_time == env._news_step * cfg.dt)[None, :] & (env._ue_dist < cfg.d_obs)
+        env._news |= witness & act[:, None]
+    return env._news
 
 
 def _stack(parts: list[np.ndarray]) -> np.ndarray:

@@ -110,6 +110,9 @@ class HeuristicPolicy:
         current sightings too), whichever spot is nearest, mine or the observed ones (an observed
         spot's coordinates saturate at +-d_comm; older than ``memory_s``: ignored); 0 (the default):
         my own memory only. Ignored where the observation has no such set. A switch: 0 or 1.
+    :param own_memory: 0: with ``observed_memory=1``, search the observed set's spots only, not my own
+        memory's (so that ``HuntConfig.share_captures`` news, which removes captured evaders from the
+        observed set, is obeyed: my own memory keeps them); 1 (the default): both. A switch: 0 or 1.
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -127,14 +130,15 @@ class HeuristicPolicy:
         "herd_arc": (0.0, 2 * np.pi, False),
         "search_outward": (0.0, 1.0, False),
         "observed_memory": (0.0, 1.0, False),
+        "own_memory": (0.0, 1.0, False),
     }
 
     #: Parameters that are switches: 0 or 1 only.
-    SWITCHES: frozenset[str] = frozenset({"observed_memory"})
+    SWITCHES: frozenset[str] = frozenset({"observed_memory", "own_memory"})
 
     #: Parameters added after the first release, at the value that gives the policy from before
     #: they existed: a record that lacks one (a warm start saved by an older version) read it so.
-    NEUTRAL: dict[str, float] = {"search_outward": 0.0, "observed_memory": 0.0}
+    NEUTRAL: dict[str, float] = {"search_outward": 0.0, "observed_memory": 0.0, "own_memory": 1.0}
 
     def __init__(
         self,
@@ -151,6 +155,7 @@ class HeuristicPolicy:
         herd_arc: float = 2.0,
         search_outward: float = 0.0,
         observed_memory: float = 0.0,
+        own_memory: float = 1.0,
     ) -> None:
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
@@ -167,6 +172,7 @@ class HeuristicPolicy:
         self.herd_arc = herd_arc
         self.search_outward = search_outward
         self.observed_memory = float(observed_memory)
+        self.own_memory = float(own_memory)
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -322,7 +328,9 @@ class HeuristicPolicy:
             fresh = (obs["evader_memory_mask"] > 0.5) & (obs["evader_memory"][..., 5] * cfg.t_max <= self.memory_s)
             seen_d = np.where(fresh, np.hypot(seen_xy[..., 0], seen_xy[..., 1]), np.inf)
             near_seen = np.argmin(seen_d, axis=1)
-            use_seen = seen_d[rows, near_seen] < mem_d[rows, near_mem]
+            if not self.own_memory:
+                has_mem = np.zeros_like(has_mem)
+            use_seen = seen_d[rows, near_seen] < np.where(has_mem, mem_d[rows, near_mem], np.inf)
             mem_goal = np.where(use_seen[:, None], seen_xy[rows, near_seen], mem_goal)
             has_mem = has_mem | use_seen
         # No memory: follow the nearest friend that is far and on the move (likely tailing an
