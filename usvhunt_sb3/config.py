@@ -128,8 +128,9 @@ class HuntConfig:
     that knows forgets that evader. Without it a USV that did not watch a capture keeps chasing the
     dead-reckoned spot of the captured evader (the memory's rule above). Why: a broken fleet spends
     its few free USVs on those ghosts; the news alone raised the shipped policy's success with 6 of
-    12 USVs failing (docs/results.md, section 38). Much less than ``share_sightings``: one bit per
-    evader, no positions.
+    12 USVs failing from 0.41 to 0.45 (500 episodes), but cost it 0.18 at 24v12, where it was not
+    trained with the news (docs/results.md, section 38). Much less than ``share_sightings``: one bit
+    per evader, no positions.
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """
