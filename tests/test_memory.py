@@ -359,3 +359,13 @@ def test_heuristic_without_its_own_memory_obeys_the_news():
 def test_heuristic_own_memory_is_a_switch():
     with pytest.raises(ValueError, match=r"own_memory=0.5 is a switch: allowed 0 or 1"):
         HeuristicPolicy(HuntConfig(), own_memory=0.5)
+    with pytest.raises(ValueError, match="own_memory=0 needs observed_memory=1"):
+        HeuristicPolicy(HuntConfig(), own_memory=0)
+    from usvhunt_sb3.policies.scripted import parse_heuristic_spec
+
+    with pytest.raises(ValueError, match="own_memory=0 needs observed_memory=1"):
+        parse_heuristic_spec("heuristic:own_memory=0")
+    assert parse_heuristic_spec("heuristic:observed_memory=1:own_memory=0") == {
+        "observed_memory": 1.0,
+        "own_memory": 0.0,
+    }

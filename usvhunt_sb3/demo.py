@@ -92,8 +92,9 @@ def run_demo(
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
     env_kwargs = dict(env_kwargs or {})
-    for key in sorted(set(env_kwargs) & {"n_usvs", "n_evaders", "max_failures"}):
-        raise ValueError(f"env_kwargs {key}: set it with the scenario or failures argument")
+    fixed = sorted(set(env_kwargs) & {"n_usvs", "n_evaders", "max_failures"})
+    if fixed:
+        raise ValueError(f"env_kwargs {fixed[0]}: set it with the scenario or failures argument")
     config = HuntConfig.from_scenario(scenario, max_failures=failures, **env_kwargs)
     if isinstance(policy, str) and policy == "pretrained":
         from .pretrained import pretrained_path

@@ -208,6 +208,9 @@ class HeuristicPolicy:
                 )
             if name in cls.SWITCHES and v not in (0.0, 1.0):
                 raise ValueError(f"HeuristicPolicy {name}={v!r} is a switch: allowed 0 or 1")
+        if float(params.get("own_memory", 1.0)) == 0.0 and float(params.get("observed_memory", 0.0)) == 0.0:
+            # Without the observed set the heuristic would have no memory at all, silently.
+            raise ValueError("HeuristicPolicy own_memory=0 needs observed_memory=1 (the memory it searches instead)")
         return {name: float(value) for name, value in params.items()}
 
     def reset(self, mask: np.ndarray | None = None) -> None:
