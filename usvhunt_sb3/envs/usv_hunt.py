@@ -855,7 +855,7 @@ def _observe(envs: Sequence[USVHuntEnv]) -> dict[str, np.ndarray]:
         e_feat.reshape(w_count * n, m, -1), ue_dist.reshape(w_count * n, m), e_ok.reshape(w_count * n, m), m
     )
 
-    memory = _remember(envs, e_ok, vel_e, vel_u, f_ok if cfg.share_sightings else None) if cfg.evader_memory else {}
+    memory = _remember(envs, e_ok, vel_e, vel_u, f_ok) if cfg.evader_memory else {}
 
     own = np.empty((w_count, n, 4), f32)
     own[..., :2] = vel_u / vmax
@@ -903,7 +903,7 @@ def _remember(
     e_ok: np.ndarray,
     vel_e: np.ndarray,
     vel_u: np.ndarray,
-    links: np.ndarray | None = None,
+    links: np.ndarray,
 ) -> dict[str, np.ndarray]:
     """Update every USV's evader memory with what it sees now; the ``evader_memory`` set.
 
@@ -916,8 +916,9 @@ def _remember(
     :param e_ok: (W, N, M) which USV sees which evader now.
     :param vel_e: (W, M, 2) evader velocities.
     :param vel_u: (W, N, 2) USV velocities.
-    :param links: (W, N, N) who hears whom (``HuntConfig.share_sightings``: active friends within
-        d_comm); a sighting of a linked friend counts as mine for the memory. None: my own only.
+    :param links: (W, N, N) who hears whom: the active friends within d_comm (the ``friends`` set). With
+        ``HuntConfig.share_sightings`` a sighting of a linked friend counts as mine for the memory; with
+        ``HuntConfig.share_captures`` the news of captures travels over them.
     :return: ``{"evader_memory": (W, N, M, 6), "evader_memory_mask": (W, N, M)}``.
     """
     cfg = envs[0].config
@@ -929,7 +930,7 @@ def _remember(
         t = env._t * cfg.dt
         seen = e_ok[w]
         # Relayed sightings are current, so they are stored exactly like my own.
-        known = seen if links is None else seen | ((links[w].astype(np.int32) @ seen.astype(np.int32)) > 0)
+        known = seen | ((links[w].astype(np.int32) @ seen.astype(np.int32)) > 0) if cfg.share_sightings else seen
         env._mem_xy[known] = np.broadcast_to(env.evader.xy[None], (n, m, 2))[known]
         env._mem_vel[known] = np.broadcast_to(vel_e[w][None], (n, m, 2))[known]
         env._mem_t[known] = t
@@ -939,7 +940,7 @@ def _remember(
         env._mem_ok |= known
         env._mem_ok &= known | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
         if cfg.share_captures:
-            env._mem_ok &= ~_spread_news(env)
+            env._mem_ok &= ~_spread_news(env, links[w])
         shown[w] = env._mem_ok & ~seen & env.usv_active[:, None]
         dist[w] = d
         feats[w, ..., 0] = d / cfg.d_comm
@@ -954,21 +955,22 @@ def _remember(
     return {"evader_memory": mem, "evader_memory_mask": mem_mask.reshape(w_count, n, m)}
 
 
-def _spread_news(env: USVHuntEnv) -> np.ndarray:
+def _spread_news(env: USVHuntEnv, links: np.ndarray) -> np.ndarray:
     """``HuntConfig.share_captures``: who has heard of which capture, brought up to the current step.
 
     At the step of a capture the active USVs that had the evader within ``d_obs`` saw it vanish; at
-    every later step the news goes one hop further over the radio links (active friends within
-    ``d_comm``, the ``friends`` set's links). Updated once per world step.
+    every later step the news goes one hop further over the radio links. Updated once per world step.
 
+    :param env: the world.
+    :param links: (N, N) who hears whom now: the active friends within ``d_comm`` (the ``friends`` set).
     :return: (N, M) bool, USV i has heard that evader m is captured.
     """
     cfg = env.config
     act = env.usv_active
+    hears = links.astype(np.int32)
     while env._news_step < env._t:
         env._news_step += 1
-        links = (env._uu_dist <= cfg.d_comm) & act[:, None] & act[None, :]
-        env._news |= (links.astype(np.int32) @ env._news.astype(np.int32)) > 0
+        env._news |= (hears @ env._news.astype(np.int32)) > 0
         witness = (env.capture_time == env._news_step * cfg.dt)[None, :] & (env._ue_dist < cfg.d_obs)
         env._news |= witness & act[:, None]
     return env._news
