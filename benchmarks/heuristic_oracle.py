@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.config import HuntConfig, refuse_owned_overrides
 from usvhunt_sb3.evaluation import (
     EVAL_SEED_BASE,
     PAIRED_FIELDS,
@@ -167,9 +167,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         env_kwargs = parse_overrides(args.env_kwargs)
     except ValueError as err:
         parser.error(f"--env-kwargs: {err}")
-    fixed = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
-    for key in sorted(set(env_kwargs) & set(fixed)):
-        parser.error(f"--env-kwargs {key}: set it with {fixed[key]}")
+    owners = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
+    try:
+        refuse_owned_overrides(env_kwargs, owners, label="--env-kwargs")
+    except ValueError as err:
+        parser.error(str(err))
     scenarios = [scenario.strip() for scenario in args.scenarios.split(",")]
     try:  # every world before the first episode, so that a bad value fails at once, by name
         configs = [HuntConfig.from_scenario(s, max_failures=args.failures, **env_kwargs) for s in scenarios]

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from usvhunt_sb3.config import HuntConfig, parse_scenario
+from usvhunt_sb3.config import HuntConfig, parse_scenario, refuse_owned_overrides
 
 
 def test_defaults_are_valid_and_match_the_spec():
@@ -119,3 +119,17 @@ def test_curriculum_endpoints():
     assert cfg.effective_d_cap(1.0) == pytest.approx(150.0)
     assert cfg.effective_d_cap(0.5) == pytest.approx(225.0)
     assert HuntConfig(difficulty=0.0).effective_d_cap() == pytest.approx(300.0)
+
+
+def test_refuse_owned_overrides_names_the_key_and_its_owner():
+    owners = {"n_usvs": "--scenarios", "max_failures": "--failures"}
+    refuse_owned_overrides({"t_max": 30.0}, owners)  # keys nobody else owns pass
+    with pytest.raises(ValueError, match="^--env-kwargs max_failures: set it with --failures$"):
+        refuse_owned_overrides({"n_usvs": 4, "max_failures": 2}, owners, label="--env-kwargs")  # first by name
+
+
+def test_compare_refuses_fleet_sizes_in_env_kwargs():
+    from usvhunt_sb3.compare import build_settings
+
+    with pytest.raises(ValueError, match="env_kwargs n_evaders: set it with the scenarios"):
+        build_settings("smoke", out="unused", env_kwargs={"n_evaders": 2})

@@ -58,4 +58,4 @@ def test_demo_cli_with_env_kwargs(tmp_path, capsys):
     assert "share_captures=true needs evader_memory=true" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*args, "--out", str(tmp_path), "--env-kwargs", "max_failures=2"])
-    assert "set it with the scenario or failures" in capsys.readouterr().err
+    assert "env_kwargs max_failures: set it with the failures argument" in capsys.readouterr().err

@@ -143,7 +143,7 @@ def test_unknown_keys_are_rejected_with_the_valid_ones(tmp_path):
         ("policy", "NoSuchPolicy", r"policy='NoSuchPolicy' is unknown"),
         ("policy_kwargs", "dict(net_arch=[64])", r"policy_kwargs must be a mapping \(rl-zoo3"),
         ("env_kwargs", {"t_max": -5}, r"env_kwargs: t_max=-5"),
-        ("env_kwargs", {"n_usvs": 12}, r"env_kwargs may not set \['n_usvs'\]"),
+        ("env_kwargs", {"n_usvs": 12}, r"env_kwargs n_usvs: set it with the env id"),
         ("curriculum", {"schedule": "cosine"}, r"curriculum: unknown schedule"),
         ("teacher_model", "no/such/model.zip", r"teacher_model='no/such/model.zip' is invalid: allowed null"),
         ("teacher_model", 3, r"teacher_model=3 is invalid"),

@@ -116,7 +116,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .config import HuntConfig, parse_scenario
+from .config import HuntConfig, parse_scenario, refuse_owned_overrides
 from .evaluation import EVAL_SEED_BASE, METRICS, confidence_interval, eval_seeds, evaluate, load_model, summarise
 from .policies.guard import (
     SparseGuard,
@@ -557,8 +557,7 @@ def build_settings(
 def _check_worlds(settings: Settings) -> None:
     """Fail before any training if a world or hyperparameter set of the plan is invalid."""
     world = settings.world_kwargs()
-    if {"n_usvs", "n_evaders"} & set(world):
-        raise ValueError("env_kwargs may not set n_usvs / n_evaders: the scenarios fix the fleet sizes")
+    refuse_owned_overrides(world, {"n_usvs": "the scenarios", "n_evaders": "the scenarios"})
     scenarios = {settings.base_scenario, *settings.scenarios, *settings.scaling_scenarios}
     scenarios |= set(settings.generalization_scenarios)
     for scenario in sorted(scenarios):

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["HuntConfig", "parse_scenario"]
+__all__ = ["HuntConfig", "parse_scenario", "refuse_owned_overrides"]
 
 _SCENARIO = re.compile(r"^(?:usv_hunt-)?(\d+)v(\d+)$")
 
@@ -311,6 +311,21 @@ class HuntConfig:
     def scenario(self) -> str:
         """The scenario name ``"NvM"``."""
         return f"{self.n_usvs}v{self.n_evaders}"
+
+
+def refuse_owned_overrides(overrides: Mapping[str, Any], owners: Mapping[str, str], label: str = "env_kwargs") -> None:
+    """Refuse world overrides that another argument of the caller already sets.
+
+    A ``--env-kwargs n_usvs=24`` beside ``--scenario 12v6`` would otherwise win or lose silently,
+    depending on the order in which the caller merges them.
+
+    :param overrides: the world overrides given (``KEY=VALUE`` pairs, parsed).
+    :param owners: each reserved key and the argument that sets it, e.g. ``{"max_failures": "--failures"}``.
+    :param label: how the caller names the overrides in its error messages.
+    :raises ValueError: naming the first reserved key given (alphabetically) and its owner.
+    """
+    for key in sorted(set(overrides) & set(owners)):
+        raise ValueError(f"{label} {key}: set it with {owners[key]}")
 
 
 def _check_int(name: str, value: Any, low: int) -> None:

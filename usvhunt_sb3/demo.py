@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .config import HuntConfig
+from .config import HuntConfig, refuse_owned_overrides
 from .envs.rendering import record_episode
 from .envs.usv_hunt import USVHuntEnv
 from .evaluation import _Actor
@@ -92,9 +92,14 @@ def run_demo(
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
     env_kwargs = dict(env_kwargs or {})
-    fixed = sorted(set(env_kwargs) & {"n_usvs", "n_evaders", "max_failures"})
-    if fixed:
-        raise ValueError(f"env_kwargs {fixed[0]}: set it with the scenario or failures argument")
+    refuse_owned_overrides(
+        env_kwargs,
+        {
+            "n_usvs": "the scenario argument",
+            "n_evaders": "the scenario argument",
+            "max_failures": "the failures argument",
+        },
+    )
     config = HuntConfig.from_scenario(scenario, max_failures=failures, **env_kwargs)
     if isinstance(policy, str) and policy == "pretrained":
         from .pretrained import pretrained_path

@@ -79,7 +79,7 @@ from typing import Any
 
 import yaml
 
-from .config import HuntConfig, parse_scenario
+from .config import HuntConfig, parse_scenario, refuse_owned_overrides
 
 __all__ = [
     "ALLOWED_MODULE_PREFIXES",
@@ -409,9 +409,8 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         env_id = canonical_env_id(env_id)
         n_usvs, _ = parse_scenario(env_id)
         env_kwargs = out.get("env_kwargs", {})
-        fixed = sorted({"n_usvs", "n_evaders"} & set(env_kwargs))
-        if fixed:
-            raise ValueError(f"env_kwargs may not set {fixed}: the env id {env_id!r} fixes the fleet sizes")
+        owner = f"the env id (here {env_id!r})"
+        refuse_owned_overrides(env_kwargs, {"n_usvs": owner, "n_evaders": owner})
         try:
             HuntConfig.from_scenario(env_id, **env_kwargs)
         except ValueError as err:
