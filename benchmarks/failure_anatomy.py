@@ -15,7 +15,18 @@ ends: how many there are per failure, the share that is *lost* (in nobody's view
 half of the episode's last 100 s), the share of the episode they spent in someone's view, the
 time they were last seen, and for the others (*in view*) the mean number of USVs within d_cap and
 the share of the last 100 s with at least n_req of them (a ring could close). A model trained with
-the evader memory (``HuntConfig.evader_memory``) plays in a world that gives it.
+the evader memory (``HuntConfig.evader_memory``) plays in a world that gives it. In a world with the
+memory it also counts, over active USV-steps, the share whose memory holds a *ghost* (an evader
+captured out of the USV's view, still dead-reckoned on), and over blind USV-steps the share with an
+empty memory set (nothing to follow) and the commanded speed there.
+
+``--env-kwargs KEY=VALUE ...`` changes the world (e.g. ``evader_memory=true share_captures=true``);
+``--guard R [--guard-horizon T] [--guard-sparse R:T:K]`` adds the separation guard to learned
+models, as in ``benchmarks/heuristic_oracle.py``::
+
+    python benchmarks/failure_anatomy.py --failures 6 --seed-base 230000 --guard 150 --guard-sparse 50:10:11 \\
+        --policies heuristic:observed_memory=1:own_memory=0,logs/run/model.zip \\
+        --env-kwargs evader_memory=true share_captures=true
 
 Results: a table on stdout and a JSON record (``--out``, default ``results/failure_anatomy.json``).
 """
@@ -27,7 +38,10 @@ from typing import Any
 
 import numpy as np
 
+from usvhunt_sb3.config import HuntConfig, refuse_owned_overrides
+from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options, guard_label, parse_sparse_guard
 from usvhunt_sb3.provenance import write_results
+from usvhunt_sb3.zoo import parse_overrides
 
 #: Seconds at the end of a failed episode over which "lost" and the ring counts are judged.
 WINDOW_S = 100.0
@@ -42,7 +56,9 @@ def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
     :return: ``success_rate``, ``failures``, ``free_per_failure``, ``lost_share``, ``seen_share``,
         ``last_seen_s`` (mean over lost evaders), ``hunters_in_view`` and ``ring_possible_share``
         (over evaders in view), ``blind_speed``, ``sighted_speed``, ``blind_share`` (of active
-        USV-steps) and ``episodes`` (per-episode records).
+        USV-steps), ``ghost_share`` (of active USV-steps), ``blind_empty_share`` and
+        ``blind_empty_speed`` (of blind USV-steps; these three None in a world without the
+        memory) and ``episodes`` (per-episode records).
     """
     from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
     from usvhunt_sb3.evaluation import _Actor
@@ -55,6 +71,8 @@ def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
     agents = env.possible_agents
     window = int(round(WINDOW_S / config.dt))
     blind_speed, sighted_speed = [], []
+    memory = config.evader_memory
+    ghosts, blind_empty, empty_speed = [], [], []  # per active USV-step; per blind one; speeds when empty
     episodes, free = [], []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
@@ -70,6 +88,11 @@ def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
             speed = np.minimum(np.hypot(act[:, 0], act[:, 1]), 1.0)
             blind_speed.append(speed[active & blind])
             sighted_speed.append(speed[active & ~blind])
+            if memory:  # what the USV's memory set holds now, before the step
+                ghosts.append((env._mem_ok & env.captured[None, :]).any(axis=1)[active])
+                empty = batch["evader_memory_mask"].sum(axis=1) == 0
+                blind_empty.append(empty[active & blind])
+                empty_speed.append(speed[active & blind & empty])
             obs, _, term, trunc, infos = env.step({a: act[i] for i, a in enumerate(agents)})
             xy = env.usv.xy[env.usv_active]
             d = np.hypot(*(xy[:, None, :] - env.evader.xy[None]).transpose(2, 0, 1))  # (active, M)
@@ -105,6 +128,10 @@ def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
     def mean(values: list[float]) -> float | None:
         return float(np.mean(values)) if values else None
 
+    def pooled(chunks: list[np.ndarray]) -> float | None:
+        joined = np.concatenate(chunks) if chunks else np.zeros(0)
+        return float(joined.mean()) if joined.size else None
+
     return {
         "success_rate": float(np.mean([r["is_success"] for r in episodes])),
         "failures": failures,
@@ -117,6 +144,9 @@ def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
         "blind_speed": float(blind.mean()) if blind.size else None,
         "sighted_speed": float(sighted.mean()) if sighted.size else None,
         "blind_share": blind.size / max(blind.size + sighted.size, 1),
+        "ghost_share": pooled(ghosts),
+        "blind_empty_share": pooled(blind_empty),
+        "blind_empty_speed": pooled(empty_speed),
         "free_evaders": free,
         "episodes": episodes,
     }
@@ -142,6 +172,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100, help="episodes per policy (default: 100)")
     parser.add_argument("--seed-base", type=int, default=20000, help="first seed (default: 20000)")
     parser.add_argument("--failures", type=int, default=0, help="USVs failing, one every 15 s (default: 0)")
+    parser.add_argument(
+        "--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="HuntConfig overrides of the world"
+    )
+    parser.add_argument("--guard", type=float, default=None, metavar="R", help="separation guard of learned models")
+    parser.add_argument("--guard-horizon", type=float, default=0.0, metavar="T", help="the guard's look-ahead (s)")
+    parser.add_argument(
+        "--guard-sparse",
+        type=parse_sparse_guard,
+        default=None,
+        metavar="R:T:K",
+        help="the guard of USVs that see fewer than K friends",
+    )
     parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: %(default)s)")
     parser.add_argument("--out", default="results/failure_anatomy.json", help="JSON output")
     args = parser.parse_args(argv)
@@ -155,30 +197,43 @@ def main(argv: list[str] | None = None) -> int:
         policies = parse_policy_specs(args.policies, names=("pretrained",), paths=True)
     except ValueError as err:
         parser.error(f"--policies: {err}")
+    try:
+        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
+        env_kwargs = parse_overrides(args.env_kwargs)
+        refuse_owned_overrides(
+            env_kwargs,
+            {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"},
+            "--env-kwargs",
+        )
+    except ValueError as err:
+        parser.error(str(err))
 
     import torch
 
-    from usvhunt_sb3.config import HuntConfig
+    from usvhunt_sb3.evaluation import load_model
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
     from usvhunt_sb3.pretrained import pretrained_path
 
     torch.set_num_threads(args.torch_threads)
     try:
-        config = HuntConfig.from_scenario(args.scenario, max_failures=args.failures)
-    except ValueError as err:
-        parser.error(str(err))
+        config = HuntConfig.from_scenario(args.scenario, max_failures=args.failures, **env_kwargs)
+    except (TypeError, ValueError) as err:
+        parser.error(f"--scenario / --env-kwargs: {err}")
     seeds = [args.seed_base + k for k in range(args.episodes)]
     records = []
     print(
         "policy | success | failures | free/failure | lost | seen | last seen (s) | hunters | ring possible | "
-        "blind speed | sighted speed | blind share",
+        "blind speed | sighted speed | blind share | ghosts | blind, memory empty | speed there",
         flush=True,
     )
     for name, kwargs in policies.items():
         if kwargs is not None:
             policy: Any = HeuristicPolicy(config, **kwargs)
         else:
-            policy = str(pretrained_path()) if name == "pretrained" else name
+            policy = load_model(pretrained_path() if name == "pretrained" else name, config)
+            if args.guard is not None:
+                policy = add_separation_guard(policy, config, args.guard, args.guard_horizon, args.guard_sparse)
+                name += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
         result = anatomy(policy, config, seeds)
         records.append({"policy": name, **result})
         r = result
@@ -186,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{name} | {r['success_rate']:.2f} | {r['failures']} | {_fmt(r['free_per_failure'])} | "
             f"{_fmt(r['lost_share'])} | {_fmt(r['seen_share'])} | {_fmt(r['last_seen_s'], '.0f')} | "
             f"{_fmt(r['hunters_in_view'])} | {_fmt(r['ring_possible_share'])} | {_fmt(r['blind_speed'])} | "
-            f"{_fmt(r['sighted_speed'])} | {r['blind_share']:.2f}",
+            f"{_fmt(r['sighted_speed'])} | {r['blind_share']:.2f} | {_fmt(r['ghost_share'])} | "
+            f"{_fmt(r['blind_empty_share'])} | {_fmt(r['blind_empty_speed'])}",
             flush=True,
         )
     write_results(args.out, settings=vars(args), records=records)

@@ -57,3 +57,32 @@ def test_bad_arguments_are_named(bad, message, capsys):
     with pytest.raises(SystemExit):
         MOD["main"](["--scenario", "3v1", *bad])
     assert message in capsys.readouterr().err
+
+
+def test_memory_counts_ghosts_and_empty_memory_sets():
+    plain = MOD["anatomy"]("heuristic", HuntConfig(n_usvs=3, n_evaders=1, t_max=60.0), seeds=[5])
+    assert plain["ghost_share"] is None and plain["blind_empty_share"] is None  # no memory in this world
+    config = HuntConfig(n_usvs=3, n_evaders=1, t_max=300.0, evader_memory=True)
+    result = MOD["anatomy"](_flee_east, config, seeds=[0])
+    # Running east, the fleet keeps its one evader in memory (dead-reckoned behind it, never passed)...
+    assert result["ghost_share"] == 0.0  # ...and it is never captured, so never a ghost
+    assert result["blind_empty_share"] < 0.5
+
+
+def test_script_takes_world_overrides_and_the_guard(tmp_path, capsys):
+    out = tmp_path / "fa.json"
+    argv = ["--scenario", "3v1", "--episodes", "1", "--policies", "pretrained", "--out", str(out)]
+    argv += ["--guard", "150", "--guard-sparse", "50:10:11", "--env-kwargs", "t_max=20", "share_captures=true"]
+    argv += ["evader_memory=true"]
+    assert MOD["main"](argv) == 0
+    record = json.loads(out.read_text())["records"][0]
+    assert record["policy"] == "pretrained+guard150_below11_guard50h10"
+    assert record["ghost_share"] is not None and record["episodes"][0]["seed"] == 20000
+    for bad, message in (
+        (["--env-kwargs", "max_failures=2"], "--env-kwargs max_failures: set it with --failures"),
+        (["--env-kwargs", "share_captures=true"], "share_captures=true needs evader_memory=true"),
+        (["--guard-sparse", "50:10:11"], "--guard-sparse needs a guard"),
+    ):
+        with pytest.raises(SystemExit):
+            MOD["main"](["--scenario", "3v1", "--episodes", "1", *bad])
+        assert message in capsys.readouterr().err
