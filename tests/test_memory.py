@@ -369,3 +369,25 @@ def test_heuristic_own_memory_is_a_switch():
         "observed_memory": 1.0,
         "own_memory": 0.0,
     }
+
+
+def test_radio_world_relay_and_news_together():
+    """Relay and news at once (the radio world of docs/results.md, section 39): deterministic, and a
+    USV that has heard of a capture never keeps that evader in its memory, relayed or not."""
+    a = _memory_trace(4, steps=120, share_sightings=True, share_captures=True)
+    b = _memory_trace(4, steps=120, share_sightings=True, share_captures=True)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    cfg = HuntConfig(n_usvs=6, n_evaders=3, evader_memory=True, share_sightings=True, share_captures=True, t_max=300.0)
+    env, policy = USVHuntEnv(cfg), HeuristicPolicy(cfg, observed_memory=1, own_memory=0)
+    obs, _ = env.reset(seed=4)
+    heard_any = False
+    for _ in range(300):
+        batch = stack_observations(obs, env.possible_agents)
+        heard = env._news & env.captured[None, :]
+        heard_any |= bool(heard.any())
+        assert not (env._mem_ok & heard).any()  # the memory set's rows are sorted by distance: check the store
+        action = policy(batch)
+        obs, _, term, trunc, _ = env.step({a: action[i] for i, a in enumerate(env.possible_agents)})
+        if any(term.values()) or any(trunc.values()):
+            break
+    assert heard_any  # some capture news went round
