@@ -16,9 +16,10 @@ half of the episode's last 100 s), the share of the episode they spent in someon
 time they were last seen, and for the others (*in view*) the mean number of USVs within d_cap and
 the share of the last 100 s with at least n_req of them (a ring could close). A model trained with
 the evader memory (``HuntConfig.evader_memory``) plays in a world that gives it. In a world with the
-memory it also counts, over active USV-steps, the share whose memory holds a *ghost* (an evader
-captured out of the USV's view, still dead-reckoned on), and over blind USV-steps the share with an
-empty memory set (nothing to follow) and the commanded speed there.
+memory it also counts, over active USV-steps, the share whose memory holds a *ghost* (a captured
+evader not yet forgotten: one captured out of the USV's view, or beyond 0.9 d_obs, is still
+dead-reckoned on), and over blind USV-steps the share with an empty memory set (nothing to follow)
+and the commanded speed there. ``--guard`` applies to learned models only.
 
 ``--env-kwargs KEY=VALUE ...`` changes the world (e.g. ``evader_memory=true share_captures=true``);
 ``--guard R [--guard-horizon T] [--guard-sparse R:T:K]`` adds the separation guard to learned
@@ -47,7 +48,7 @@ from usvhunt_sb3.zoo import parse_overrides
 WINDOW_S = 100.0
 
 
-def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
+def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]:
     """Play one episode per seed and dissect the failures.
 
     :param policy: what :func:`usvhunt_sb3.evaluation.evaluate` accepts (a heuristic, a model, a path).
@@ -57,8 +58,8 @@ def anatomy(policy: Any, config: Any, seeds: list[int]) -> dict[str, Any]:
         ``last_seen_s`` (mean over lost evaders), ``hunters_in_view`` and ``ring_possible_share``
         (over evaders in view), ``blind_speed``, ``sighted_speed``, ``blind_share`` (of active
         USV-steps), ``ghost_share`` (of active USV-steps), ``blind_empty_share`` and
-        ``blind_empty_speed`` (of blind USV-steps; these three None in a world without the
-        memory) and ``episodes`` (per-episode records).
+        ``blind_empty_speed`` (of blind USV-steps; None in a world without the memory, or
+        with no such step) and ``episodes`` (per-episode records).
     """
     from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
     from usvhunt_sb3.evaluation import _Actor
@@ -198,8 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(f"--policies: {err}")
     try:
-        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
         env_kwargs = parse_overrides(args.env_kwargs)
+    except ValueError as err:
+        parser.error(f"--env-kwargs: {err}")
+    try:
+        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
         refuse_owned_overrides(
             env_kwargs,
             {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"},
@@ -210,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from usvhunt_sb3.evaluation import load_model
+    from usvhunt_sb3.evaluation import _Actor, load_model
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
     from usvhunt_sb3.pretrained import pretrained_path
 
@@ -220,20 +224,27 @@ def main(argv: list[str] | None = None) -> int:
     except (TypeError, ValueError) as err:
         parser.error(f"--scenario / --env-kwargs: {err}")
     seeds = [args.seed_base + k for k in range(args.episodes)]
+    players: dict[str, Any] = {}  # every policy built and checked against the world before any episode
+    for name, kwargs in policies.items():
+        try:
+            if kwargs is not None:
+                players[name] = HeuristicPolicy(config, **kwargs)
+                continue
+            model = load_model(pretrained_path() if name == "pretrained" else name, config)
+            _Actor(model, config, deterministic=True, seed=0).world_config(config)  # e.g. a relay world without memory
+        except (TypeError, ValueError, FileNotFoundError) as err:
+            parser.error(f"--policies {name}: {err}")
+        if args.guard is not None:
+            model = add_separation_guard(model, config, args.guard, args.guard_horizon, args.guard_sparse)
+            name += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
+        players[name] = model
     records = []
     print(
         "policy | success | failures | free/failure | lost | seen | last seen (s) | hunters | ring possible | "
         "blind speed | sighted speed | blind share | ghosts | blind, memory empty | speed there",
         flush=True,
     )
-    for name, kwargs in policies.items():
-        if kwargs is not None:
-            policy: Any = HeuristicPolicy(config, **kwargs)
-        else:
-            policy = load_model(pretrained_path() if name == "pretrained" else name, config)
-            if args.guard is not None:
-                policy = add_separation_guard(policy, config, args.guard, args.guard_horizon, args.guard_sparse)
-                name += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
+    for name, policy in players.items():
         result = anatomy(policy, config, seeds)
         records.append({"policy": name, **result})
         r = result

@@ -410,3 +410,15 @@ def test_results_of_an_older_version_are_reused_when_only_new_defaults_differ() 
     assert not compare._same_eval_key({**key, "hyperparams": changed}, key)
     scripted = {**key, "hyperparams": None}
     assert compare._same_eval_key(dict(scripted), scripted) and not compare._same_eval_key(key, scripted)
+
+
+def test_env_kwargs_that_other_settings_own_are_refused() -> None:
+    for key, value, owner in (
+        ("n_evaders", 2, "the scenarios"),
+        ("max_failures", 2, "--max-failures"),  # it would also reach the 0-failure evaluations
+        ("failure_interval", 5.0, "--failure-interval"),
+        ("t_max", 50.0, "--t-max"),  # the smoke preset sets t_max
+    ):
+        with pytest.raises(ValueError, match=f"env_kwargs {key}: set it with {owner}"):
+            build_settings("smoke", out="unused", env_kwargs={key: value})
+    assert build_settings("mid", out="unused", env_kwargs={"t_max": 300.0}).world_kwargs()["t_max"] == 300.0

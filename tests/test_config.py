@@ -126,10 +126,3 @@ def test_refuse_owned_overrides_names_the_key_and_its_owner():
     refuse_owned_overrides({"t_max": 30.0}, owners)  # keys nobody else owns pass
     with pytest.raises(ValueError, match="^--env-kwargs max_failures: set it with --failures$"):
         refuse_owned_overrides({"n_usvs": 4, "max_failures": 2}, owners, label="--env-kwargs")  # first by name
-
-
-def test_compare_refuses_fleet_sizes_in_env_kwargs():
-    from usvhunt_sb3.compare import build_settings
-
-    with pytest.raises(ValueError, match="env_kwargs n_evaders: set it with the scenarios"):
-        build_settings("smoke", out="unused", env_kwargs={"n_evaders": 2})

@@ -62,6 +62,13 @@ def test_bad_arguments_are_named(bad, message, capsys):
 def test_memory_counts_ghosts_and_empty_memory_sets():
     plain = MOD["anatomy"]("heuristic", HuntConfig(n_usvs=3, n_evaders=1, t_max=60.0), seeds=[5])
     assert plain["ghost_share"] is None and plain["blind_empty_share"] is None  # no memory in this world
+    assert plain["blind_empty_speed"] is None
+    # A broken fleet captures evaders out of some USVs' view: they keep ghosts, until the news clears them.
+    shares = {}
+    for news in (False, True):
+        world = HuntConfig(n_usvs=6, n_evaders=3, t_max=200.0, max_failures=3, evader_memory=True, share_captures=news)
+        shares[news] = MOD["anatomy"]("heuristic", world, seeds=[0, 1])["ghost_share"]
+    assert shares[False] > 0.05 and shares[True] < 0.01  # the news travels one hop per step: not quite 0
     config = HuntConfig(n_usvs=3, n_evaders=1, t_max=300.0, evader_memory=True)
     result = MOD["anatomy"](_flee_east, config, seeds=[0])
     # Running east, the fleet keeps its one evader in memory (dead-reckoned behind it, never passed)...
@@ -69,7 +76,7 @@ def test_memory_counts_ghosts_and_empty_memory_sets():
     assert result["blind_empty_share"] < 0.5
 
 
-def test_script_takes_world_overrides_and_the_guard(tmp_path, capsys):
+def test_script_takes_world_overrides_and_the_guard(tmp_path, capsys, tiny_model):
     out = tmp_path / "fa.json"
     argv = ["--scenario", "3v1", "--episodes", "1", "--policies", "pretrained", "--out", str(out)]
     argv += ["--guard", "150", "--guard-sparse", "50:10:11", "--env-kwargs", "t_max=20", "share_captures=true"]
@@ -82,7 +89,16 @@ def test_script_takes_world_overrides_and_the_guard(tmp_path, capsys):
         (["--env-kwargs", "max_failures=2"], "--env-kwargs max_failures: set it with --failures"),
         (["--env-kwargs", "share_captures=true"], "share_captures=true needs evader_memory=true"),
         (["--guard-sparse", "50:10:11"], "--guard-sparse needs a guard"),
+        (["--env-kwargs", "t_max"], "--env-kwargs: "),
     ):
         with pytest.raises(SystemExit):
             MOD["main"](["--scenario", "3v1", "--episodes", "1", *bad])
         assert message in capsys.readouterr().err
+    # A model without the memory in a relay world: refused by name before any episode is played.
+    plain = tiny_model(tmp_path / "plain.zip")
+    with pytest.raises(SystemExit):
+        MOD["main"](
+            ["--scenario", "3v1", "--policies", f"heuristic,{plain}", "--env-kwargs", "evader_memory=true"]
+            + ["share_sightings=true"]
+        )
+    assert f"--policies {plain}: share_sightings=true relays sightings" in capsys.readouterr().err

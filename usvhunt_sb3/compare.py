@@ -557,7 +557,12 @@ def build_settings(
 def _check_worlds(settings: Settings) -> None:
     """Fail before any training if a world or hyperparameter set of the plan is invalid."""
     world = settings.world_kwargs()
-    refuse_owned_overrides(world, {"n_usvs": "the scenarios", "n_evaders": "the scenarios"})
+    # What another setting owns: a max_failures here would also break the 0-failure evaluations.
+    owners = {"n_usvs": "the scenarios", "n_evaders": "the scenarios"}
+    owners |= {"max_failures": "--max-failures (robustness)", "failure_interval": "--failure-interval"}
+    if settings.t_max is not None:
+        owners["t_max"] = "--t-max"
+    refuse_owned_overrides(settings.env_kwargs, owners)
     scenarios = {settings.base_scenario, *settings.scenarios, *settings.scaling_scenarios}
     scenarios |= set(settings.generalization_scenarios)
     for scenario in sorted(scenarios):
