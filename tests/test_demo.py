@@ -58,4 +58,6 @@ def test_demo_cli_with_env_kwargs(tmp_path, capsys):
     assert "share_captures=true needs evader_memory=true" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*args, "--out", str(tmp_path), "--env-kwargs", "max_failures=2"])
-    assert "env_kwargs max_failures: set it with the failures argument" in capsys.readouterr().err
+    assert "--env-kwargs max_failures: set it with --failures" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="env_kwargs n_usvs: set it with the scenario argument"):
+        run_demo("pretrained", "3v1", 0, tmp_path, env_kwargs={"n_usvs": 4})  # the API names its arguments

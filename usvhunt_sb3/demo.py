@@ -195,6 +195,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--env-kwargs: {err}")
     try:
         check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
+        # run_demo checks this too, but names its own arguments; here the flags are named.
+        owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
+        refuse_owned_overrides(env_kwargs, owners, label="--env-kwargs")
     except ValueError as err:
         p.error(str(err))
     model = args.model
