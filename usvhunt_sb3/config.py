@@ -324,8 +324,9 @@ def refuse_owned_overrides(overrides: Mapping[str, Any], owners: Mapping[str, st
     :param label: how the caller names the overrides in its error messages.
     :raises ValueError: naming the first reserved key given (alphabetically) and its owner.
     """
-    for key in sorted(set(overrides) & set(owners)):
-        raise ValueError(f"{label} {key}: set it with {owners[key]}")
+    clash = sorted(set(overrides) & set(owners))
+    if clash:
+        raise ValueError(f"{label} {clash[0]}: set it with {owners[clash[0]]}")
 
 
 def _check_int(name: str, value: Any, low: int) -> None:
