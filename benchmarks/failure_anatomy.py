@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from usvhunt_sb3.evaluation import _Actor, load_model
+    from usvhunt_sb3.evaluation import load_model
     from usvhunt_sb3.policies.scripted import HeuristicPolicy
     from usvhunt_sb3.pretrained import pretrained_path
 
@@ -230,8 +230,8 @@ def main(argv: list[str] | None = None) -> int:
             if kwargs is not None:
                 players[name] = HeuristicPolicy(config, **kwargs)
                 continue
+            # load_model also refuses a world the model cannot observe (e.g. a relay world without memory).
             model = load_model(pretrained_path() if name == "pretrained" else name, config)
-            _Actor(model, config, deterministic=True, seed=0).world_config(config)  # e.g. a relay world without memory
         except (TypeError, ValueError, FileNotFoundError) as err:
             parser.error(f"--policies {name}: {err}")
         if args.guard is not None:
