@@ -130,7 +130,9 @@ class HuntConfig:
     its few free USVs on those ghosts; the news alone raised the shipped policy's success with 6 of
     12 USVs failing from 0.41 to 0.45 (500 episodes), but cost it 0.18 at 24v12, where it was not
     trained with the news (docs/results.md, section 38). Much less than ``share_sightings``: one bit
-    per evader, no positions.
+    per evader, no positions. With ``share_sightings`` as well (the "radio world") the shipped
+    policy, unchanged, gains at every fleet size played: 0.35 -> 0.59 with 6 of 12 failing (500
+    episodes), 15 s sooner on whole 12v6 fleets (section 39).
 
     :raises ValueError: on any value out of range, naming the field and the allowed range.
     """
