@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.config import HuntConfig, refuse_owned_overrides
-from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options, guard_label, parse_sparse_guard
+from usvhunt_sb3.cli import add_guard_arguments, add_world_arguments, parse_world_and_guard
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.policies.guard import add_separation_guard, guard_label
 from usvhunt_sb3.provenance import write_results
-from usvhunt_sb3.zoo import parse_overrides
 
 #: Seconds at the end of a failed episode over which "lost" and the ring counts are judged.
 WINDOW_S = 100.0
@@ -173,18 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100, help="episodes per policy (default: 100)")
     parser.add_argument("--seed-base", type=int, default=20000, help="first seed (default: 20000)")
     parser.add_argument("--failures", type=int, default=0, help="USVs failing, one every 15 s (default: 0)")
-    parser.add_argument(
-        "--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="HuntConfig overrides of the world"
-    )
-    parser.add_argument("--guard", type=float, default=None, metavar="R", help="separation guard of learned models")
-    parser.add_argument("--guard-horizon", type=float, default=0.0, metavar="T", help="the guard's look-ahead (s)")
-    parser.add_argument(
-        "--guard-sparse",
-        type=parse_sparse_guard,
-        default=None,
-        metavar="R:T:K",
-        help="the guard of USVs that see fewer than K friends",
-    )
+    add_world_arguments(parser)
+    add_guard_arguments(parser)
     parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: %(default)s)")
     parser.add_argument("--out", default="results/failure_anatomy.json", help="JSON output")
     args = parser.parse_args(argv)
@@ -198,19 +188,10 @@ def main(argv: list[str] | None = None) -> int:
         policies = parse_policy_specs(args.policies, names=("pretrained",), paths=True)
     except ValueError as err:
         parser.error(f"--policies: {err}")
-    try:
-        env_kwargs = parse_overrides(args.env_kwargs)
-    except ValueError as err:
-        parser.error(f"--env-kwargs: {err}")
-    try:
-        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
-        refuse_owned_overrides(
-            env_kwargs,
-            {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"},
-            "--env-kwargs",
-        )
-    except ValueError as err:
-        parser.error(str(err))
+    if args.guard is not None and all(kwargs is not None for kwargs in policies.values()):
+        parser.error("--guard applies to learned models only, and --policies lists none")
+    owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
+    env_kwargs = parse_world_and_guard(parser, args, owners)
 
     import torch
 

@@ -59,7 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.config import HuntConfig, refuse_owned_overrides
+from usvhunt_sb3.cli import add_guard_arguments, add_world_arguments, parse_world_and_guard
+from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import (
     EVAL_SEED_BASE,
     PAIRED_FIELDS,
@@ -69,11 +70,10 @@ from usvhunt_sb3.evaluation import (
     load_model,
     paired_difference,
 )
-from usvhunt_sb3.policies.guard import add_separation_guard, check_guard_options, guard_label, parse_sparse_guard
+from usvhunt_sb3.policies.guard import add_separation_guard, guard_label
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
-from usvhunt_sb3.zoo import parse_overrides
 
 METRICS = ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode", "captures_per_episode")
 
@@ -115,63 +115,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument(
         "--action-gain", type=float, default=1.0, help="multiply learned models' actions (a diagnostic; default 1)"
     )
-    parser.add_argument(
-        "--guard",
-        type=float,
-        default=None,
-        metavar="R",
-        help="add the separation guard (push from friends closer than R m) to learned models' actions",
-    )
-    parser.add_argument(
-        "--guard-horizon",
-        type=float,
-        default=0.0,
-        metavar="T",
-        help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
-    )
-    parser.add_argument(
-        "--guard-sparse",
-        type=parse_sparse_guard,
-        default=None,
-        metavar="R:T:K",
-        help="a USV that sees fewer than K friends gets the guard of R m with a T s look-ahead instead",
-    )
+    add_guard_arguments(parser)
     parser.add_argument(
         "--torch-threads",
         type=int,
         default=1,
         help="torch.set_num_threads (default: %(default)s; more threads do not speed up these small networks)",
     )
-    parser.add_argument(
-        "--env-kwargs",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        help="HuntConfig overrides of every world (YAML values), e.g. d_obs=1e6 t_max=800",
-    )
+    add_world_arguments(parser, example="d_obs=1e6 t_max=800")
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
     args = parser.parse_args(argv)
     if args.torch_threads < 1:
         parser.error(f"--torch-threads={args.torch_threads} must be >= 1")
     if not (np.isfinite(args.action_gain) and args.action_gain > 0):
         parser.error(f"--action-gain={args.action_gain} is out of range: allowed (0, inf)")
-    try:
-        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
-    except ValueError as err:
-        parser.error(str(err))
     if args.episodes < 1:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:
         parser.error(f"--seed-base={args.seed_base} must be >= 0")
-    try:
-        env_kwargs = parse_overrides(args.env_kwargs)
-    except ValueError as err:
-        parser.error(f"--env-kwargs: {err}")
     owners = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
-    try:
-        refuse_owned_overrides(env_kwargs, owners, label="--env-kwargs")
-    except ValueError as err:
-        parser.error(str(err))
+    env_kwargs = parse_world_and_guard(parser, args, owners)
     scenarios = [scenario.strip() for scenario in args.scenarios.split(",")]
     try:  # every world before the first episode, so that a bad value fails at once, by name
         configs = [HuntConfig.from_scenario(s, max_failures=args.failures, **env_kwargs) for s in scenarios]
@@ -187,6 +150,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     except ValueError as err:
         parser.error(str(err))
     policies = list(heuristics)
+    learned = [name for name in policies if heuristics[name] is None and name != "random"]
+    for flag, used in (("--guard", args.guard is not None), ("--action-gain", args.action_gain != 1.0)):
+        if used and not learned:  # it would change nothing, while the record's settings name it
+            parser.error(f"{flag} applies to learned models only, and --policies lists none")
 
     records = []
     for config in configs:

@@ -90,6 +90,7 @@ def test_script_takes_world_overrides_and_the_guard(tmp_path, capsys, tiny_model
         (["--env-kwargs", "share_captures=true"], "share_captures=true needs evader_memory=true"),
         (["--guard-sparse", "50:10:11"], "--guard-sparse needs a guard"),
         (["--env-kwargs", "t_max"], "--env-kwargs: "),
+        (["--policies", "heuristic", "--guard", "150"], "--guard applies to learned models only"),
     ):
         with pytest.raises(SystemExit):
             MOD["main"](["--scenario", "3v1", "--episodes", "1", *bad])

@@ -191,6 +191,9 @@ def test_heuristic_oracle_guard_applies_to_learned_models_only(tmp_path, capsys)
         with pytest.raises(SystemExit):
             main(["--policies", "pretrained", "--guard", "80", "--guard-sparse", bad, *argv])
         assert match in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # with heuristics only the guard would change nothing: refused
+        main(["--policies", "heuristic,random", "--guard", "80", *argv])
+    assert "--guard applies to learned models only, and --policies lists none" in capsys.readouterr().err
 
 
 def test_action_guard_vec_env_steps_with_the_guarded_actions():

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .cli import add_guard_arguments, add_world_arguments, parse_world_and_guard
 from .config import HuntConfig, refuse_owned_overrides
 from .envs.rendering import record_episode
 from .envs.usv_hunt import USVHuntEnv
@@ -156,50 +157,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     p.add_argument("--frame-every", type=int, default=1, help="one video frame per this many steps (default: 1)")
     p.add_argument("--size", type=int, default=600, help="frame size in pixels (default: 600)")
-    p.add_argument(
-        "--guard",
-        type=float,
-        default=None,
-        metavar="R",
-        help="play with the separation guard: pushed away from friends closer than R m (not learned)",
-    )
-    p.add_argument(
-        "--guard-horizon",
-        type=float,
-        default=0.0,
-        metavar="T",
-        help="the guard's look-ahead: friends count at their closest within T s (default 0: as they are)",
-    )
-    from .policies.guard import check_guard_options, parse_sparse_guard
-
-    p.add_argument(
-        "--guard-sparse",
-        type=parse_sparse_guard,
-        default=None,
-        metavar="R:T:K",
-        help="a USV that sees fewer than K friends gets the guard of R m with a T s look-ahead instead",
-    )
-    p.add_argument(
-        "--env-kwargs",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        help="HuntConfig overrides of the world (YAML values), e.g. evader_memory=true share_captures=true",
-    )
+    add_guard_arguments(p, whom="the learned policy")
+    add_world_arguments(p)
     args = p.parse_args(argv)
-    from .zoo import parse_overrides
-
-    try:
-        env_kwargs = parse_overrides(args.env_kwargs)
-    except ValueError as err:
-        p.error(f"--env-kwargs: {err}")
-    try:
-        check_guard_options(args.guard, args.guard_horizon, args.guard_sparse)
-        # run_demo checks this too, but names its own arguments; here the flags are named.
-        owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
-        refuse_owned_overrides(env_kwargs, owners, label="--env-kwargs")
-    except ValueError as err:
-        p.error(str(err))
+    # run_demo checks the overrides too, but names its own arguments; here the flags are named.
+    owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
+    env_kwargs = parse_world_and_guard(p, args, owners)
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")
