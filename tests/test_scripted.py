@@ -168,6 +168,9 @@ def test_heuristic_oracle_action_gain_scales_learned_models_only(tmp_path, capsy
         with pytest.raises(SystemExit):
             main(["--policies", "pretrained", "--action-gain", bad, *argv])
         assert "--action-gain" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--policies", "heuristic", "--action-gain", "2", *argv])
+    assert "--action-gain applies to learned models only" in capsys.readouterr().err
 
 
 def test_heuristic_oracle_env_kwargs_change_every_world(tmp_path, capsys):
@@ -288,3 +291,61 @@ def test_parse_policy_specs(tmp_path):
         parse_policy_specs(" , ")
     with pytest.raises(ValueError, match=r"'heuristic:gain=-1': HeuristicPolicy gain=-1.0 is out of range"):
         parse_policy_specs("heuristic:gain=-1")
+
+
+def _one_usv_obs(cfg: HuntConfig, evader: tuple[float, float, float, float] | None, friends=()) -> dict:
+    """A batch of one USV at rest: an evader at (x, y) m moving (vx, vy) m/s, or none; friends at (x, y)."""
+    ev = np.zeros((1, cfg.n_evaders, 9), dtype=np.float32)
+    ev_mask = np.zeros((1, cfg.n_evaders), dtype=np.float32)
+    if evader is not None:
+        x, y, vx, vy = evader
+        ev[0, 0, :3] = (np.hypot(x, y) / cfg.d_obs, x / cfg.d_obs, y / cfg.d_obs)
+        ev[0, 0, 4:6] = (vx / (2 * cfg.usv_v_max), vy / (2 * cfg.usv_v_max))
+        ev_mask[0, 0] = 1.0
+    fr = np.zeros((1, cfg.n_usvs - 1, 8), dtype=np.float32)
+    fr_mask = np.zeros((1, cfg.n_usvs - 1), dtype=np.float32)
+    for j, (x, y) in enumerate(friends):
+        fr[0, j, :3] = (np.hypot(x, y) / cfg.d_comm, x / cfg.d_comm, y / cfg.d_comm)
+        fr_mask[0, j] = 1.0
+    return {
+        "friends": fr,
+        "friends_mask": fr_mask,
+        "evaders": ev,
+        "evaders_mask": ev_mask,
+        "self": np.zeros((1, 4), dtype=np.float32),
+        "encircle": np.zeros((1, 2), dtype=np.float32),
+    }
+
+
+@pytest.mark.parametrize("lost_speed", [1.0, 0.5])
+def test_lost_speed_caps_the_dead_reckoned_speed_of_a_lost_evader(lost_speed):
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    pol = HeuristicPolicy(cfg, lost_speed=lost_speed)
+    pol(_one_usv_obs(cfg, (390.0, 0.0, 0.0, 5.0)))  # seen at 390 m, fleeing north at full speed
+    for _ in range(19):  # then out of sight; I stay at rest (the observation says so)
+        pol(_one_usv_obs(cfg, None))
+    act = pol(_one_usv_obs(cfg, None))
+    # The first second at the speed seen, then 19 s at lost_speed * 5 m/s: the search heads there.
+    expected = np.arctan2(5.0 + 19 * 5.0 * lost_speed, 390.0)
+    assert np.arctan2(act[0, 1], act[0, 0]) == pytest.approx(expected, abs=1e-3)
+    with pytest.raises(ValueError, match=r"lost_speed=1.5 is out of range: allowed \[0, 1\]"):
+        HeuristicPolicy(cfg, lost_speed=1.5)
+
+
+def test_pack_memory_herds_towards_the_friends_last_seen():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    # An evader 100 m north of me, alone with it; a friend 1,000 m west, at rest, then out of range.
+    seen = _one_usv_obs(cfg, (0.0, 100.0, 0.0, 0.0), friends=[(-1000.0, 0.0)])
+    gone = _one_usv_obs(cfg, (0.0, 100.0, 0.0, 0.0))
+    plain, pack = HeuristicPolicy(cfg), HeuristicPolicy(cfg, pack_memory=1)
+    for pol in (plain, pack):
+        pol(seen)
+    a_plain, a_pack = plain(gone), pack(gone)
+    # Herding: my slot is on the far side of the evader from the remembered friend, i.e. east of it.
+    assert a_pack[0, 0] > 0.3 and abs(a_plain[0, 0]) < 1e-6  # plain: alone, straight at my slot (north)
+    # With the friend in view both herd alike.
+    np.testing.assert_allclose(HeuristicPolicy(cfg)(seen), HeuristicPolicy(cfg, pack_memory=1)(seen))
+    pack.reset()
+    assert np.allclose(pack(gone), a_plain)  # forgotten at reset
+    with pytest.raises(ValueError, match=r"pack_memory=0.5 is a switch: allowed 0 or 1"):
+        HeuristicPolicy(cfg, pack_memory=0.5)

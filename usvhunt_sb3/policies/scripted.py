@@ -113,6 +113,13 @@ class HeuristicPolicy:
     :param own_memory: 0: with ``observed_memory=1``, search the observed set's spots only, not my own
         memory's (so that ``HuntConfig.share_captures`` news, which removes captured evaders from the
         observed set, is obeyed: my own memory keeps them); 1 (the default): both. A switch: 0 or 1.
+    :param lost_speed: an evader out of my sight is dead-reckoned no faster than this many evader_v_max
+        (1, the default: at its last seen velocity). 0.5 is the speed of an evader with no USV in its
+        threat radius (it keeps its heading at half speed), the usual case out of sight: with 6 of 12
+        USVs failing +0.04 to +0.07 success on three blocks of 100 (docs/results.md, section 41).
+    :param pack_memory: 1: hunters with fewer than n_req around their evader and no other friend in view
+        herd it towards where they last saw the others (dead-reckoned), instead of ringing it as a
+        pair; 0 (the default): they herd only towards friends in view. A switch: 0 or 1.
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -131,14 +138,22 @@ class HeuristicPolicy:
         "search_outward": (0.0, 1.0, False),
         "observed_memory": (0.0, 1.0, False),
         "own_memory": (0.0, 1.0, False),
+        "lost_speed": (0.0, 1.0, False),
+        "pack_memory": (0.0, 1.0, False),
     }
 
     #: Parameters that are switches: 0 or 1 only.
-    SWITCHES: frozenset[str] = frozenset({"observed_memory", "own_memory"})
+    SWITCHES: frozenset[str] = frozenset({"observed_memory", "own_memory", "pack_memory"})
 
     #: Parameters added after the first release, at the value that gives the policy from before
     #: they existed: a record that lacks one (a warm start saved by an older version) read it so.
-    NEUTRAL: dict[str, float] = {"search_outward": 0.0, "observed_memory": 0.0, "own_memory": 1.0}
+    NEUTRAL: dict[str, float] = {
+        "search_outward": 0.0,
+        "observed_memory": 0.0,
+        "own_memory": 1.0,
+        "lost_speed": 1.0,
+        "pack_memory": 0.0,
+    }
 
     def __init__(
         self,
@@ -156,6 +171,8 @@ class HeuristicPolicy:
         search_outward: float = 0.0,
         observed_memory: float = 0.0,
         own_memory: float = 1.0,
+        lost_speed: float = 1.0,
+        pack_memory: float = 0.0,
     ) -> None:
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
@@ -173,6 +190,9 @@ class HeuristicPolicy:
         self.search_outward = search_outward
         self.observed_memory = float(observed_memory)
         self.own_memory = float(own_memory)
+        self.lost_speed = lost_speed
+        self.pack_memory = float(pack_memory)
+        self._pack: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -219,14 +239,38 @@ class HeuristicPolicy:
         :param mask: optional (B,) bool of rows whose episode starts.
         """
         if mask is None or self._mem is None:
-            self._mem = None
+            self._mem = self._pack = None
             return
         self._mem[1][np.asarray(mask, dtype=bool)] = False
+        if self._pack is not None:
+            self._pack[2][np.asarray(mask, dtype=bool)] = False
 
     def _memory(self, b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if self._mem is None or self._mem[0].shape[:2] != (b, m):
             self._mem = (np.zeros((b, m, 2)), np.zeros((b, m), dtype=bool), np.zeros((b, m)), np.zeros((b, m, 2)))
         return self._mem
+
+    def _pack_centroid(
+        self, fr: np.ndarray, others: np.ndarray, far_c: np.ndarray, own_v: np.ndarray, has_tgt: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``pack_memory``: the others' centroid, or where I last saw it (dead-reckoned) if none is in view.
+
+        :return: the centroid to herd towards (B, 2) and whether there is one (B,).
+        """
+        b, vmax = len(fr), self.config.usv_v_max
+        if self._pack is None or self._pack[0].shape[0] != b:
+            self._pack = (np.zeros((b, 2)), np.zeros((b, 2)), np.zeros(b, dtype=bool))
+        p_xy, p_vel, p_ok = self._pack
+        p_xy += (p_vel - own_v) * self.config.dt  # in my frame, which moves with me
+        seen = others.any(axis=1)
+        count = np.maximum(others.sum(1), 1)[:, None]
+        o_vel = own_v + np.where(others[..., None], fr[..., 4:6] * 2 * vmax, 0.0).sum(1) / count
+        p_xy[seen], p_vel[seen] = far_c[seen], o_vel[seen]
+        p_ok |= seen
+        # Hunters with too few friends in view drive their evader towards where they last saw the
+        # others: a pair alone can never close a ring, and is otherwise found only by chance.
+        use = p_ok & ~seen & has_tgt
+        return np.where(use[:, None], p_xy, far_c), seen | use
 
     def __call__(self, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
         """Actions for a batch of observations.
@@ -285,13 +329,16 @@ class HeuristicPolicy:
 
         others = fr_mask & ~near
         far_c = np.where(others[..., None], fr_xy, 0.0).sum(1) / np.maximum(others.sum(1), 1)[:, None]
+        herd_to = others.any(axis=1)
+        if self.pack_memory:
+            far_c, herd_to = self._pack_centroid(fr, others, far_c, own_v, has_tgt)
         away = t_xy - far_c
         far_az = np.arctan2(away[:, 1], away[:, 0])
         rel_me = wrap_angle(az_me - far_az)
         rank = (wrap_angle(az_f - far_az[:, None]) < rel_me[:, None]) & near
         arc = self.herd_arc * (n_hunt - 1) / np.maximum(cfg.n_required - 1, 1)
         herd_az = far_az - arc / 2 + arc * rank.sum(axis=1) / np.maximum(n_hunt - 1, 1)
-        herding = (n_hunt < cfg.n_required) & others.any(axis=1)
+        herding = (n_hunt < cfg.n_required) & herd_to
         slot_az = np.where(herding, herd_az, slot_az)
         slot = t_xy + self.ring * np.stack([np.cos(slot_az), np.sin(slot_az)], axis=1)
         v_hunt = t_vel + self.gain * slot
@@ -312,6 +359,12 @@ class HeuristicPolicy:
         kept_xy = np.take_along_axis(mem_xy, keep[..., None], axis=1)
         kept_age = np.take_along_axis(mem_age, keep, axis=1)
         kept_vel = np.take_along_axis(mem_vel, keep[..., None], axis=1)
+        if self.lost_speed < 1.0:
+            # Out of sight the evader is usually out of every USV's threat radius too, and then it
+            # keeps its heading at half speed: dead-reckon it no faster than lost_speed * v_max.
+            cap = self.lost_speed * cfg.effective_evader_v_max()
+            v_norm = np.maximum(np.hypot(kept_vel[..., 0], kept_vel[..., 1]), 1e-9)
+            kept_vel = kept_vel * np.minimum(1.0, cap / v_norm)[..., None]
         mem_vel[:] = np.concatenate([kept_vel, ev_vel], axis=1)
         kept_ok = np.take_along_axis(mem_ok, keep, axis=1)
         mem_xy[:] = np.concatenate([kept_xy, ev_xy], axis=1)
