@@ -21,9 +21,9 @@ def _observe(env: USVHuntEnv) -> dict[str, np.ndarray]:
     return env._observations()
 
 
-def _two_usvs_one_evader(evader_v: float = 0.0) -> USVHuntEnv:
+def _two_usvs_one_evader(evader_v: float = 0.0, **config: float) -> USVHuntEnv:
     """USV 0 at the origin sees an evader 380 m east; USV 1 is 2 km west and never sees it."""
-    env = USVHuntEnv(HuntConfig(n_usvs=2, n_evaders=1, evader_memory=True))
+    env = USVHuntEnv(HuntConfig(n_usvs=2, n_evaders=1, evader_memory=True, **config))
     env.reset(
         seed=0,
         options={
@@ -78,6 +78,25 @@ def test_memory_is_dead_reckoned_with_the_last_seen_velocity():
     obs = _observe(env)
     assert obs["evader_memory"][0, 0, 1] == pytest.approx((SPOT + 2.0 * 10) / env.config.d_comm, abs=1e-6)
     assert obs["evader_memory"][0, 0, 3] == pytest.approx(2.0 / (2 * env.config.usv_v_max), abs=1e-6)
+
+
+@pytest.mark.parametrize("memory_speed", [0.5, 0.2])
+def test_memory_speed_caps_the_dead_reckoned_speed(memory_speed):
+    env = _two_usvs_one_evader(evader_v=4.0, memory_speed=memory_speed)  # east at 4 m/s when last seen
+    _observe(env)
+    cap = memory_speed * env.config.evader_v_max  # 2.5 or 1 m/s
+    env.evader.xy[:] = [[5000.0, 0.0]]
+    env._t += 10
+    obs = _observe(env)
+    assert obs["evader_memory"][0, 0, 1] == pytest.approx((SPOT + cap * 10) / env.config.d_comm, abs=1e-6)
+    assert obs["evader_memory"][0, 0, 3] == pytest.approx(cap / (2 * env.config.usv_v_max), abs=1e-6)
+
+
+def test_memory_speed_is_checked_and_needs_the_memory():
+    with pytest.raises(ValueError, match=r"memory_speed.*\[0, 1\]"):
+        HuntConfig(evader_memory=True, memory_speed=1.5)
+    with pytest.raises(ValueError, match="memory_speed=0.5 needs evader_memory=true"):
+        HuntConfig(memory_speed=0.5)
 
 
 def test_a_spot_found_empty_is_forgotten_for_good():

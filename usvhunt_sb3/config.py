@@ -83,6 +83,8 @@ class HuntConfig:
     ``evader_memory``            False      add each USV's memory of evaders out of sight [extension, below]
     ``share_sightings``          False      with the memory: friends in d_comm relay what they see [below]
     ``share_captures``           False      with the memory: the news of a capture spreads over the links [below]
+    ``memory_speed``             1.0        with the memory: dead-reckon a lost evader at most this many
+                                            evader_v_max, in [0, 1] (1: its last seen velocity) [below]
     ===========================  =========  ==========================================================
 
     Start state: the USVs stand line-abreast, at rest, sharing one random heading; the
@@ -183,6 +185,7 @@ class HuntConfig:
     evader_memory: bool = False
     share_sightings: bool = False
     share_captures: bool = False
+    memory_speed: float = 1.0
     _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -233,6 +236,9 @@ class HuntConfig:
         if self.share_captures and not self.evader_memory:
             raise ValueError("share_captures=true needs evader_memory=true (the news clears the memory set)")
         _check_float("team_spirit", self.team_spirit, low=0.0, high=1.0)
+        _check_float("memory_speed", self.memory_speed, low=0.0, high=1.0)
+        if self.memory_speed != 1.0 and not self.evader_memory:
+            raise ValueError(f"memory_speed={self.memory_speed} needs evader_memory=true (it dead-reckons that memory)")
         if not self.shared_reward and self.team_spirit != 1.0:
             # Two knobs for one thing would leave a reader guessing which wins.
             raise ValueError(

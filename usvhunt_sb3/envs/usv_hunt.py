@@ -935,7 +935,14 @@ def _remember(
         env._mem_vel[known] = np.broadcast_to(vel_e[w][None], (n, m, 2))[known]
         env._mem_t[known] = t
         age = t - env._mem_t
-        rel = env._mem_xy + env._mem_vel * age[..., None] - env.usv.xy[:, None, :]
+        vel = env._mem_vel
+        if cfg.memory_speed < 1.0:
+            # An evader out of everyone's threat radius keeps its heading at half speed: a lost one
+            # is dead-reckoned no faster than memory_speed * evader_v_max (a current sighting exactly).
+            cap = cfg.memory_speed * cfg.effective_evader_v_max(env.difficulty)
+            norm = np.maximum(np.hypot(vel[..., 0], vel[..., 1]), 1e-9)
+            vel = np.where((age > 0)[..., None], vel * np.minimum(1.0, cap / norm)[..., None], vel)
+        rel = env._mem_xy + vel * age[..., None] - env.usv.xy[:, None, :]
         d = np.hypot(rel[..., 0], rel[..., 1])
         env._mem_ok |= known
         env._mem_ok &= known | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
@@ -945,7 +952,7 @@ def _remember(
         dist[w] = d
         feats[w, ..., 0] = d / cfg.d_comm
         feats[w, ..., 1:3] = rel / cfg.d_comm
-        feats[w, ..., 3:5] = (env._mem_vel - vel_u[w][:, None, :]) / (2 * cfg.usv_v_max)
+        feats[w, ..., 3:5] = (vel - vel_u[w][:, None, :]) / (2 * cfg.usv_v_max)
         feats[w, ..., 5] = age / cfg.t_max
     mem, mem_mask = _gather_sorted(
         feats.reshape(w_count * n, m, -1), dist.reshape(w_count * n, m), shown.reshape(w_count * n, m), m
