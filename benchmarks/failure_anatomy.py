@@ -14,7 +14,9 @@ Per policy it reports the success rate and, over the evaders still free when a f
 ends: how many there are per failure, the share that is *lost* (in nobody's view for more than
 half of the episode's last 100 s), the share of the episode they spent in someone's view, the
 time they were last seen, and for the others (*in view*) the mean number of USVs within d_cap and
-the share of the last 100 s with at least n_req of them (a ring could close). A model trained with
+the share of the last 100 s with at least n_req of them (a ring could close); and, at the last step
+of a failed episode, how many active USVs have no free evader in view (*away*) and their median
+distance to the nearest free one. A model trained with
 the evader memory (``HuntConfig.evader_memory``) plays in a world that gives it. In a world with the
 memory it also counts, over active USV-steps, the share whose memory holds a *ghost* (a captured
 evader not yet forgotten: one captured out of the USV's view, or beyond 0.9 d_obs, is still
@@ -59,7 +61,9 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
         (over evaders in view), ``blind_speed``, ``sighted_speed``, ``blind_share`` (of active
         USV-steps), ``ghost_share`` (of active USV-steps), ``blind_empty_share`` and
         ``blind_empty_speed`` (of blind USV-steps; None in a world without the memory, or
-        with no such step) and ``episodes`` (per-episode records).
+        with no such step), ``away_per_failure`` and ``away_distance_m`` (at the last step of failed
+        episodes: active USVs with no free evader within d_obs, and their median distance to the
+        nearest free one) and ``episodes`` (per-episode records).
     """
     from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
     from usvhunt_sb3.evaluation import _Actor
@@ -74,7 +78,7 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
     blind_speed, sighted_speed = [], []
     memory = config.evader_memory
     ghosts, blind_empty, empty_speed = [], [], []  # per active USV-step; per blind one; speeds when empty
-    episodes, free = [], []
+    episodes, free, away = [], [], []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
         actor.reset()
@@ -104,6 +108,10 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
                 break
         record = {"seed": seed, "is_success": bool(info["is_success"]), "captures": int(info["captures"])}
         if not record["is_success"]:
+            # At the last step: the active USVs with no free evader in view, and how far they are.
+            xy, ev_xy = env.usv.xy[env.usv_active], env.evader.xy[~env.captured]
+            nearest = np.hypot(*(xy[:, None, :] - ev_xy[None]).transpose(2, 0, 1)).min(axis=1)
+            away.append(nearest[nearest >= config.d_obs])
             seen, count = np.array(in_view), np.array(hunters)
             for j in np.flatnonzero(~env.captured):
                 tail = seen[-window:, j]
@@ -148,6 +156,8 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
         "ghost_share": pooled(ghosts),
         "blind_empty_share": pooled(blind_empty),
         "blind_empty_speed": pooled(empty_speed),
+        "away_per_failure": sum(len(a) for a in away) / failures if failures else None,
+        "away_distance_m": float(np.median(np.concatenate(away))) if away and sum(map(len, away)) else None,
         "free_evaders": free,
         "episodes": episodes,
     }
@@ -222,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     print(
         "policy | success | failures | free/failure | lost | seen | last seen (s) | hunters | ring possible | "
-        "blind speed | sighted speed | blind share | ghosts | blind, memory empty | speed there",
+        "blind speed | sighted speed | blind share | ghosts | blind, memory empty | speed there | "
+        "USVs away at the end | their distance (m)",
         flush=True,
     )
     for name, policy in players.items():
@@ -234,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{_fmt(r['lost_share'])} | {_fmt(r['seen_share'])} | {_fmt(r['last_seen_s'], '.0f')} | "
             f"{_fmt(r['hunters_in_view'])} | {_fmt(r['ring_possible_share'])} | {_fmt(r['blind_speed'])} | "
             f"{_fmt(r['sighted_speed'])} | {r['blind_share']:.2f} | {_fmt(r['ghost_share'])} | "
-            f"{_fmt(r['blind_empty_share'])} | {_fmt(r['blind_empty_speed'])}",
+            f"{_fmt(r['blind_empty_share'])} | {_fmt(r['blind_empty_speed'])} | {_fmt(r['away_per_failure'])} | "
+            f"{_fmt(r['away_distance_m'], '.0f')}",
             flush=True,
         )
     write_results(args.out, settings=vars(args), records=records)

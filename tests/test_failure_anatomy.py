@@ -30,6 +30,8 @@ def test_a_fleet_that_runs_away_loses_every_evader():
     assert result["blind_speed"] == pytest.approx(1.0)
     assert result["blind_share"] > 0.5
     assert [e["seed"] for e in result["episodes"]] == [0, 1]
+    # At the end all three USVs are away from the evader, by far more than d_obs (300 s at up to 10 m/s).
+    assert result["away_per_failure"] == 3.0 and result["away_distance_m"] > 1000.0
 
 
 def test_same_seeds_same_anatomy():
