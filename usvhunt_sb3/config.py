@@ -113,7 +113,10 @@ class HuntConfig:
     Why: the trained policies lost evaders that left their view (docs/results.md, section 15),
     while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60 success when
     its memory is cut to 60 s (section 13). With it, the tuned recipe's success at 12v6 rose from
-    0.49 to 0.78 after the warm start (same seed); the shipped policy observes it.
+    0.49 to 0.78 after the warm start (same seed); the shipped policy observes it. ``memory_speed`` < 1
+    dead-reckons a lost evader no faster than ``memory_speed * evader_v_max`` (0.5: the drift of an
+    evader with no threat in range); the heuristic's own memory gains from it (``lost_speed``), the
+    shipped policy, trained at 1, does not (docs/results.md, section 41).
 
     Shared sightings (a further extension, off by default): with ``share_sightings`` (which needs
     ``evader_memory``) a USV's memory also takes, at every step, the sightings of the active friends

@@ -116,7 +116,8 @@ class HeuristicPolicy:
     :param lost_speed: an evader out of my sight is dead-reckoned no faster than this many evader_v_max
         (1, the default: at its last seen velocity). 0.5 is the speed of an evader with no USV in its
         threat radius (it keeps its heading at half speed), the usual case out of sight: with 6 of 12
-        USVs failing +0.04 to +0.07 success on three blocks of 100 (docs/results.md, section 41).
+        USVs failing +0.05 [+0.02, +0.09] success over 300 fresh episodes, and with ``pack_memory=1``
+        as well +0.07 [+0.04, +0.10] over 500 (0.49 against 0.42; docs/results.md, section 41).
     :param pack_memory: 1: hunters with fewer than n_req around their evader and no other friend in view
         herd it towards where they last saw the others (dead-reckoned), instead of ringing it as a
         pair; 0 (the default): they herd only towards friends in view. A switch: 0 or 1.
