@@ -198,10 +198,9 @@ def main(argv: list[str] | None = None) -> int:
         policies = parse_policy_specs(args.policies, names=("pretrained",), paths=True)
     except ValueError as err:
         parser.error(f"--policies: {err}")
-    if args.guard is not None and all(kwargs is not None for kwargs in policies.values()):
-        parser.error("--guard applies to learned models only, and --policies lists none")
+    learned = any(kwargs is None for kwargs in policies.values())
     owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
-    env_kwargs = parse_world_and_guard(parser, args, owners)
+    env_kwargs = parse_world_and_guard(parser, args, owners, learned=learned)
 
     import torch
 

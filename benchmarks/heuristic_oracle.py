@@ -133,8 +133,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--episodes={args.episodes} must be >= 1")
     if args.seed_base < 0:
         parser.error(f"--seed-base={args.seed_base} must be >= 0")
+    try:
+        heuristics = parse_policy_specs(args.policies, names=("random", "pretrained"), paths=True)
+    except ValueError as err:
+        parser.error(str(err))
+    policies = list(heuristics)
+    learned = [name for name in policies if heuristics[name] is None and name != "random"]
+    if args.action_gain != 1.0 and not learned:  # it would change nothing, while the record names it
+        parser.error("--action-gain applies to learned models only, and --policies lists none")
     owners = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
-    env_kwargs = parse_world_and_guard(parser, args, owners)
+    env_kwargs = parse_world_and_guard(parser, args, owners, learned=bool(learned))
     scenarios = [scenario.strip() for scenario in args.scenarios.split(",")]
     try:  # every world before the first episode, so that a bad value fails at once, by name
         configs = [HuntConfig.from_scenario(s, max_failures=args.failures, **env_kwargs) for s in scenarios]
@@ -145,15 +153,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     # One thread: as fast alone on 2 cores, and two evaluations side by side do not thrash.
     torch.set_num_threads(args.torch_threads)
-    try:
-        heuristics = parse_policy_specs(args.policies, names=("random", "pretrained"), paths=True)
-    except ValueError as err:
-        parser.error(str(err))
-    policies = list(heuristics)
-    learned = [name for name in policies if heuristics[name] is None and name != "random"]
-    for flag, used in (("--guard", args.guard is not None), ("--action-gain", args.action_gain != 1.0)):
-        if used and not learned:  # it would change nothing, while the record's settings name it
-            parser.error(f"{flag} applies to learned models only, and --policies lists none")
 
     records = []
     for config in configs:

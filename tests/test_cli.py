@@ -40,3 +40,14 @@ def test_bad_flags_exit_with_a_message_that_names_them(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
         _parse(argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_guard_without_a_learned_model_is_refused(capsys):
+    parser = argparse.ArgumentParser(prog="tool")
+    add_world_arguments(parser)
+    add_guard_arguments(parser)
+    args = parser.parse_args(["--guard", "150"])
+    with pytest.raises(SystemExit) as exc:
+        parse_world_and_guard(parser, args, {}, learned=False)
+    assert exc.value.code == 2 and "--guard applies to learned models only" in capsys.readouterr().err
+    assert parse_world_and_guard(parser, parser.parse_args([]), {}, learned=False) == {}  # no guard: fine

@@ -71,7 +71,11 @@ def add_guard_arguments(parser: argparse.ArgumentParser, whom: str = "learned mo
 
 
 def parse_world_and_guard(
-    parser: argparse.ArgumentParser, args: argparse.Namespace, owners: Mapping[str, str]
+    parser: argparse.ArgumentParser,
+    args: argparse.Namespace,
+    owners: Mapping[str, str],
+    *,
+    learned: bool = True,
 ) -> dict[str, Any]:
     """Check the flags of :func:`add_world_arguments` and :func:`add_guard_arguments`; exit on a bad one.
 
@@ -80,9 +84,15 @@ def parse_world_and_guard(
         ``guard_sparse``.
     :param owners: overrides that another flag sets, with that flag, e.g. ``{"max_failures":
         "--failures"}`` (see :func:`usvhunt_sb3.config.refuse_owned_overrides`).
+    :param learned: whether ``--policies`` lists a learned model. The benchmark scripts add the
+        guard to learned models only, so ``--guard`` without one is refused: it would change
+        nothing while the record's settings name it.
     :return: the world overrides, parsed.
     """
     from .zoo import parse_overrides
+
+    if args.guard is not None and not learned:
+        parser.error("--guard applies to learned models only, and --policies lists none")
 
     try:
         env_kwargs = parse_overrides(args.env_kwargs)
