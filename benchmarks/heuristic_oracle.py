@@ -138,11 +138,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     except ValueError as err:
         parser.error(str(err))
     policies = list(heuristics)
-    learned = [name for name in policies if heuristics[name] is None and name != "random"]
+    learned = any(heuristics[name] is None and name != "random" for name in policies)
     if args.action_gain != 1.0 and not learned:  # it would change nothing, while the record names it
         parser.error("--action-gain applies to learned models only, and --policies lists none")
     owners = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
-    env_kwargs = parse_world_and_guard(parser, args, owners, learned=bool(learned))
+    env_kwargs = parse_world_and_guard(parser, args, owners, learned=learned)
     scenarios = [scenario.strip() for scenario in args.scenarios.split(",")]
     try:  # every world before the first episode, so that a bad value fails at once, by name
         configs = [HuntConfig.from_scenario(s, max_failures=args.failures, **env_kwargs) for s in scenarios]
