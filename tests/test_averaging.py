@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 import torch as th
 
-from usvhunt_sb3.averaging import average_checkpoints, average_state_dicts, main, tail_checkpoints
+from usvhunt_sb3.averaging import (
+    average_checkpoints,
+    average_state_dicts,
+    main,
+    normalised_weights,
+    tail_checkpoints,
+)
 
 
 def test_average_state_dicts_means_floats_and_keeps_dtypes():
@@ -102,3 +108,41 @@ def test_cli_from_a_run_directory_and_its_errors(run_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # --last with zips would be ignored: refused instead
         main([str(tmp_path / "a.zip"), "--last", "2", "--out", str(tmp_path / "d.zip")])
     assert "--last applies to one run directory" in capsys.readouterr().err
+
+
+def test_weighted_mean_is_the_point_on_the_line(run_dir, tmp_path, capsys):
+    from usvhunt_sb3.algos import DPOMHPPO
+
+    first, _, last = tail_checkpoints(run_dir, 3)  # w and w + 0.6
+    assert main([str(first), str(last), "--weights", "1", "3", "--out", str(tmp_path / "w.zip")]) == 0
+    assert "the weighted mean of 2 checkpoints (rl_model_48_steps.zip x 0.25, rl_model_144_steps.zip x 0.75)" in (
+        capsys.readouterr().out
+    )
+    assert json.loads((tmp_path / "w.json").read_text())["weights"] == [0.25, 0.75]
+    mixed = DPOMHPPO.load(tmp_path / "w.zip", device="cpu").policy.state_dict()
+    base = DPOMHPPO.load(first, device="cpu").policy.state_dict()
+    shifted = [k for k, p in DPOMHPPO.load(last, device="cpu").policy.named_parameters()]
+    for name in shifted:  # parameters moved by +0.6: a quarter of the way from `last` back is +0.45
+        th.testing.assert_close(mixed[name], base[name] + 0.45, msg=name)
+
+
+@pytest.mark.parametrize(
+    ("weights", "match"),
+    [
+        ([1.0], "got 1 for 2 inputs"),
+        ([1.0, -1.0], r"weights\[1\]=-1.0 must be a finite number >= 0"),
+        ([float("nan"), 1.0], r"weights\[0\]=nan"),
+        ([0.0, 0.0], "all are 0"),
+    ],
+)
+def test_bad_weights_are_refused_by_name(weights, match):
+    with pytest.raises(ValueError, match=match):
+        normalised_weights(weights, 2)
+    with pytest.raises(ValueError, match=match):  # before any checkpoint is read
+        average_checkpoints(["missing_a.zip", "missing_b.zip"], "unused.zip", weights)
+
+
+def test_equal_weights_by_default():
+    assert normalised_weights(None, 4) == [0.25] * 4
+    a, b = {"w": th.zeros(2)}, {"w": th.full((2,), 2.0)}
+    th.testing.assert_close(average_state_dicts([a, b], [3, 1])["w"], th.full((2,), 0.5))

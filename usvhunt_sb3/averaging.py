@@ -11,37 +11,69 @@ the mean of two such tail averages (docs/results.md, section 28). ::
 
     python -m usvhunt_sb3.averaging logs/run/dpomh_dropout/usv_hunt-12v6_2 --last 3 --out logs/avg.zip
     python -m usvhunt_sb3.averaging a.zip b.zip c.zip --out logs/avg.zip
+    python -m usvhunt_sb3.averaging a.zip b.zip --weights 3 1 --out logs/avg.zip
 
 Every floating-point tensor of the policy's state dict (actor, critic, GRU, ``log_std``, and the
 FEB's running input statistics, which barely move late in a run) is the arithmetic mean of the
-inputs'; integer tensors must be equal. The hyperparameters, observation space and
-timestep count are the last input's; the optimiser starts fresh, as after
-:func:`usvhunt_sb3.pretrained.export_policy`. A JSON file next to the output names the inputs.
+inputs', or with ``--weights`` their weighted mean (a point on the line between two models rather
+than its midpoint: the weights are normalised to sum to one); integer tensors must be equal. The
+hyperparameters, observation space and timestep count are the last input's; the optimiser starts
+fresh, as after :func:`usvhunt_sb3.pretrained.export_policy`. A JSON file next to the output names
+the inputs and their weights.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["average_state_dicts", "average_checkpoints", "tail_checkpoints", "main"]
+__all__ = ["normalised_weights", "average_state_dicts", "average_checkpoints", "tail_checkpoints", "main"]
 
 
-def average_state_dicts(states: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """The element-wise mean of state dicts with the same keys and shapes.
+def normalised_weights(weights: Sequence[float] | None, count: int) -> list[float]:
+    """Mixing weights that sum to one: equal when ``weights`` is None.
+
+    :param weights: one non-negative finite number per input, not all zero; or None.
+    :param count: the number of inputs (at least 1).
+    :return: ``count`` floats summing to one.
+    :raises ValueError: if the count differs or a weight is negative, NaN, infinite, or all are 0.
+    """
+    if weights is None:
+        return [1.0 / count] * count
+    values = [float(w) for w in weights]
+    if len(values) != count:
+        raise ValueError(f"weights: got {len(values)} for {count} inputs; give one weight per input")
+    for i, w in enumerate(values):
+        if not math.isfinite(w) or w < 0:
+            raise ValueError(f"weights[{i}]={w!r} must be a finite number >= 0")
+    total = sum(values)
+    if total <= 0:
+        raise ValueError("weights: all are 0; at least one must be > 0")
+    return [w / total for w in values]
+
+
+def average_state_dicts(
+    states: Sequence[dict[str, torch.Tensor]], weights: Sequence[float] | None = None
+) -> dict[str, torch.Tensor]:
+    """The element-wise (weighted) mean of state dicts with the same keys and shapes.
 
     :param states: one or more ``module.state_dict()``.
+    :param weights: one non-negative weight per state dict, normalised to sum to one; None
+        (default) for the plain mean.
     :return: a new state dict: floating-point tensors averaged (in float64, cast back), others
         copied from the first.
-    :raises ValueError: if ``states`` is empty, or keys, shapes or non-float values differ (named).
+    :raises ValueError: if ``states`` is empty, the weights are malformed (see
+        :func:`normalised_weights`), or keys, shapes or non-float values differ (named).
     """
     if not states:
         raise ValueError("average_state_dicts: need at least one state dict, got none")
+    mix = normalised_weights(weights, len(states))
     first = states[0]
     for i, state in enumerate(states[1:], start=1):
         if state.keys() != first.keys():
@@ -55,7 +87,7 @@ def average_state_dicts(states: Sequence[dict[str, torch.Tensor]]) -> dict[str, 
     averaged = {}
     for key, value in first.items():
         if torch.is_floating_point(value):
-            total = torch.stack([s[key].to(torch.float64) for s in states]).mean(dim=0)
+            total = sum(w * s[key].to(torch.float64) for w, s in zip(mix, states, strict=True))
             averaged[key] = total.to(value.dtype)
         else:
             averaged[key] = value.clone()
@@ -82,14 +114,16 @@ def tail_checkpoints(run_dir: str | Path, last: int) -> list[Path]:
     return found[-last:]
 
 
-def average_checkpoints(paths: Sequence[str | Path], out: str | Path) -> Path:
-    """Write a model whose policy weights are the mean of the given checkpoints'.
+def average_checkpoints(paths: Sequence[str | Path], out: str | Path, weights: Sequence[float] | None = None) -> Path:
+    """Write a model whose policy weights are the (weighted) mean of the given checkpoints'.
 
     :param paths: saved :class:`~usvhunt_sb3.algos.DPOMHPPO` models of one run (zip or path
         without ``.zip``); at least one.
-    :param out: the zip to write; ``<out>.json`` next to it records the inputs.
+    :param out: the zip to write; ``<out>.json`` next to it records the inputs and weights.
+    :param weights: one non-negative weight per path, normalised to sum to one; None for equal.
     :return: the path written.
-    :raises ValueError: if ``paths`` is empty or the networks differ in shape.
+    :raises ValueError: if ``paths`` is empty, the weights are malformed or the networks differ
+        in shape.
     :raises FileNotFoundError: if a checkpoint does not exist.
     """
     from .algos import DPOMHPPO
@@ -98,10 +132,11 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path) -> Path:
 
     if not paths:
         raise ValueError("average_checkpoints: paths is empty; give at least one checkpoint")
+    mix = normalised_weights(weights, len(paths))  # before loading anything: fail fast
     zips = [resolve_checkpoint(p) for p in paths]
     models = [DPOMHPPO.load(z, device="cpu") for z in zips]
     try:
-        averaged = average_state_dicts([m.policy.state_dict() for m in models])
+        averaged = average_state_dicts([m.policy.state_dict() for m in models], mix)
     except ValueError as err:
         raise ValueError(f"cannot average {[str(z) for z in zips]}: {err}") from None
     model = models[-1]
@@ -115,6 +150,7 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path) -> Path:
     record: dict[str, Any] = {
         "averaged_from": [str(z) for z in zips],
         "num_timesteps": [int(m.num_timesteps) for m in models],
+        "weights": mix,
     }
     out.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
     return out
@@ -128,6 +164,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("inputs", nargs="+", help="a run directory (with --last) or checkpoint zips of one run")
     parser.add_argument("--last", type=int, default=None, help="with a run directory: its newest K checkpoints (3)")
     parser.add_argument("--out", required=True, help="the zip to write")
+    parser.add_argument(
+        "--weights",
+        type=float,
+        nargs="+",
+        default=None,
+        help="one non-negative weight per input, normalised to sum to 1 (default: equal)",
+    )
     return parser
 
 
@@ -149,10 +192,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         paths = [Path(p) for p in args.inputs]
     try:
-        written = average_checkpoints(paths, args.out)
+        written = average_checkpoints(paths, args.out, args.weights)
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
-    print(f"wrote {written}: the mean of {len(paths)} checkpoints ({', '.join(p.name for p in paths)})")
+    if args.weights is None:
+        print(f"wrote {written}: the mean of {len(paths)} checkpoints ({', '.join(p.name for p in paths)})")
+    else:
+        mix = normalised_weights(args.weights, len(paths))
+        parts = ", ".join(f"{p.name} x {w:.3g}" for p, w in zip(paths, mix, strict=True))
+        print(f"wrote {written}: the weighted mean of {len(paths)} checkpoints ({parts})")
     return 0
 
 
