@@ -144,5 +144,7 @@ def test_bad_weights_are_refused_by_name(weights, match):
 
 def test_equal_weights_by_default():
     assert normalised_weights(None, 4) == [0.25] * 4
+    with pytest.raises(ValueError, match="count=0 must be an integer >= 1"):
+        normalised_weights(None, 0)
     a, b = {"w": th.zeros(2)}, {"w": th.full((2,), 2.0)}
     th.testing.assert_close(average_state_dicts([a, b], [3, 1])["w"], th.full((2,), 0.5))

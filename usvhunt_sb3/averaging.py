@@ -42,8 +42,11 @@ def normalised_weights(weights: Sequence[float] | None, count: int) -> list[floa
     :param weights: one non-negative finite number per input, not all zero; or None.
     :param count: the number of inputs (at least 1).
     :return: ``count`` floats summing to one.
-    :raises ValueError: if the count differs or a weight is negative, NaN, infinite, or all are 0.
+    :raises ValueError: if ``count`` < 1, the count differs, or a weight is negative, NaN,
+        infinite, or all are 0.
     """
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"count={count!r} must be an integer >= 1 (the number of inputs)")
     if weights is None:
         return [1.0 / count] * count
     values = [float(w) for w in weights]
