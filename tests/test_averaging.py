@@ -148,3 +148,11 @@ def test_equal_weights_by_default():
         normalised_weights(None, 0)
     a, b = {"w": th.zeros(2)}, {"w": th.full((2,), 2.0)}
     th.testing.assert_close(average_state_dicts([a, b], [3, 1])["w"], th.full((2,), 0.5))
+
+
+def test_pretrained_names_the_shipped_policy(tmp_path):
+    from usvhunt_sb3.pretrained import pretrained_path
+
+    out = average_checkpoints(["pretrained", pretrained_path()], tmp_path / "p.zip", [1, 3])
+    assert json.loads((tmp_path / "p.json").read_text())["averaged_from"] == [str(pretrained_path())] * 2
+    assert out.is_file()

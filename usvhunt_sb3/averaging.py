@@ -11,7 +11,7 @@ the mean of two such tail averages (docs/results.md, section 28). ::
 
     python -m usvhunt_sb3.averaging logs/run/dpomh_dropout/usv_hunt-12v6_2 --last 3 --out logs/avg.zip
     python -m usvhunt_sb3.averaging a.zip b.zip c.zip --out logs/avg.zip
-    python -m usvhunt_sb3.averaging a.zip b.zip --weights 3 1 --out logs/avg.zip
+    python -m usvhunt_sb3.averaging a.zip pretrained --weights 3 1 --out logs/avg.zip
 
 Every floating-point tensor of the policy's state dict (actor, critic, GRU, ``log_std``, and the
 FEB's running input statistics, which barely move late in a run) is the arithmetic mean of the
@@ -121,7 +121,8 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path, weights: S
     """Write a model whose policy weights are the (weighted) mean of the given checkpoints'.
 
     :param paths: saved :class:`~usvhunt_sb3.algos.DPOMHPPO` models of one run (zip or path
-        without ``.zip``); at least one.
+        without ``.zip``; ``"pretrained"``: the shipped policy, as for ``train --init-from``); at
+        least one.
     :param out: the zip to write; ``<out>.json`` next to it records the inputs and weights.
     :param weights: one non-negative weight per path, normalised to sum to one; None for equal.
     :return: the path written.
@@ -130,13 +131,13 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path, weights: S
     :raises FileNotFoundError: if a checkpoint does not exist.
     """
     from .algos import DPOMHPPO
-    from .evaluation import resolve_checkpoint
     from .pretrained import fresh_optimiser
+    from .train import _init_path  # a checkpoint, or "pretrained" for the shipped policy
 
     if not paths:
         raise ValueError("average_checkpoints: paths is empty; give at least one checkpoint")
     mix = normalised_weights(weights, len(paths))  # before loading anything: fail fast
-    zips = [resolve_checkpoint(p) for p in paths]
+    zips = [_init_path(p) for p in paths]
     models = [DPOMHPPO.load(z, device="cpu") for z in zips]
     try:
         averaged = average_state_dicts([m.policy.state_dict() for m in models], mix)
@@ -164,7 +165,11 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m usvhunt_sb3.averaging",
         description="Average the policy weights of checkpoints of one run into one model.",
     )
-    parser.add_argument("inputs", nargs="+", help="a run directory (with --last) or checkpoint zips of one run")
+    parser.add_argument(
+        "inputs",
+        nargs="+",
+        help="a run directory (with --last) or checkpoint zips of one run ('pretrained': the shipped one)",
+    )
     parser.add_argument("--last", type=int, default=None, help="with a run directory: its newest K checkpoints (3)")
     parser.add_argument("--out", required=True, help="the zip to write")
     parser.add_argument(
