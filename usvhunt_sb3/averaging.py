@@ -200,13 +200,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         paths = [Path(p) for p in args.inputs]
     try:
-        written = average_checkpoints(paths, args.out, args.weights)
+        mix = normalised_weights(args.weights, len(paths))
+        written = average_checkpoints(paths, args.out, mix)
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
     if args.weights is None:
         print(f"wrote {written}: the mean of {len(paths)} checkpoints ({', '.join(p.name for p in paths)})")
     else:
-        mix = normalised_weights(args.weights, len(paths))
         parts = ", ".join(f"{p.name} x {w:.3g}" for p, w in zip(paths, mix, strict=True))
         print(f"wrote {written}: the weighted mean of {len(paths)} checkpoints ({parts})")
     return 0
