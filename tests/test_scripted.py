@@ -349,3 +349,83 @@ def test_pack_memory_herds_towards_the_friends_last_seen():
     assert np.allclose(pack(gone), a_plain)  # forgotten at reset
     with pytest.raises(ValueError, match=r"pack_memory=0.5 is a switch: allowed 0 or 1"):
         HeuristicPolicy(cfg, pack_memory=0.5)
+
+
+def _moving(obs: dict, cfg: HuntConfig, own=(0.0, 0.0), friend_vel=None) -> dict:
+    """``obs`` with my velocity ``own`` (m/s) and every friend in view moving at ``friend_vel`` (m/s)."""
+    obs["self"][0, :2] = (own[0] / cfg.usv_v_max, own[1] / cfg.usv_v_max)
+    if friend_vel is not None:
+        rel = (np.asarray(friend_vel) - np.asarray(own)) / (2 * cfg.usv_v_max)
+        obs["friends"][0, obs["friends_mask"][0] > 0.5, 4:6] = rel
+    return obs
+
+
+@pytest.mark.parametrize("rally_speed", [0.5, 1.0])
+def test_rally_heads_for_a_friend_last_seen_out_of_range(rally_speed):
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    # A friend 1,100 m east, going north at 10 m/s, then out of my range; I stay at rest, see no evader.
+    seen = _moving(_one_usv_obs(cfg, None, friends=[(1100.0, 0.0)]), cfg, friend_vel=(0.0, 10.0))
+    plain, rally = HeuristicPolicy(cfg), HeuristicPolicy(cfg, rally=1, rally_speed=rally_speed)
+    for pol in (plain, rally):
+        pol(seen)
+        for _ in range(19):
+            pol(_one_usv_obs(cfg, None))
+    a_plain, a_rally = plain(_one_usv_obs(cfg, None)), rally(_one_usv_obs(cfg, None))
+    assert np.allclose(a_plain, 0.0)  # nothing to follow: gather at a centroid that is mine
+    # 20 s dead-reckoned at rally_speed * 5 m/s north, at full speed towards it.
+    expected = np.arctan2(20 * 5.0 * rally_speed, 1100.0)
+    assert np.arctan2(a_rally[0, 1], a_rally[0, 0]) == pytest.approx(expected, abs=1e-3)
+    assert np.hypot(*a_rally[0]) == pytest.approx(1.0, abs=1e-4)
+    rally.reset()
+    assert np.allclose(rally(_one_usv_obs(cfg, None)), 0.0)  # forgotten at reset
+    # A friend that vanishes within my range failed (or I would still see it): not followed.
+    near = HeuristicPolicy(cfg, rally=1)
+    near(_one_usv_obs(cfg, None, friends=[(900.0, 0.0)]))
+    near(_one_usv_obs(cfg, None))
+    assert np.allclose(near(_one_usv_obs(cfg, None)), 0.0)
+
+
+def test_rally_2_goes_before_my_memories():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    # An evader seen 390 m east (then out of sight), a friend 1,100 m north (then out of range).
+    first = _one_usv_obs(cfg, (390.0, 0.0, 0.0, 0.0), friends=[(0.0, 1100.0)])
+    acts = {}
+    for mode in (0, 1, 2):
+        pol = HeuristicPolicy(cfg, rally=mode)
+        pol(first)
+        acts[mode] = pol(_one_usv_obs(cfg, None))
+    assert acts[0][0] == pytest.approx([1.0, 0.0], abs=1e-3)  # the evader's spot, east
+    assert acts[1][0] == pytest.approx([1.0, 0.0], abs=1e-3)  # 1: my memory first
+    assert acts[2][0] == pytest.approx([0.0, 1.0], abs=1e-3)  # 2: the friend's spot, north
+    with pytest.raises(ValueError, match=r"rally=1.5 must be a whole number in \[0, 2\]"):
+        HeuristicPolicy(cfg, rally=1.5)
+    with pytest.raises(ValueError, match=r"rally=3.0 is out of range: allowed \[0, 2\]"):
+        HeuristicPolicy(cfg, rally=3)
+
+
+def test_memory_push_looks_one_view_further_along_an_empty_spot():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    # An evader seen 390 m east going east at 2 m/s; then out of sight while I close at 10 m/s.
+    acts = {}
+    for pushes in (0, 1):
+        pol = HeuristicPolicy(cfg, memory_push=pushes)
+        pol(_moving(_one_usv_obs(cfg, (390.0, 0.0, -8.0, 0.0)), cfg, own=(10.0, 0.0)))  # -8: relative
+        for _ in range(10):  # the spot comes within 0.9 d_obs after 4 s, empty
+            acts[pushes] = pol(_moving(_one_usv_obs(cfg, None), cfg, own=(10.0, 0.0)))
+    assert np.allclose(acts[0], 0.0)  # forgotten: nothing left to follow
+    assert acts[1][0] == pytest.approx([1.0, 0.0], abs=1e-3)  # moved 400 m on: still heading east
+    with pytest.raises(ValueError, match=r"memory_push=0.5 must be a whole number"):
+        HeuristicPolicy(cfg, memory_push=0.5)
+
+
+def test_sweep_cruises_with_the_friends_when_idle():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    # Friends 100 m east going north at 4 m/s, no evader: the gathered fleet sweeps on north.
+    idle = _moving(_one_usv_obs(cfg, None, friends=[(100.0, 0.0)]), cfg, own=(0.0, 4.0), friend_vel=(0.0, 4.0))
+    plain, sweep = HeuristicPolicy(cfg)(idle), HeuristicPolicy(cfg, sweep=0.8)(idle)
+    assert abs(plain[0, 1]) < 1e-6 and plain[0, 0] < 0.0  # only the push away from the friend
+    np.testing.assert_allclose(sweep[0] - plain[0], [0.0, 0.8], atol=1e-4)
+    hunting = _one_usv_obs(cfg, (200.0, 0.0, 0.0, 0.0), friends=[(100.0, 0.0)])
+    np.testing.assert_allclose(HeuristicPolicy(cfg)(hunting), HeuristicPolicy(cfg, sweep=0.8)(hunting))
+    with pytest.raises(ValueError, match=r"sweep=2.0 is out of range: allowed \[0, 1\]"):
+        HeuristicPolicy(cfg, sweep=2)

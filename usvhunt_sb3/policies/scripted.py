@@ -121,6 +121,21 @@ class HeuristicPolicy:
     :param pack_memory: 1: hunters with fewer than n_req around their evader and no other friend in view
         herd it towards where they last saw the others (dead-reckoned), instead of ringing it as a
         pair; 0 (the default): they herd only towards friends in view. A switch: 0 or 1.
+    :param rally: remember where friends were when they left my radio range (dead-reckoned at no more
+        than ``rally_speed`` evader_v_max, forgotten once that spot is back within 0.9 d_comm) and,
+        with no evader in sight, head for the nearest such spot: 1 when I have no memory of an
+        evader and no chasing friend in view, 2 before my memories too; 0 (the default): never. A
+        probe of the broken fleet's last evader (two hunters on it, the others out of radio range):
+        with 6 of 12 USVs failing 1 changed nothing and 2 lost (docs/results.md, section 44).
+    :param rally_speed: with ``rally``, the most a remembered friend is dead-reckoned at, in
+        evader_v_max (a friend out of range usually hunts an evader that drifts at half speed).
+    :param memory_push: a remembered evader spot that comes into my view empty is moved one d_obs on
+        along its velocity, up to this many times, instead of being forgotten (0, the default: forgotten
+        at once); a probe: with 6 of 12 failing it lost (section 44).
+    :param sweep: a USV with no evader in sight, no memory and no chasing friend in view adds a cruise
+        of this fraction of v_max along the mean heading of itself and its friends in view (a flock
+        that sweeps the sea instead of gathering at rest); 0 (the default): none. A probe: with 6 of
+        12 failing it changed nothing (section 44).
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -141,10 +156,17 @@ class HeuristicPolicy:
         "own_memory": (0.0, 1.0, False),
         "lost_speed": (0.0, 1.0, False),
         "pack_memory": (0.0, 1.0, False),
+        "rally": (0.0, 2.0, False),
+        "rally_speed": (0.0, 1.0, False),
+        "memory_push": (0.0, 20.0, False),
+        "sweep": (0.0, 1.0, False),
     }
 
     #: Parameters that are switches: 0 or 1 only.
     SWITCHES: frozenset[str] = frozenset({"observed_memory", "own_memory", "pack_memory"})
+
+    #: Parameters that take whole numbers only.
+    INTEGERS: frozenset[str] = frozenset({"rally", "memory_push"})
 
     #: Parameters added after the first release, at the value that gives the policy from before
     #: they existed: a record that lacks one (a warm start saved by an older version) read it so.
@@ -154,6 +176,10 @@ class HeuristicPolicy:
         "own_memory": 1.0,
         "lost_speed": 1.0,
         "pack_memory": 0.0,
+        "rally": 0.0,
+        "rally_speed": 0.5,
+        "memory_push": 0.0,
+        "sweep": 0.0,
     }
 
     def __init__(
@@ -174,6 +200,10 @@ class HeuristicPolicy:
         own_memory: float = 1.0,
         lost_speed: float = 1.0,
         pack_memory: float = 0.0,
+        rally: float = 0.0,
+        rally_speed: float = 0.5,
+        memory_push: float = 0.0,
+        sweep: float = 0.0,
     ) -> None:
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
@@ -193,7 +223,13 @@ class HeuristicPolicy:
         self.own_memory = float(own_memory)
         self.lost_speed = lost_speed
         self.pack_memory = float(pack_memory)
+        self.rally = float(rally)
+        self.rally_speed = rally_speed
+        self.memory_push = float(memory_push)
+        self.sweep = sweep
+        self._mpush: np.ndarray | None = None
         self._pack: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._fmem: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._mem: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -229,6 +265,8 @@ class HeuristicPolicy:
                 )
             if name in cls.SWITCHES and v not in (0.0, 1.0):
                 raise ValueError(f"HeuristicPolicy {name}={v!r} is a switch: allowed 0 or 1")
+            if name in cls.INTEGERS and v != int(v):
+                raise ValueError(f"HeuristicPolicy {name}={v!r} must be a whole number in [{low:g}, {high:g}]")
         if float(params.get("own_memory", 1.0)) == 0.0 and float(params.get("observed_memory", 0.0)) == 0.0:
             # Without the observed set the heuristic would have no memory at all, silently.
             raise ValueError("HeuristicPolicy own_memory=0 needs observed_memory=1 (the memory it searches instead)")
@@ -240,8 +278,10 @@ class HeuristicPolicy:
         :param mask: optional (B,) bool of rows whose episode starts.
         """
         if mask is None or self._mem is None:
-            self._mem = self._pack = None
+            self._mem = self._pack = self._fmem = self._mpush = None
             return
+        if self._fmem is not None:
+            self._fmem[1][np.asarray(mask, dtype=bool)] = False
         self._mem[1][np.asarray(mask, dtype=bool)] = False
         if self._pack is not None:
             self._pack[2][np.asarray(mask, dtype=bool)] = False
@@ -272,6 +312,41 @@ class HeuristicPolicy:
         # others: a pair alone can never close a ring, and is otherwise found only by chance.
         use = p_ok & ~seen & has_tgt
         return np.where(use[:, None], p_xy, far_c), seen | use
+
+    def _friend_memory(self, fr: np.ndarray, fr_mask: np.ndarray, own_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``rally``: where I last saw friends that have left my radio range (dead-reckoned).
+
+        :return: the nearest such spot (B, 2) and whether there is one (B,).
+        """
+        cfg, vmax = self.config, self.config.usv_v_max
+        b, k = fr_mask.shape
+        if self._fmem is None or self._fmem[0].shape[:2] != (b, 2 * k):
+            self._fmem = (np.zeros((b, 2 * k, 2)), np.zeros((b, 2 * k), dtype=bool), np.zeros((b, 2 * k, 2)))
+        f_xy, f_ok, f_vel = self._fmem
+        f_xy += (f_vel - own_v[:, None, :]) * cfg.dt
+        # A spot within my range with no friend there: it was seen again (and is a current row) or failed.
+        f_ok &= np.hypot(f_xy[..., 0], f_xy[..., 1]) > 0.9 * cfg.d_comm
+        cur_xy = fr[..., 1:3] * cfg.d_comm
+        gap = np.hypot(*(f_xy[:, :, None, :] - cur_xy[:, None, :, :]).transpose(3, 0, 1, 2))  # (B, 2K, K)
+        f_ok &= ~((gap < 100.0) & fr_mask[:, None, :]).any(axis=2)  # still in range: a current row
+        keep = np.argsort(~f_ok, axis=1, kind="stable")[:, :k]
+        kept_xy = np.take_along_axis(f_xy, keep[..., None], axis=1)
+        kept_vel = np.take_along_axis(f_vel, keep[..., None], axis=1)
+        kept_ok = np.take_along_axis(f_ok, keep, axis=1)
+        cur_vel = own_v[:, None, :] + fr[..., 4:6] * 2 * vmax
+        # Out of range a friend usually hunts an evader at the evader's drift: dead-reckon it no faster.
+        cap = self.rally_speed * cfg.effective_evader_v_max()
+        norm = np.maximum(np.hypot(cur_vel[..., 0], cur_vel[..., 1]), 1e-9)
+        cur_vel = cur_vel * np.minimum(1.0, cap / norm)[..., None]
+        f_xy[:] = np.concatenate([kept_xy, cur_xy], axis=1)
+        f_vel[:] = np.concatenate([kept_vel, cur_vel], axis=1)
+        f_ok[:] = np.concatenate([kept_ok, fr_mask], axis=1)
+        lost = f_ok.copy()
+        lost[:, k:] = False
+        d = np.where(lost, np.hypot(f_xy[..., 0], f_xy[..., 1]), np.inf)
+        j = np.argmin(d, axis=1)
+        rows = np.arange(b)
+        return f_xy[rows, j], np.isfinite(d[rows, j])
 
     def __call__(self, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
         """Actions for a batch of observations.
@@ -352,11 +427,29 @@ class HeuristicPolicy:
         mem_xy, mem_ok, mem_age, mem_vel = self._memory(b, 2 * ev.shape[1])
         mem_xy += (mem_vel - own_v[:, None, :]) * cfg.dt
         mem_age += cfg.dt
+        k = ev.shape[1]
+        if self.memory_push:
+            if self._mpush is None or self._mpush.shape != mem_ok.shape:
+                self._mpush = np.zeros(mem_ok.shape)
+            pushes = self._mpush
+            # A spot out of sight since the last step that comes into my view empty: the evader went on
+            # further than dead-reckoned (it slows down gradually), so look one view further along.
+            spot_d = np.hypot(mem_xy[..., 0], mem_xy[..., 1])
+            near_ev = np.hypot(*(mem_xy[:, :, None, :] - ev_xy[:, None, :, :]).transpose(3, 0, 1, 2)) < cfg.d_cap
+            seen_near = (near_ev & ev_mask[:, None, :]).any(axis=2)
+            spd = np.hypot(mem_vel[..., 0], mem_vel[..., 1])
+            can = mem_ok & (spot_d <= self.forget_fraction * cfg.d_obs) & ~seen_near & (pushes >= 1.0)
+            can &= (spd > 0.1) & (mem_age > 1.5 * cfg.dt)
+            step = cfg.d_obs * mem_vel / np.maximum(spd, 1e-9)[..., None]
+            mem_xy += np.where(can[..., None], step, 0.0)
+            pushes -= can
         # What I can see replaces what I remembered inside my view; the rest is kept.
         mem_ok &= np.hypot(mem_xy[..., 0], mem_xy[..., 1]) > self.forget_fraction * cfg.d_obs
         mem_ok &= mem_age <= self.memory_s
-        k = ev.shape[1]
         keep = np.argsort(~mem_ok, axis=1, kind="stable")[:, :k]  # valid entries first
+        if self.memory_push:
+            kept_push = np.take_along_axis(self._mpush, keep, axis=1)
+            self._mpush[:] = np.concatenate([kept_push, np.full(ev_mask.shape, self.memory_push)], axis=1)
         kept_xy = np.take_along_axis(mem_xy, keep[..., None], axis=1)
         kept_age = np.take_along_axis(mem_age, keep, axis=1)
         kept_vel = np.take_along_axis(mem_vel, keep[..., None], axis=1)
@@ -400,6 +493,18 @@ class HeuristicPolicy:
         centroid = np.where(fr_mask[..., None], fr_xy, 0.0).sum(1) / np.maximum(fr_mask.sum(1), 1)[:, None]
         c_dist = np.hypot(centroid[:, 0], centroid[:, 1])
         goal = np.where(has_chaser[:, None], fr_xy[rows, near_chaser], centroid)
+        if self.rally:
+            # Friends out of range are where the other hunts are: a pair short of a ring is found by
+            # going where they were last seen, not by waiting (docs/results.md, section 44).
+            rally_goal, has_rally = self._friend_memory(fr, fr_mask, own_v)
+            if self.rally == 1.0:
+                has_rally &= ~has_chaser
+                goal = np.where(has_rally[:, None], rally_goal, goal)
+                has_chaser = has_chaser | has_rally
+            else:  # 2: before my memories too
+                has_mem = has_mem & ~has_rally
+                goal = np.where(has_rally[:, None], rally_goal, goal)
+                has_chaser = has_chaser | has_rally
         goal = np.where(has_mem[:, None], mem_goal, goal)
         speed = np.where(has_mem | has_chaser, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
         v_search = speed[:, None] * goal / np.maximum(np.hypot(goal[:, 0], goal[:, 1]), 1e-6)[:, None]
@@ -410,6 +515,15 @@ class HeuristicPolicy:
             out = np.where(fr_mask.any(axis=1)[:, None] & (c_dist[:, None] > 1e-6), -centroid, heading)
             out = self.search_outward * vmax * out / np.maximum(np.hypot(out[:, 0], out[:, 1]), 1e-6)[:, None]
             v_search = np.where((has_mem | has_chaser)[:, None], v_search, out)
+        if self.sweep > 0.0:
+            # Idle: cruise on with the friends in view, along our mean heading (they align like a flock),
+            # so that a gathered fleet sweeps the sea instead of waiting where its last evader was lost.
+            fr_vel = own_v[:, None, :] + fr[..., 4:6] * 2 * vmax
+            flock = own_v + np.where(fr_mask[..., None], fr_vel, 0.0).sum(1)
+            prev = obs["self"][:, 2:4]
+            flock = np.where(np.hypot(flock[:, 0], flock[:, 1])[:, None] > 0.5, flock, prev + 1e-6)
+            flock = self.sweep * vmax * flock / np.maximum(np.hypot(flock[:, 0], flock[:, 1]), 1e-9)[:, None]
+            v_search = np.where((has_mem | has_chaser)[:, None], v_search, v_search + flock)
         v_des = np.where(has_tgt[:, None], v_hunt, v_search)
 
         # Separation from friends that are too close.
