@@ -16,7 +16,8 @@ half of the episode's last 100 s), the share of the episode they spent in someon
 time they were last seen, and for the others (*in view*) the mean number of USVs within d_cap and
 the share of the last 100 s with at least n_req of them (a ring could close); and, at the last step
 of a failed episode, how many active USVs have no free evader in view (*away*) and their median
-distance to the nearest free one. A model trained with
+distance to the nearest free one; the share of failed episodes in which every active USV is away;
+and how far the free evaders are from where the fleet started and from where it is. A model trained with
 the evader memory (``HuntConfig.evader_memory``) plays in a world that gives it. In a world with the
 memory it also counts, over active USV-steps, the share whose memory holds a *ghost* (a captured
 evader not yet forgotten: one captured out of the USV's view, or beyond 0.9 d_obs, is still
@@ -63,7 +64,10 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
         ``blind_empty_speed`` (of blind USV-steps; None in a world without the memory, or
         with no such step), ``away_per_failure`` and ``away_distance_m`` (at the last step of failed
         episodes: active USVs with no free evader within d_obs, and their median distance to the
-        nearest free one) and ``episodes`` (per-episode records).
+        nearest free one), ``all_away_share`` (of failed episodes: every active USV is away), the
+        mean distance of the free evaders at the end from the fleet's centre at the start
+        (``free_from_start_m``) and from the active USVs' centre (``free_from_fleet_m``), and
+        ``episodes`` (per-episode records).
     """
     from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
     from usvhunt_sb3.evaluation import _Actor
@@ -81,6 +85,7 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
     episodes, free, away = [], [], []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
+        start_centre = env.usv.xy.mean(axis=0).copy()
         actor.reset()
         start = np.ones(len(agents), dtype=bool)
         in_view, hunters = [], []
@@ -112,6 +117,11 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
             xy, ev_xy = env.usv.xy[env.usv_active], env.evader.xy[~env.captured]
             nearest = np.hypot(*(xy[:, None, :] - ev_xy[None]).transpose(2, 0, 1)).min(axis=1)
             away.append(nearest[nearest >= config.d_obs])
+            record["all_away"] = bool(len(xy) and (nearest >= config.d_obs).all())
+            # Where the free evaders are: from the fleet's centre at the start, and from the active USVs'.
+            record["free_from_start_m"] = np.hypot(*(ev_xy - start_centre).T).tolist()
+            if len(xy):
+                record["free_from_fleet_m"] = np.hypot(*(ev_xy - xy.mean(axis=0)).T).tolist()
             seen, count = np.array(in_view), np.array(hunters)
             for j in np.flatnonzero(~env.captured):
                 tail = seen[-window:, j]
@@ -158,6 +168,9 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
         "blind_empty_speed": pooled(empty_speed),
         "away_per_failure": sum(len(a) for a in away) / failures if failures else None,
         "away_distance_m": float(np.median(np.concatenate(away))) if away and sum(map(len, away)) else None,
+        "all_away_share": mean([float(r["all_away"]) for r in episodes if "all_away" in r]),
+        "free_from_start_m": mean([d for r in episodes for d in r.get("free_from_start_m", [])]),
+        "free_from_fleet_m": mean([d for r in episodes for d in r.get("free_from_fleet_m", [])]),
         "free_evaders": free,
         "episodes": episodes,
     }
@@ -232,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "policy | success | failures | free/failure | lost | seen | last seen (s) | hunters | ring possible | "
         "blind speed | sighted speed | blind share | ghosts | blind, memory empty | speed there | "
-        "USVs away at the end | their distance (m)",
+        "USVs away at the end | their distance (m) | all away | free evader from start (m) | from the fleet (m)",
         flush=True,
     )
     for name, policy in players.items():
@@ -245,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{_fmt(r['hunters_in_view'])} | {_fmt(r['ring_possible_share'])} | {_fmt(r['blind_speed'])} | "
             f"{_fmt(r['sighted_speed'])} | {r['blind_share']:.2f} | {_fmt(r['ghost_share'])} | "
             f"{_fmt(r['blind_empty_share'])} | {_fmt(r['blind_empty_speed'])} | {_fmt(r['away_per_failure'])} | "
-            f"{_fmt(r['away_distance_m'], '.0f')}",
+            f"{_fmt(r['away_distance_m'], '.0f')} | {_fmt(r['all_away_share'])} | "
+            f"{_fmt(r['free_from_start_m'], '.0f')} | {_fmt(r['free_from_fleet_m'], '.0f')}",
             flush=True,
         )
     write_results(args.out, settings=vars(args), records=records)

@@ -32,6 +32,9 @@ def test_a_fleet_that_runs_away_loses_every_evader():
     assert [e["seed"] for e in result["episodes"]] == [0, 1]
     # At the end all three USVs are away from the evader, by far more than d_obs (300 s at up to 10 m/s).
     assert result["away_per_failure"] == 3.0 and result["away_distance_m"] > 1000.0
+    assert result["all_away_share"] == 1.0 and all(e["all_away"] for e in result["episodes"])
+    # The fleet left its start for 300 s east; the evader stayed much nearer the start than to it.
+    assert result["free_from_fleet_m"] > 1000.0 and result["free_from_start_m"] < result["free_from_fleet_m"] - 500.0
 
 
 def test_same_seeds_same_anatomy():

@@ -429,3 +429,25 @@ def test_sweep_cruises_with_the_friends_when_idle():
     np.testing.assert_allclose(HeuristicPolicy(cfg)(hunting), HeuristicPolicy(cfg, sweep=0.8)(hunting))
     with pytest.raises(ValueError, match=r"sweep=2.0 is out of range: allowed \[0, 1\]"):
         HeuristicPolicy(cfg, sweep=2)
+
+
+def test_failure_spots_search_where_a_friend_vanished_in_view():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    # A friend 600 m east, then gone although well inside my 1,200 m range: it failed. No evader.
+    seen, gone = _one_usv_obs(cfg, None, friends=[(600.0, 0.0)]), _one_usv_obs(cfg, None)
+    plain, spots = HeuristicPolicy(cfg), HeuristicPolicy(cfg, failure_spots=1)
+    for pol in (plain, spots):
+        pol(seen)
+    assert np.allclose(plain(gone), 0.0)  # nothing left to follow
+    assert spots(gone)[0] == pytest.approx([1.0, 0.0], abs=1e-4)  # to where it failed, at full speed
+    for _ in range(30):  # I close at 10 m/s: after 25 s the spot is within 0.9 d_obs, empty
+        act = spots(_moving(_one_usv_obs(cfg, None), cfg, own=(10.0, 0.0)))
+    assert np.allclose(act, 0.0)  # been there: forgotten
+    # A friend that leaves my range (last seen at 1,150 m) did not fail: no spot.
+    leaving = HeuristicPolicy(cfg, failure_spots=1)
+    leaving(_one_usv_obs(cfg, None, friends=[(1150.0, 0.0)]))
+    assert np.allclose(leaving(gone), 0.0)
+    spots.reset()
+    assert np.allclose(spots(gone), 0.0)  # forgotten at reset
+    with pytest.raises(ValueError, match=r"failure_spots=0.5 is a switch: allowed 0 or 1"):
+        HeuristicPolicy(cfg, failure_spots=0.5)

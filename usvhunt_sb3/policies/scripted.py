@@ -136,6 +136,11 @@ class HeuristicPolicy:
         of this fraction of v_max along the mean heading of itself and its friends in view (a flock
         that sweeps the sea instead of gathering at rest); 0 (the default): none. A probe: with 6 of
         12 failing it changed nothing (section 44).
+    :param failure_spots: 1: remember where friends vanished well inside my radio range (within 0.9
+        d_comm: they failed, they cannot have left) and search there as I search my memories, the
+        nearest spot first, until I come within 0.9 d_obs of it; 0 (the default): no such spots. A
+        switch: 0 or 1. A broken fleet's lost evaders were last seen at about 95 s, while its USVs
+        fail (section 44).
     :raises ValueError: on a parameter out of its range, naming it.
     """
 
@@ -160,10 +165,11 @@ class HeuristicPolicy:
         "rally_speed": (0.0, 1.0, False),
         "memory_push": (0.0, 20.0, False),
         "sweep": (0.0, 1.0, False),
+        "failure_spots": (0.0, 1.0, False),
     }
 
     #: Parameters that are switches: 0 or 1 only.
-    SWITCHES: frozenset[str] = frozenset({"observed_memory", "own_memory", "pack_memory"})
+    SWITCHES: frozenset[str] = frozenset({"observed_memory", "own_memory", "pack_memory", "failure_spots"})
 
     #: Parameters that take whole numbers only.
     INTEGERS: frozenset[str] = frozenset({"rally", "memory_push"})
@@ -180,6 +186,7 @@ class HeuristicPolicy:
         "rally_speed": 0.5,
         "memory_push": 0.0,
         "sweep": 0.0,
+        "failure_spots": 0.0,
     }
 
     def __init__(
@@ -204,6 +211,7 @@ class HeuristicPolicy:
         rally_speed: float = 0.5,
         memory_push: float = 0.0,
         sweep: float = 0.0,
+        failure_spots: float = 0.0,
     ) -> None:
         values = dict(locals())
         self.params: dict[str, float] = self.check_params({name: values[name] for name in self.RANGES})
@@ -227,6 +235,8 @@ class HeuristicPolicy:
         self.rally_speed = rally_speed
         self.memory_push = float(memory_push)
         self.sweep = sweep
+        self.failure_spots = float(failure_spots)
+        self._fail: tuple[np.ndarray, np.ndarray] | None = None
         self._mpush: np.ndarray | None = None
         self._pack: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._fmem: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -278,10 +288,12 @@ class HeuristicPolicy:
         :param mask: optional (B,) bool of rows whose episode starts.
         """
         if mask is None or self._mem is None:
-            self._mem = self._pack = self._fmem = self._mpush = None
+            self._mem = self._pack = self._fmem = self._mpush = self._fail = None
             return
         if self._fmem is not None:
             self._fmem[1][np.asarray(mask, dtype=bool)] = False
+        if self._fail is not None:
+            self._fail[1][np.asarray(mask, dtype=bool)] = False
         self._mem[1][np.asarray(mask, dtype=bool)] = False
         if self._pack is not None:
             self._pack[2][np.asarray(mask, dtype=bool)] = False
@@ -324,11 +336,16 @@ class HeuristicPolicy:
             self._fmem = (np.zeros((b, 2 * k, 2)), np.zeros((b, 2 * k), dtype=bool), np.zeros((b, 2 * k, 2)))
         f_xy, f_ok, f_vel = self._fmem
         f_xy += (f_vel - own_v[:, None, :]) * cfg.dt
-        # A spot within my range with no friend there: it was seen again (and is a current row) or failed.
-        f_ok &= np.hypot(f_xy[..., 0], f_xy[..., 1]) > 0.9 * cfg.d_comm
         cur_xy = fr[..., 1:3] * cfg.d_comm
         gap = np.hypot(*(f_xy[:, :, None, :] - cur_xy[:, None, :, :]).transpose(3, 0, 1, 2))  # (B, 2K, K)
-        f_ok &= ~((gap < 100.0) & fr_mask[:, None, :]).any(axis=2)  # still in range: a current row
+        matched = ((gap < 100.0) & fr_mask[:, None, :]).any(axis=2)  # still in range: a current row
+        inside = np.hypot(f_xy[..., 0], f_xy[..., 1]) <= 0.9 * cfg.d_comm
+        if self.failure_spots:
+            # A friend seen last step well inside my range and gone now failed (it cannot have left).
+            failed = f_ok & inside & ~matched
+            failed[:, :k] = False
+            self._record_failures(f_xy, failed, own_v)
+        f_ok &= ~inside & ~matched
         keep = np.argsort(~f_ok, axis=1, kind="stable")[:, :k]
         kept_xy = np.take_along_axis(f_xy, keep[..., None], axis=1)
         kept_vel = np.take_along_axis(f_vel, keep[..., None], axis=1)
@@ -347,6 +364,31 @@ class HeuristicPolicy:
         j = np.argmin(d, axis=1)
         rows = np.arange(b)
         return f_xy[rows, j], np.isfinite(d[rows, j])
+
+    def _record_failures(self, f_xy: np.ndarray, failed: np.ndarray, own_v: np.ndarray) -> None:
+        """``failure_spots``: add where friends failed in my view (fixed in the world); old spots stay first."""
+        b, m = failed.shape
+        if self._fail is None or self._fail[0].shape[0] != b:
+            self._fail = (np.zeros((b, m // 2, 2)), np.zeros((b, m // 2), dtype=bool))
+        s_xy, s_ok = self._fail
+        s_xy -= own_v[:, None, :] * self.config.dt  # a failed USV coasts to rest: fixed in the world
+        both_xy = np.concatenate([s_xy, f_xy], axis=1)
+        both_ok = np.concatenate([s_ok, failed], axis=1)
+        keep = np.argsort(~both_ok, axis=1, kind="stable")[:, : s_ok.shape[1]]
+        s_xy[:] = np.take_along_axis(both_xy, keep[..., None], axis=1)
+        s_ok[:] = np.take_along_axis(both_ok, keep, axis=1)
+
+    def _failure_spot(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest spot where a friend failed that I have not been to yet (B, 2), and whether any (B,)."""
+        if self._fail is None or self._fail[0].shape[0] != b:
+            return np.zeros((b, 2)), np.zeros(b, dtype=bool)
+        s_xy, s_ok = self._fail
+        d = np.hypot(s_xy[..., 0], s_xy[..., 1])
+        s_ok &= d > self.forget_fraction * self.config.d_obs  # been there: what it watched is not in sight
+        d = np.where(s_ok, d, np.inf)
+        j = np.argmin(d, axis=1)
+        rows = np.arange(b)
+        return s_xy[rows, j], np.isfinite(d[rows, j])
 
     def __call__(self, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
         """Actions for a batch of observations.
@@ -471,6 +513,16 @@ class HeuristicPolicy:
         near_mem = np.argmin(mem_d, axis=1)
         has_mem = np.isfinite(mem_d[rows, near_mem])
         mem_goal = mem_xy[rows, near_mem]
+        if self.rally or self.failure_spots:
+            rally_goal, has_rally = self._friend_memory(fr, fr_mask, own_v)
+        if self.failure_spots:
+            # What a friend that failed was watching is likely still near where it failed: search there
+            # too, nearest spot first (docs/results.md, section 44).
+            fs_goal, has_fs = self._failure_spot(b)
+            fs_d = np.where(has_fs, np.hypot(fs_goal[:, 0], fs_goal[:, 1]), np.inf)
+            use_fs = fs_d < mem_d[rows, near_mem]
+            mem_goal = np.where(use_fs[:, None], fs_goal, mem_goal)
+            has_mem = has_mem | use_fs
         if self.observed_memory and "evader_memory" in obs:
             # Each coordinate saturates at +-d_comm: a spot beyond it is nearer and turned towards a
             # diagonal, so the choice leans to far observed spots (as measured in docs/results.md 36).
@@ -496,7 +548,6 @@ class HeuristicPolicy:
         if self.rally:
             # Friends out of range are where the other hunts are: a pair short of a ring is found by
             # going where they were last seen, not by waiting (docs/results.md, section 44).
-            rally_goal, has_rally = self._friend_memory(fr, fr_mask, own_v)
             if self.rally == 1.0:
                 has_rally &= ~has_chaser
                 goal = np.where(has_rally[:, None], rally_goal, goal)
