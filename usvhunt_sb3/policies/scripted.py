@@ -548,14 +548,12 @@ class HeuristicPolicy:
         if self.rally:
             # Friends out of range are where the other hunts are: a pair short of a ring is found by
             # going where they were last seen, not by waiting (docs/results.md, section 44).
-            if self.rally == 1.0:
+            if self.rally == 1.0:  # after my memories and the chasers in view
                 has_rally &= ~has_chaser
-                goal = np.where(has_rally[:, None], rally_goal, goal)
-                has_chaser = has_chaser | has_rally
             else:  # 2: before my memories too
                 has_mem = has_mem & ~has_rally
-                goal = np.where(has_rally[:, None], rally_goal, goal)
-                has_chaser = has_chaser | has_rally
+            goal = np.where(has_rally[:, None], rally_goal, goal)
+            has_chaser = has_chaser | has_rally  # searched at full speed, as a chaser is
         goal = np.where(has_mem[:, None], mem_goal, goal)
         speed = np.where(has_mem | has_chaser, vmax, vmax * np.clip((c_dist - 200.0) / 200.0, 0.0, 1.0))
         v_search = speed[:, None] * goal / np.maximum(np.hypot(goal[:, 0], goal[:, 1]), 1e-6)[:, None]
