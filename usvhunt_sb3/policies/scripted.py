@@ -57,6 +57,17 @@ def separation_push(obs: Mapping[str, np.ndarray], config: HuntConfig, separatio
     return -(push[..., None] * fr_xy / fd[..., None]).sum(1)
 
 
+def _valid_first(ok: np.ndarray, k: int, *arrays: np.ndarray) -> list[np.ndarray]:
+    """The first ``k`` slots of each row, valid ones (``ok``) first in their order: ``ok`` and each array.
+
+    :param ok: (B, S) bool validity of each slot.
+    :param k: slots kept per row.
+    :param arrays: (B, S) or (B, S, F) arrays reordered like ``ok``.
+    """
+    keep = np.argsort(~ok, axis=1, kind="stable")[:, :k]
+    return [np.take_along_axis(a, keep if a.ndim == 2 else keep[..., None], axis=1) for a in (ok, *arrays)]
+
+
 class RandomPolicy:
     """Uniform random actions in [-1, 1]^2.
 
@@ -346,10 +357,7 @@ class HeuristicPolicy:
             failed[:, :k] = False
             self._record_failures(f_xy, failed, own_v)
         f_ok &= ~inside & ~matched
-        keep = np.argsort(~f_ok, axis=1, kind="stable")[:, :k]
-        kept_xy = np.take_along_axis(f_xy, keep[..., None], axis=1)
-        kept_vel = np.take_along_axis(f_vel, keep[..., None], axis=1)
-        kept_ok = np.take_along_axis(f_ok, keep, axis=1)
+        kept_ok, kept_xy, kept_vel = _valid_first(f_ok, k, f_xy, f_vel)
         cur_vel = own_v[:, None, :] + fr[..., 4:6] * 2 * vmax
         # Out of range a friend usually hunts an evader at the evader's drift: dead-reckon it no faster.
         cap = self.rally_speed * cfg.effective_evader_v_max()
@@ -374,9 +382,7 @@ class HeuristicPolicy:
         s_xy -= own_v[:, None, :] * self.config.dt  # a failed USV coasts to rest: fixed in the world
         both_xy = np.concatenate([s_xy, f_xy], axis=1)
         both_ok = np.concatenate([s_ok, failed], axis=1)
-        keep = np.argsort(~both_ok, axis=1, kind="stable")[:, : s_ok.shape[1]]
-        s_xy[:] = np.take_along_axis(both_xy, keep[..., None], axis=1)
-        s_ok[:] = np.take_along_axis(both_ok, keep, axis=1)
+        s_ok[:], s_xy[:] = _valid_first(both_ok, s_ok.shape[1], both_xy)
 
     def _failure_spot(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """The nearest spot where a friend failed that I have not been to yet (B, 2), and whether any (B,)."""
@@ -488,13 +494,10 @@ class HeuristicPolicy:
         # What I can see replaces what I remembered inside my view; the rest is kept.
         mem_ok &= np.hypot(mem_xy[..., 0], mem_xy[..., 1]) > self.forget_fraction * cfg.d_obs
         mem_ok &= mem_age <= self.memory_s
-        keep = np.argsort(~mem_ok, axis=1, kind="stable")[:, :k]  # valid entries first
+        pushes = (self._mpush,) if self.memory_push else ()
+        kept_ok, kept_xy, kept_age, kept_vel, *kept_push = _valid_first(mem_ok, k, mem_xy, mem_age, mem_vel, *pushes)
         if self.memory_push:
-            kept_push = np.take_along_axis(self._mpush, keep, axis=1)
-            self._mpush[:] = np.concatenate([kept_push, np.full(ev_mask.shape, self.memory_push)], axis=1)
-        kept_xy = np.take_along_axis(mem_xy, keep[..., None], axis=1)
-        kept_age = np.take_along_axis(mem_age, keep, axis=1)
-        kept_vel = np.take_along_axis(mem_vel, keep[..., None], axis=1)
+            self._mpush[:] = np.concatenate([kept_push[0], np.full(ev_mask.shape, self.memory_push)], axis=1)
         if self.lost_speed < 1.0:
             # Out of sight the evader is usually out of every USV's threat radius too, and then it
             # keeps its heading at half speed: dead-reckon it no faster than lost_speed * v_max.
@@ -502,7 +505,6 @@ class HeuristicPolicy:
             v_norm = np.maximum(np.hypot(kept_vel[..., 0], kept_vel[..., 1]), 1e-9)
             kept_vel = kept_vel * np.minimum(1.0, cap / v_norm)[..., None]
         mem_vel[:] = np.concatenate([kept_vel, ev_vel], axis=1)
-        kept_ok = np.take_along_axis(mem_ok, keep, axis=1)
         mem_xy[:] = np.concatenate([kept_xy, ev_xy], axis=1)
         mem_age[:] = np.concatenate([kept_age, np.zeros_like(ev_mask, dtype=float)], axis=1)
         mem_ok[:] = np.concatenate([kept_ok, ev_mask], axis=1)
