@@ -68,6 +68,20 @@ def _valid_first(ok: np.ndarray, k: int, *arrays: np.ndarray) -> list[np.ndarray
     return [np.take_along_axis(a, keep if a.ndim == 2 else keep[..., None], axis=1) for a in (ok, *arrays)]
 
 
+def _cap_speed(vel: np.ndarray, cap: float) -> np.ndarray:
+    """``vel`` (..., 2) with every vector's norm limited to ``cap``."""
+    norm = np.maximum(np.hypot(vel[..., 0], vel[..., 1]), 1e-9)
+    return vel * np.minimum(1.0, cap / norm)[..., None]
+
+
+def _nearest(xy: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest of each row's valid spots ``xy`` (B, S, 2), relative to me: (B, 2), and whether any (B,)."""
+    d = np.where(ok, np.hypot(xy[..., 0], xy[..., 1]), np.inf)
+    j = np.argmin(d, axis=1)
+    rows = np.arange(len(xy))
+    return xy[rows, j], np.isfinite(d[rows, j])
+
+
 class RandomPolicy:
     """Uniform random actions in [-1, 1]^2.
 
@@ -360,18 +374,11 @@ class HeuristicPolicy:
         kept_ok, kept_xy, kept_vel = _valid_first(f_ok, k, f_xy, f_vel)
         cur_vel = own_v[:, None, :] + fr[..., 4:6] * 2 * vmax
         # Out of range a friend usually hunts an evader at the evader's drift: dead-reckon it no faster.
-        cap = self.rally_speed * cfg.effective_evader_v_max()
-        norm = np.maximum(np.hypot(cur_vel[..., 0], cur_vel[..., 1]), 1e-9)
-        cur_vel = cur_vel * np.minimum(1.0, cap / norm)[..., None]
+        cur_vel = _cap_speed(cur_vel, self.rally_speed * cfg.effective_evader_v_max())
         f_xy[:] = np.concatenate([kept_xy, cur_xy], axis=1)
         f_vel[:] = np.concatenate([kept_vel, cur_vel], axis=1)
         f_ok[:] = np.concatenate([kept_ok, fr_mask], axis=1)
-        lost = f_ok.copy()
-        lost[:, k:] = False
-        d = np.where(lost, np.hypot(f_xy[..., 0], f_xy[..., 1]), np.inf)
-        j = np.argmin(d, axis=1)
-        rows = np.arange(b)
-        return f_xy[rows, j], np.isfinite(d[rows, j])
+        return _nearest(f_xy[:, :k], f_ok[:, :k])  # the kept rows: friends out of range
 
     def _record_failures(self, f_xy: np.ndarray, failed: np.ndarray, own_v: np.ndarray) -> None:
         """``failure_spots``: add where friends failed in my view (fixed in the world); old spots stay first."""
@@ -389,12 +396,9 @@ class HeuristicPolicy:
         if self._fail is None or self._fail[0].shape[0] != b:
             return np.zeros((b, 2)), np.zeros(b, dtype=bool)
         s_xy, s_ok = self._fail
-        d = np.hypot(s_xy[..., 0], s_xy[..., 1])
-        s_ok &= d > self.forget_fraction * self.config.d_obs  # been there: what it watched is not in sight
-        d = np.where(s_ok, d, np.inf)
-        j = np.argmin(d, axis=1)
-        rows = np.arange(b)
-        return s_xy[rows, j], np.isfinite(d[rows, j])
+        # Been there: what it watched is not in sight.
+        s_ok &= np.hypot(s_xy[..., 0], s_xy[..., 1]) > self.forget_fraction * self.config.d_obs
+        return _nearest(s_xy, s_ok)
 
     def __call__(self, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None = None) -> np.ndarray:
         """Actions for a batch of observations.
@@ -501,9 +505,7 @@ class HeuristicPolicy:
         if self.lost_speed < 1.0:
             # Out of sight the evader is usually out of every USV's threat radius too, and then it
             # keeps its heading at half speed: dead-reckon it no faster than lost_speed * v_max.
-            cap = self.lost_speed * cfg.effective_evader_v_max()
-            v_norm = np.maximum(np.hypot(kept_vel[..., 0], kept_vel[..., 1]), 1e-9)
-            kept_vel = kept_vel * np.minimum(1.0, cap / v_norm)[..., None]
+            kept_vel = _cap_speed(kept_vel, self.lost_speed * cfg.effective_evader_v_max())
         mem_vel[:] = np.concatenate([kept_vel, ev_vel], axis=1)
         mem_xy[:] = np.concatenate([kept_xy, ev_xy], axis=1)
         mem_age[:] = np.concatenate([kept_age, np.zeros_like(ev_mask, dtype=float)], axis=1)
