@@ -644,6 +644,8 @@ def test_tuned_zoo_config_is_valid():
     hp = resolve_hyperparams("dpomh", "usv_hunt-12v6", conf=conf)
     assert hp["bc_coef"] > 0 and hp["curriculum"] is None
     assert hp["pretrain"]["dagger_rounds"] >= 1 and hp["pretrain"]["log_std"] == -2.0
+    # The teacher of the shipped policy's base run, whatever HeuristicPolicy's defaults are today.
+    assert hp["teacher_kwargs"] == {"separation": 40.0, "join_weight": 150.0}
 
 
 def test_set_teacher_rejects_a_non_callable():
@@ -684,3 +686,29 @@ def test_train_gives_teacher_kwargs_to_the_warm_start_and_the_bc_term(tmp_path):
     record = yaml.safe_load((run_dir / "config.yml").read_text())
     assert record["teacher_params"] == HeuristicPolicy(HuntConfig(), group_radius=2.5).params
     assert set(record["teacher_params"]) == set(HeuristicPolicy.RANGES)
+
+
+def test_resumed_run_keeps_the_teacher_it_recorded_when_a_default_changed(tmp_path, capsys):
+    """A run started before a change of HeuristicPolicy's defaults resumes with its old teacher."""
+    from usvhunt_sb3.train import train
+
+    hp = {**TINY_TRAIN, "bc_coef": 1.0}
+    model, run_dir = train("dpomh", "usv_hunt-3v1", n_timesteps=24, log_folder=tmp_path, hyperparams=hp)
+    assert model.teacher.join_weight == HeuristicPolicy(HuntConfig()).join_weight == 0.0
+    # As a version whose default join_weight was 150 would have recorded it.
+    path = run_dir / "config.yml"
+    record = yaml.safe_load(path.read_text())
+    record["teacher_params"]["join_weight"] = 150.0
+    path.write_text(yaml.safe_dump(record, sort_keys=False))
+    again = dict(log_folder=tmp_path, hyperparams=hp, resume=True)
+    model, _ = train("dpomh", "usv_hunt-3v1", n_timesteps=48, verbose=1, **again)
+    assert model.num_timesteps == 48 and model.teacher.join_weight == 150.0
+    assert "teacher keeps the parameters the run started with: join_weight 150 (today's default 0)" in (
+        capsys.readouterr().out
+    )
+    record = yaml.safe_load(path.read_text())
+    assert record["teacher_params"]["join_weight"] == 150.0
+    assert record["hyperparams"]["teacher_kwargs"]["join_weight"] == 150.0
+    # ... and so does the next resumption, from the rewritten record.
+    model, _ = train("dpomh", "usv_hunt-3v1", n_timesteps=72, **again)
+    assert model.num_timesteps == 72 and model.teacher.join_weight == 150.0

@@ -505,6 +505,8 @@ def train(
             raise ValueError(f"--resume: the run started from --init-from {recorded}, not {init_path}")
     hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
     hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
+    if saved is not None:
+        _keep_recorded_teacher(hp, yaml.safe_load(config_path.read_text()) or {}, hunt_config, verbose)
     run_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "algo": algo,
@@ -683,6 +685,31 @@ def _guarded(venv: Any, config: HuntConfig, hp: Mapping[str, Any]) -> Any:
     from .policies.guard import ActionGuardVecEnv
 
     return ActionGuardVecEnv(venv, config, guard["separation"], guard["horizon"], guard["sparse"])
+
+
+def _keep_recorded_teacher(hp: dict[str, Any], record: Mapping[str, Any], config: HuntConfig, verbose: int) -> None:
+    """Give a resumed run the teacher its ``config.yml`` recorded (``teacher_params``).
+
+    ``teacher_kwargs`` holds only the parameters a run set; the rest are ``HeuristicPolicy``'s defaults
+    of the day, which change between versions (``join_weight`` 150 -> 0 on 2026-12-18). A run resumed
+    after such a change keeps the teacher it started with, instead of continuing with another one.
+
+    :param hp: the resumed run's hyperparameters; ``teacher_kwargs`` is replaced in place.
+    :param record: the run's saved ``config.yml``.
+    :param config: the run's world.
+    :param verbose: 1 or more: say which recorded parameters differ from today's defaults.
+    """
+    recorded = record.get("teacher_params")
+    if not isinstance(recorded, Mapping) or not (uses_teacher(hp) or hp.get("pretrain") is not None):
+        return
+    from .policies.scripted import HeuristicPolicy
+
+    kept = HeuristicPolicy.complete_params(recorded)
+    today = HeuristicPolicy(config, **hp.get("teacher_kwargs", {})).params
+    changed = [f"{k} {kept[k]:g} (today's default {today[k]:g})" for k in sorted(kept) if kept[k] != today.get(k)]
+    if changed and verbose >= 1:
+        print(f"--resume: the teacher keeps the parameters the run started with: {', '.join(changed)}")
+    hp["teacher_kwargs"] = {k: float(v) for k, v in kept.items()}
 
 
 def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:

@@ -7,7 +7,8 @@
 #       --seed 2 -f logs/hs1 --init-from logs/dpomh/usv_hunt-12v6_2/model.zip -n 1000000 \
 #       --hyperparams bc_coef=1.0 bc_metric=heading_speed
 #   python -m usvhunt_sb3.averaging logs/hs1/dpomh/usv_hunt-12v6_2 --last 3 --out logs/avg.zip   # seconds
-#   # then 1 M more steps from that average with the 250 m teacher (today's default heuristic),
+#   # then 1 M more steps from that average with the 250 m teacher (the default heuristic from
+#   # 2026-12-15 to 2026-12-18; the YAML's teacher_kwargs keep that day's join_weight, 150),
 #   # tail-averaged, and the mean of the two averages (the shipped SOUP, section 28):
 #   python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 --conf zoo_configs/dpomh_tuned.yml \
 #       --seed 2 -f logs/hss --init-from logs/avg.zip -n 1000000 \
@@ -92,6 +93,7 @@ default:
   bc_coef: 1.0
   teacher_kwargs:          # the teacher of M2 (the shipped policy's base run): HeuristicPolicy's defaults
     separation: 40.0       # of 2026-12-14; the default is 250 since 2026-12-15 (results section 27)
+    join_weight: 150.0     # the default until 2026-12-18; 0 since (results section 45)
   policy_kwargs:
     rnn_type: gru
     centralised_critic: true
