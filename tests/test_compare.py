@@ -180,6 +180,25 @@ def test_more_timesteps_continue_training_and_other_hyperparams_are_refused(smok
     assert failure["stage"] == "train" and "another --out" in failure["error"]
 
 
+def test_a_run_made_with_another_default_teacher_is_not_reused(tmp_path: Path) -> None:
+    """A finished run whose recorded teacher is not today's default is refused, not mixed in."""
+    import yaml
+
+    out = tmp_path / "out"
+    args = smoke_args(out, "--hyperparams", "bc_coef=1.0", methods="dpomh")
+    assert main(args) == 0
+    config = out / "runs" / "dpomh" / "usv_hunt-3v1_0" / "config.yml"
+    record = yaml.safe_load(config.read_text())
+    assert record["teacher_params"]["join_weight"] == 0.0
+    assert main(args) == 0 and results(out)["stats"]["train_skipped"] == 1  # the same teacher: reused
+    record["teacher_params"]["join_weight"] = 150.0  # as a version with the old default recorded it
+    config.write_text(yaml.safe_dump(record, sort_keys=False))
+    assert main(args) == 1
+    (failure,) = results(out)["failed"]
+    assert failure["stage"] == "train" and "another teacher (join_weight: recorded 150.0, now 0.0" in failure["error"]
+    assert "use another --out, with --hyperparams teacher_kwargs.join_weight=150" in failure["error"]
+
+
 def test_failing_run_is_reported_and_the_others_go_on(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def broken_train(*args, **kwargs):
         raise RuntimeError("simulated divergence")

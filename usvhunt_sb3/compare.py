@@ -907,10 +907,46 @@ def _same_eval_key(stored: Any, current: Mapping[str, Any]) -> bool:
     return _same_hyperparams(stored["hyperparams"], current["hyperparams"], current["train_scenario"])
 
 
+def _check_recorded_teacher(run_dir: Path, hp: Mapping[str, Any]) -> None:
+    """Refuse to reuse or resume a run whose recorded teacher is not the one ``hp`` gives today.
+
+    The hyperparameters name only the teacher parameters a preset sets; the others are
+    ``HeuristicPolicy``'s defaults of the day (``join_weight`` 150 -> 0 on 2026-12-18). A run made
+    before such a change, reused beside fresh seeds, would mix two teachers in one comparison.
+
+    :param run_dir: the run's folder (its ``config.yml`` records ``teacher_params``).
+    :param hp: the run's resolved hyperparameters.
+    :raises ValueError: naming each differing parameter, with the override that reruns the run as it was.
+    """
+    path = run_dir / "config.yml"
+    if not path.is_file():
+        return
+    import yaml
+
+    from .policies.scripted import HeuristicPolicy
+    from .zoo import uses_teacher
+
+    recorded = (yaml.safe_load(path.read_text()) or {}).get("teacher_params")
+    if not isinstance(recorded, Mapping) or not (uses_teacher(hp) or hp.get("pretrain") is not None):
+        return
+    kept = HeuristicPolicy.complete_params(recorded)
+    now = HeuristicPolicy(HuntConfig(), **hp.get("teacher_kwargs", {})).params
+    differ = sorted(k for k in set(kept) | set(now) if kept.get(k) != now.get(k))
+    if differ:
+        was = " ".join(f"teacher_kwargs.{k}={kept[k]:g}" for k in differ if k in kept)
+        raise ValueError(
+            f"compare: the run in {run_dir} was trained with another teacher ("
+            + ", ".join(f"{k}: recorded {kept.get(k, 'absent')}, now {now.get(k, 'absent')}" for k in differ)
+            + f"; HeuristicPolicy's defaults changed since); use another --out, with --hyperparams {was} "
+            "to train as it was"
+        )
+
+
 def _ensure_trained(
     settings: Settings, job: Job, algo: str, hp: Mapping[str, Any], run_dir: Path, progress: bool
 ) -> tuple[dict[str, Any], bool]:
     """Train (or resume training) unless a finished run with the same hyperparameters exists."""
+    _check_recorded_teacher(run_dir, hp)
     marker = run_dir / "compare_train.json"
     info = _read_json(marker)
     hp_plain = _json_safe(to_plain(dict(hp)))
