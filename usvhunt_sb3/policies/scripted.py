@@ -114,8 +114,8 @@ class HeuristicPolicy:
     :param demand_weight: metres of distance one unit of kappa is worth.
     :param join_weight: metres of distance each friend already around an evader is worth (a pull
         towards evaders that others hunt already). 0 since 2026-12-18 (was 150): the same success,
-        13-15 s sooner at 12v6, 24v12 and 48v24, no effect with a broken fleet (docs/results.md,
-        sections 44 and 45). ``join_weight=150`` gives the heuristic of sections 13-44.
+        12-14 s sooner at 12v6, 9-14 s at 24v12, 15-28 s at 48v24, no effect with a broken fleet
+        (docs/results.md, sections 44 and 45). ``join_weight=150`` gives the heuristic of sections 13-44.
     :param group_radius: friends within this many d_cap of an evader count as its hunters, and I
         stay with an evader this close. 1.5 since 2026-12-14 (was 2.5): on 200 fresh 12v6 seeds
         success 0.825 -> 0.935 and completion 267 -> 223 s (docs/results.md, section 13).
