@@ -927,7 +927,8 @@ def _check_recorded_teacher(run_dir: Path, hp: Mapping[str, Any]) -> None:
     from .zoo import uses_teacher
 
     recorded = (yaml.safe_load(path.read_text()) or {}).get("teacher_params")
-    if not isinstance(recorded, Mapping) or not (uses_teacher(hp) or hp.get("pretrain") is not None):
+    heuristic = (uses_teacher(hp) and hp.get("teacher_model") is None) or hp.get("pretrain") is not None
+    if not isinstance(recorded, Mapping) or not heuristic:  # a model teacher has no such parameters
         return
     kept = HeuristicPolicy.complete_params(recorded)
     now = HeuristicPolicy(HuntConfig(), **hp.get("teacher_kwargs", {})).params

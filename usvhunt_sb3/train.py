@@ -700,7 +700,8 @@ def _keep_recorded_teacher(hp: dict[str, Any], record: Mapping[str, Any], config
     :param verbose: 1 or more: say which recorded parameters differ from today's defaults.
     """
     recorded = record.get("teacher_params")
-    if not isinstance(recorded, Mapping) or not (uses_teacher(hp) or hp.get("pretrain") is not None):
+    heuristic = (uses_teacher(hp) and hp.get("teacher_model") is None) or hp.get("pretrain") is not None
+    if not isinstance(recorded, Mapping) or not heuristic:  # a model teacher has no such parameters
         return
     from .policies.scripted import HeuristicPolicy
 
