@@ -128,7 +128,7 @@ from .policies.guard import (
 )
 from .provenance import run_metadata
 from .train import _interrupt as _raise_interrupt  # the training CLI's SIGTERM handler
-from .train import resolve_hyperparams, run_dir_for, train
+from .train import recorded_teacher, resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
 
 __all__ = [
@@ -923,15 +923,7 @@ def _check_recorded_teacher(run_dir: Path, hp: Mapping[str, Any]) -> None:
         return
     import yaml
 
-    from .policies.scripted import HeuristicPolicy
-    from .zoo import uses_teacher
-
-    recorded = (yaml.safe_load(path.read_text()) or {}).get("teacher_params")
-    heuristic = (uses_teacher(hp) and hp.get("teacher_model") is None) or hp.get("pretrain") is not None
-    if not isinstance(recorded, Mapping) or not heuristic:  # a model teacher has no such parameters
-        return
-    kept = HeuristicPolicy.complete_params(recorded)
-    now = HeuristicPolicy(HuntConfig(), **hp.get("teacher_kwargs", {})).params
+    kept, now = recorded_teacher(yaml.safe_load(path.read_text()) or {}, hp)
     differ = sorted(k for k in set(kept) | set(now) if kept.get(k) != now.get(k))
     if differ:
         was = " ".join(f"teacher_kwargs.{k}={kept[k]:g}" for k in differ if k in kept)

@@ -506,7 +506,7 @@ def train(
     hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
     hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
     if saved is not None:
-        _keep_recorded_teacher(hp, yaml.safe_load(config_path.read_text()) or {}, hunt_config, verbose)
+        _keep_recorded_teacher(hp, yaml.safe_load(config_path.read_text()) or {}, verbose)
     run_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "algo": algo,
@@ -687,26 +687,40 @@ def _guarded(venv: Any, config: HuntConfig, hp: Mapping[str, Any]) -> Any:
     return ActionGuardVecEnv(venv, config, guard["separation"], guard["horizon"], guard["sparse"])
 
 
-def _keep_recorded_teacher(hp: dict[str, Any], record: Mapping[str, Any], config: HuntConfig, verbose: int) -> None:
-    """Give a resumed run the teacher its ``config.yml`` recorded (``teacher_params``).
+def recorded_teacher(record: Mapping[str, Any], hp: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, float]]:
+    """The heuristic teacher a run recorded, and the one its hyperparameters give today.
 
     ``teacher_kwargs`` holds only the parameters a run set; the rest are ``HeuristicPolicy``'s defaults
-    of the day, which change between versions (``join_weight`` 150 -> 0 on 2026-12-18). A run resumed
-    after such a change keeps the teacher it started with, instead of continuing with another one.
+    of the day, which change between versions (``join_weight`` 150 -> 0 on 2026-12-18).
 
-    :param hp: the resumed run's hyperparameters; ``teacher_kwargs`` is replaced in place.
-    :param record: the run's saved ``config.yml``.
-    :param config: the run's world.
-    :param verbose: 1 or more: say which recorded parameters differ from today's defaults.
+    :param record: the run's saved ``config.yml`` (its ``teacher_params``: every parameter).
+    :param hp: the run's hyperparameters.
+    :return: ``(recorded, today)`` parameter dicts; both empty where the run has no heuristic teacher
+        (a model teacher has no such parameters) or its record names none (an older version's).
     """
     recorded = record.get("teacher_params")
     heuristic = (uses_teacher(hp) and hp.get("teacher_model") is None) or hp.get("pretrain") is not None
-    if not isinstance(recorded, Mapping) or not heuristic:  # a model teacher has no such parameters
-        return
+    if not isinstance(recorded, Mapping) or not heuristic:
+        return {}, {}
     from .policies.scripted import HeuristicPolicy
 
     kept = HeuristicPolicy.complete_params(recorded)
-    today = HeuristicPolicy(config, **hp.get("teacher_kwargs", {})).params
+    return kept, HeuristicPolicy(HuntConfig(), **hp.get("teacher_kwargs", {})).params
+
+
+def _keep_recorded_teacher(hp: dict[str, Any], record: Mapping[str, Any], verbose: int) -> None:
+    """Give a resumed run the teacher its ``config.yml`` recorded (:func:`recorded_teacher`).
+
+    A run resumed after a change of ``HeuristicPolicy``'s defaults keeps the teacher it started with,
+    instead of continuing with another one.
+
+    :param hp: the resumed run's hyperparameters; ``teacher_kwargs`` is replaced in place.
+    :param record: the run's saved ``config.yml``.
+    :param verbose: 1 or more: say which recorded parameters differ from today's defaults.
+    """
+    kept, today = recorded_teacher(record, hp)
+    if not kept:
+        return
     changed = [f"{k} {kept[k]:g} (today's default {today[k]:g})" for k in sorted(kept) if kept[k] != today.get(k)]
     if changed and verbose >= 1:
         print(f"--resume: the teacher keeps the parameters the run started with: {', '.join(changed)}")
