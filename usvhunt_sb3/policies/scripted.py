@@ -74,6 +74,16 @@ def _cap_speed(vel: np.ndarray, cap: float) -> np.ndarray:
     return vel * np.minimum(1.0, cap / norm)[..., None]
 
 
+def _absolute_velocity(own_v: np.ndarray, rows: np.ndarray, v_max: float) -> np.ndarray:
+    """Velocities (B, K, 2) of observed rows (friends or evaders), decoded from their relative velocity.
+
+    :param own_v: (B, 2) my velocity (m/s).
+    :param rows: (B, K, F) set rows whose columns 4:6 hold the velocity relative to me over 2 v_max.
+    :param v_max: the USVs' top speed (m/s), the observation's scale.
+    """
+    return own_v[:, None, :] + rows[..., 4:6] * 2 * v_max
+
+
 def _nearest(xy: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The nearest of each row's valid spots ``xy`` (B, S, 2), relative to me: (B, 2), and whether any (B,)."""
     d = np.where(ok, np.hypot(xy[..., 0], xy[..., 1]), np.inf)
@@ -375,7 +385,7 @@ class HeuristicPolicy:
             self._record_failures(f_xy, failed, own_v)
         f_ok &= ~inside & ~matched
         kept_ok, kept_xy, kept_vel = _valid_first(f_ok, k, f_xy, f_vel)
-        cur_vel = own_v[:, None, :] + fr[..., 4:6] * 2 * vmax
+        cur_vel = _absolute_velocity(own_v, fr, vmax)
         # Out of range a friend usually hunts an evader at the evader's drift: dead-reckon it no faster.
         cur_vel = _cap_speed(cur_vel, self.rally_speed * cfg.effective_evader_v_max())
         f_xy[:] = np.concatenate([kept_xy, cur_xy], axis=1)
@@ -425,7 +435,7 @@ class HeuristicPolicy:
         own_speed = np.hypot(own_v[:, 0], own_v[:, 1])
         ev_xy = ev[..., 1:3] * cfg.d_obs  # relative to me
         ev_d = ev[..., 0] * cfg.d_obs
-        ev_vel = own_v[:, None, :] + ev[..., 4:6] * 2 * vmax
+        ev_vel = _absolute_velocity(own_v, ev, vmax)
         fr_xy = fr[..., 1:3] * cfg.d_comm
 
         # Target: count the friends already around each evader I see (within group_radius d_cap, not only
@@ -574,7 +584,7 @@ class HeuristicPolicy:
         if self.sweep > 0.0:
             # Idle: cruise on with the friends in view, along our mean heading (they align like a flock),
             # so that a gathered fleet sweeps the sea instead of waiting where its last evader was lost.
-            fr_vel = own_v[:, None, :] + fr[..., 4:6] * 2 * vmax
+            fr_vel = _absolute_velocity(own_v, fr, vmax)
             flock = own_v + np.where(fr_mask[..., None], fr_vel, 0.0).sum(1)
             prev = obs["self"][:, 2:4]
             flock = np.where(np.hypot(flock[:, 0], flock[:, 1])[:, None] > 0.5, flock, prev + 1e-6)
