@@ -42,6 +42,14 @@ to its actions; not learned), records named ``NAME+guardR``::
 where the USV sees fewer than K friends (a broken fleet), e.g. ``--guard 150 --guard-sparse
 50:10:11`` for 12v6 (docs/results.md, section 32).
 
+``--handover K`` gives a USV of a learned model that sees an evader and fewer than K friends the
+heuristic's action (``usvhunt_sb3.policies.handover``; the policy searches, the heuristic closes
+the ring where the fleet is thin; not learned), records named ``NAME+...+handoverK``;
+``--handover-heuristic heuristic:NAME=VALUE:...`` hands over to another heuristic::
+
+    python benchmarks/heuristic_oracle.py --policies pretrained --guard 150 --guard-sparse 50:10:11 \
+        --handover 11 --failures 6 --seed-base 540000
+
 ``--env-kwargs KEY=VALUE ...`` changes every world's parameters (``HuntConfig`` fields, YAML values;
 the fleet size comes from ``--scenarios`` and the failures from ``--failures``), e.g. to ask what a
 heuristic that sees everything, or has twice the time, would make of a broken fleet; records carry
@@ -59,7 +67,13 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.cli import add_guard_arguments, add_world_arguments, parse_world_and_guard
+from usvhunt_sb3.cli import (
+    add_guard_arguments,
+    add_handover_arguments,
+    add_world_arguments,
+    parse_handover,
+    parse_world_and_guard,
+)
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import (
     EVAL_SEED_BASE,
@@ -71,6 +85,7 @@ from usvhunt_sb3.evaluation import (
     paired_difference,
 )
 from usvhunt_sb3.policies.guard import add_separation_guard, guard_label
+from usvhunt_sb3.policies.handover import add_hunt_handover, handover_label
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, parse_policy_specs
 from usvhunt_sb3.pretrained import pretrained_path
 from usvhunt_sb3.provenance import write_results
@@ -116,6 +131,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--action-gain", type=float, default=1.0, help="multiply learned models' actions (a diagnostic; default 1)"
     )
     add_guard_arguments(parser)
+    add_handover_arguments(parser)
     parser.add_argument(
         "--torch-threads",
         type=int,
@@ -141,6 +157,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     learned = any(heuristics[name] is None and name != "random" for name in policies)
     if args.action_gain != 1.0 and not learned:  # it would change nothing, while the record names it
         parser.error("--action-gain applies to learned models only, and --policies lists none")
+    handover_kwargs = parse_handover(parser, args, learned=learned)
     owners = {"n_usvs": "--scenarios", "n_evaders": "--scenarios", "max_failures": "--failures"}
     env_kwargs = parse_world_and_guard(parser, args, owners, learned=learned)
     scenarios = [scenario.strip() for scenario in args.scenarios.split(",")]
@@ -172,6 +189,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
             if args.guard is not None and heuristics[name] is None and name != "random":
                 policy = add_separation_guard(policy, config, args.guard, args.guard_horizon, args.guard_sparse)
                 method += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
+            if handover_kwargs is not None and heuristics[name] is None and name != "random":
+                to = HeuristicPolicy(config, **handover_kwargs)
+                policy = add_hunt_handover(policy, config, args.handover, to)
+                method += "+" + handover_label(args.handover)
+                if args.handover_heuristic != "heuristic":
+                    method += "(" + args.handover_heuristic + ")"
             if env_kwargs:  # another world: its own name, so that paired_diff.py can pair it with the default one
                 method += "@" + ",".join(f"{key}={value}" for key, value in env_kwargs.items())
             result = evaluate(policy, config, seeds=seeds, progress=True)
@@ -189,6 +212,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
             for key in METRICS:
                 rec[key] = result["metrics"][key]["mean"]
                 rec[key + "_ci95"] = result["metrics"][key]["ci95_half_width"]
+            if handover_kwargs is not None and hasattr(policy, "handover"):
+                rec["handover"] = {"min_friends": args.handover, "heuristic": args.handover_heuristic}
+                rec["handover_share"] = policy.handover.share
             rec["reward_terms_per_step"] = {
                 key.removeprefix("reward_").removesuffix("_per_step"): stats["mean"]
                 for key, stats in result["reward_terms"].items()
@@ -200,6 +226,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
             terms = ", ".join(f"{term} {value:+.4f}" for term, value in rec["reward_terms_per_step"].items())
             print(f"{'':>6} {'':>9} reward/step by term: {terms}")
+            if "handover_share" in rec:
+                print(f"{'':>6} {'':>9} the heuristic's share of active USV-steps: {rec['handover_share']:.3f}")
             if first is None:
                 first = (method, result["records"])
             else:

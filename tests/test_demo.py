@@ -61,3 +61,17 @@ def test_demo_cli_with_env_kwargs(tmp_path, capsys):
     assert "--env-kwargs max_failures: set it with --failures" in capsys.readouterr().err
     with pytest.raises(ValueError, match="env_kwargs n_usvs: set it with the scenario argument"):
         run_demo("pretrained", "3v1", 0, tmp_path, env_kwargs={"n_usvs": 4})  # the API names its arguments
+
+
+def test_demo_cli_with_the_handover(tmp_path, capsys):
+    args = ["--scenario", "3v1", "--failures", "1", "--max-steps", "6", "--out", str(tmp_path), "--size", "120"]
+    assert main(["--model", "pretrained", *args, "--guard", "150", "--handover", "2"]) == 0
+    assert (tmp_path / "dpomh_12v6_guard150_handover2_3v1_seed0_f1.png").exists()
+    with pytest.raises(SystemExit):  # the heuristic handing over to itself: refused, not ignored
+        main(["--model", "heuristic", *args, "--handover", "2"])
+    assert "--handover applies to learned models only" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--model", "pretrained", *args, "--handover", "0"])
+    assert "--handover=0 is out of range" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="handover applies to a learned policy"):
+        run_demo("heuristic", "3v1", out=tmp_path, max_steps=2, handover=2)

@@ -1,9 +1,9 @@
 """Command-line flags shared by the scripts that play a world: ``--env-kwargs`` and the guard's.
 
 ``python -m usvhunt_sb3.demo``, ``benchmarks/heuristic_oracle.py`` and
-``benchmarks/failure_anatomy.py`` take the same world overrides and separation-guard options; this
-module adds them to a parser and checks them in one place, so that the three scripts word their
-errors alike::
+``benchmarks/failure_anatomy.py`` take the same world overrides and separation-guard options (the
+first two also the hunt handover's); this module adds them to a parser and checks them in one
+place, so that the scripts word their errors alike::
 
     parser = argparse.ArgumentParser()
     add_world_arguments(parser)
@@ -21,7 +21,13 @@ from typing import Any
 from .config import refuse_owned_overrides
 from .policies.guard import check_guard_options, parse_sparse_guard
 
-__all__ = ["add_guard_arguments", "add_world_arguments", "parse_world_and_guard"]
+__all__ = [
+    "add_guard_arguments",
+    "add_handover_arguments",
+    "add_world_arguments",
+    "parse_handover",
+    "parse_world_and_guard",
+]
 
 
 def add_world_arguments(
@@ -104,3 +110,51 @@ def parse_world_and_guard(
     except ValueError as err:
         parser.error(str(err))
     return env_kwargs
+
+
+def add_handover_arguments(parser: argparse.ArgumentParser, whom: str = "a learned model's USV") -> None:
+    """Add ``--handover K`` and ``--handover-heuristic SPEC`` (:mod:`usvhunt_sb3.policies.handover`).
+
+    :param parser: the script's parser.
+    :param whom: who hands over, for the help text.
+    """
+    parser.add_argument(
+        "--handover",
+        type=int,
+        default=None,
+        metavar="K",
+        help=f"{whom} that sees an evader and fewer than K friends takes the heuristic's action (not learned)",
+    )
+    parser.add_argument(
+        "--handover-heuristic",
+        default="heuristic",
+        metavar="SPEC",
+        help="the heuristic --handover hands over to (default: %(default)s; e.g. heuristic:pack_memory=1)",
+    )
+
+
+def parse_handover(parser: argparse.ArgumentParser, args: argparse.Namespace, *, learned: bool = True) -> Any:
+    """Check the flags of :func:`add_handover_arguments`; exit on a bad one, naming it.
+
+    :param parser: the parser whose ``error`` reports a bad flag (exit status 2).
+    :param args: the parsed arguments, with ``handover`` and ``handover_heuristic``.
+    :param learned: whether a learned model plays (the handover applies to learned models only).
+    :return: None without ``--handover``; else the heuristic's keyword arguments (``{}`` for the default).
+    """
+    from .policies.handover import check_min_friends
+    from .policies.scripted import parse_heuristic_spec
+
+    if args.handover is None:
+        if args.handover_heuristic != "heuristic":
+            parser.error("--handover-heuristic needs --handover K")
+        return None
+    if not learned:  # it would change nothing, while the record names it
+        parser.error("--handover applies to learned models only, and no learned model plays")
+    try:
+        check_min_friends(args.handover, "--handover")
+        kwargs = parse_heuristic_spec(args.handover_heuristic)
+    except ValueError as err:
+        parser.error(str(err))
+    if kwargs is None:
+        parser.error(f"--handover-heuristic={args.handover_heuristic!r} must be heuristic or heuristic:NAME=VALUE:...")
+    return kwargs

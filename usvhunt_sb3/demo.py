@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .cli import add_guard_arguments, add_world_arguments, parse_world_and_guard
+from .cli import add_guard_arguments, add_handover_arguments, add_world_arguments, parse_handover, parse_world_and_guard
 from .config import HuntConfig, refuse_owned_overrides
 from .envs.rendering import record_episode
 from .envs.usv_hunt import USVHuntEnv
@@ -66,6 +66,8 @@ def run_demo(
     guard_horizon: float = 0.0,
     guard_sparse: SparseGuard | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    handover: int | None = None,
+    handover_heuristic: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
@@ -88,7 +90,12 @@ def run_demo(
         with a T s look-ahead instead (files ``*_guardR_belowK_guardRhT``), or None.
     :param env_kwargs: :class:`~usvhunt_sb3.config.HuntConfig` overrides of the world, e.g.
         ``{"evader_memory": True, "share_captures": True}`` (files ``*_KEY-VALUE``).
+    :param handover: with K, a USV of the learned policy that sees an evader and fewer than K
+        friends takes the heuristic's action (:mod:`usvhunt_sb3.policies.handover`; files
+        ``*_handoverK``), after the guard; None: the policy alone.
+    :param handover_heuristic: the parameters of the heuristic handed over to (default: its defaults).
     :return: the episode metrics plus the written paths.
+    :raises ValueError: on a handover for a scripted policy, or one out of range.
     """
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
@@ -116,6 +123,15 @@ def run_demo(
             episode_policy.actor.policy, config, guard, guard_horizon, guard_sparse
         )
         name += "_" + guard_label(guard, guard_horizon, guard_sparse)
+    if handover is not None:
+        from .policies.handover import add_hunt_handover, handover_label
+        from .policies.scripted import HeuristicPolicy
+
+        if not episode_policy.actor.is_model:
+            raise ValueError("handover applies to a learned policy, not to a scripted one")
+        to = HeuristicPolicy(config, **dict(handover_heuristic or {}))
+        episode_policy.actor.policy = add_hunt_handover(episode_policy.actor.policy, config, handover, to)
+        name += "_" + handover_label(handover)
     env = USVHuntEnv(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -158,11 +174,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--frame-every", type=int, default=1, help="one video frame per this many steps (default: 1)")
     p.add_argument("--size", type=int, default=600, help="frame size in pixels (default: 600)")
     add_guard_arguments(p, whom="the learned policy")
+    add_handover_arguments(p, whom="a USV of the learned policy")
     add_world_arguments(p)
     args = p.parse_args(argv)
     # run_demo checks the overrides too, but names its own arguments; here the flags are named.
     owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
     env_kwargs = parse_world_and_guard(p, args, owners)
+    handover_heuristic = parse_handover(p, args, learned=args.model not in ("heuristic", "random"))
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")
@@ -181,6 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             guard_horizon=args.guard_horizon,
             guard_sparse=args.guard_sparse,
             env_kwargs=env_kwargs,
+            handover=args.handover,
+            handover_heuristic=handover_heuristic,
         )
     except (ValueError, TypeError, FileNotFoundError) as err:
         p.error(str(err))

@@ -1,6 +1,7 @@
-"""Scripted policies (``random``, ``heuristic``): yardsticks and test oracles; a separation guard."""
+"""Scripted policies (``random``, ``heuristic``): yardsticks and test oracles; a separation guard; a hunt handover."""
 
 from .guard import add_separation_guard, guard_actions
+from .handover import add_hunt_handover
 from .scripted import (
     SCRIPTED_POLICIES,
     HeuristicPolicy,
@@ -12,6 +13,7 @@ from .scripted import (
 )
 
 __all__ = [
+    "add_hunt_handover",
     "add_separation_guard",
     "guard_actions",
     "HeuristicPolicy",

@@ -1,0 +1,114 @@
+"""The hunt handover: the heuristic's action for USVs that see an evader and few friends."""
+
+from __future__ import annotations
+
+import pathlib
+import runpy
+
+import numpy as np
+import pytest
+
+from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.evaluation import evaluate, load_model
+from usvhunt_sb3.policies import HeuristicPolicy
+from usvhunt_sb3.policies.handover import add_hunt_handover, check_min_friends, handover_label, handover_rows
+from usvhunt_sb3.pretrained import pretrained_path
+
+
+def _masks(evaders: list[int], friends: list[int], m: int = 3, k: int = 5) -> dict[str, np.ndarray]:
+    """Observations of B USVs that see ``evaders[i]`` evaders and ``friends[i]`` friends (masks only)."""
+    ev = np.zeros((len(evaders), m), dtype=np.float32)
+    fr = np.zeros((len(friends), k), dtype=np.float32)
+    for i, (e, f) in enumerate(zip(evaders, friends, strict=True)):
+        ev[i, :e], fr[i, :f] = 1.0, 1.0
+    return {"evaders_mask": ev, "friends_mask": fr}
+
+
+def test_handover_rows_need_an_evader_in_view_and_few_friends():
+    obs = _masks(evaders=[0, 1, 1, 2, 0], friends=[0, 0, 3, 4, 5])
+    assert handover_rows(obs, 4).tolist() == [False, True, True, False, False]
+    assert handover_rows(obs, 5).tolist() == [False, True, True, True, False]
+    assert handover_rows(obs, 1).tolist() == [False, True, False, False, False]  # only alone
+    assert handover_label(11) == "handover11"
+
+
+@pytest.mark.parametrize("bad", [0, -3, 1.5, float("nan"), float("inf"), "11", True, None])
+def test_min_friends_out_of_range_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match=r"min_friends=.* is out of range: allowed integers >= 1"):
+        check_min_friends(bad)
+    with pytest.raises(ValueError, match="min_friends"):
+        add_hunt_handover(lambda obs: np.zeros((1, 2)), HuntConfig(), bad)
+    assert check_min_friends(11.0) == 11
+
+
+class _Recorder(HeuristicPolicy):
+    """A heuristic that counts its calls and returns a marker action per row."""
+
+    def __init__(self, config: HuntConfig) -> None:
+        super().__init__(config)
+        self.calls = self.resets = 0
+
+    def __call__(self, obs, episode_start=None):
+        self.calls += 1
+        return np.full((len(obs["evaders_mask"]), 2), 0.5, dtype=np.float32)
+
+    def reset(self, mask=None):
+        self.resets += 1
+        super().reset(mask)
+
+
+def test_callable_takes_the_heuristic_on_its_rows_only_and_the_heuristic_steps_on_every_call():
+    cfg = HuntConfig()
+    heur = _Recorder(cfg)
+    policy = add_hunt_handover(lambda obs: np.full((4, 2), -0.25, dtype=np.float32), cfg, 3, heur)
+    obs = _masks(evaders=[1, 0, 1, 1], friends=[1, 1, 3, 0])
+    obs["self"] = np.array([[1.0], [1.0], [1.0], [0.0]], dtype=np.float32)  # the last USV has failed
+    out = policy(obs)
+    assert out.dtype == np.float32
+    assert out.tolist() == [[0.5, 0.5], [-0.25, -0.25], [-0.25, -0.25], [0.5, 0.5]]
+    out = policy(_masks(evaders=[0, 0, 0, 0], friends=[0, 0, 0, 0]) | {"self": obs["self"]})
+    assert np.all(out == -0.25) and heur.calls == 2  # not taken, but stepped: its memory follows the episode
+    # The share counts active USVs only: 1 of 3 in the first step, 0 of 3 in the second.
+    assert policy.handover.share == pytest.approx(1 / 6)
+    policy.reset()
+    assert heur.resets >= 1
+    with pytest.raises(TypeError, match="SB3 model or a callable"):
+        add_hunt_handover(42, cfg, 11)
+    with pytest.raises(TypeError, match="HeuristicPolicy"):
+        add_hunt_handover(lambda obs: obs, cfg, 11, heuristic=lambda obs: obs)
+
+
+def test_handover_on_the_shipped_policy_is_deterministic_and_hands_over_with_a_broken_fleet():
+    cfg = HuntConfig.from_scenario("12v6", max_failures=6)
+    plain = evaluate(load_model(pretrained_path(), cfg), cfg, seeds=[540002])["records"]
+    runs = []
+    for _ in range(2):
+        model = add_hunt_handover(load_model(pretrained_path(), cfg), cfg, 11)
+        runs.append(evaluate(model, cfg, seeds=[540002])["records"])
+        assert 0.0 < model.handover.share < 1.0
+    assert runs[0] == runs[1]  # same seed, same episode
+    assert runs[0] != plain  # the heuristic did act
+
+
+def test_heuristic_oracle_handover_flags(tmp_path, capsys):
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    main = runpy.run_path(str(script), run_name="bench_oracle")["main"]
+    argv = ["--scenarios", "3v1", "--episodes", "1", "--out", str(tmp_path / "o.json")]
+    recs = main(["--policies", "pretrained,heuristic", "--guard", "80", "--handover", "2", *argv])
+    assert [r["method"] for r in recs] == ["pretrained+guard80+handover2", "heuristic"]
+    assert 0.0 <= recs[0]["handover_share"] <= 1.0 and "handover_share" not in recs[1]
+    recs = main(["--policies", "pretrained", "--handover", "2", "--handover-heuristic", "heuristic:gain=0.1", *argv])
+    assert [r["method"] for r in recs] == ["pretrained+handover2(heuristic:gain=0.1)"]
+    for flags, message in (
+        (
+            ["--policies", "heuristic", "--handover", "2"],
+            "--handover applies to learned models only, and no learned model plays",
+        ),
+        (["--policies", "pretrained", "--handover", "0"], "--handover=0 is out of range"),
+        (["--policies", "pretrained", "--handover-heuristic", "heuristic:gain=0.1"], "needs --handover K"),
+        (["--policies", "pretrained", "--handover", "2", "--handover-heuristic", "random"], "must be heuristic"),
+        (["--policies", "pretrained", "--handover", "2", "--handover-heuristic", "heuristic:nope=1"], "nope"),
+    ):
+        with pytest.raises(SystemExit):
+            main([*flags, *argv])
+        assert message in capsys.readouterr().err

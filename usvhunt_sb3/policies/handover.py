@@ -1,0 +1,162 @@
+"""A hunt handover: the learned policy searches, the heuristic closes the ring where the fleet is thin.
+
+With 6 of 12 USVs failing the shipped policy loses its last evaders for want of a third hunter
+where one is seen: about 1.3 USVs are near such an evader, never the three a ring needs
+(docs/results.md, sections 34 and 44), while it searches better than the heuristic (fewer of its
+free evaders are lost, 0.38 against 0.76). The handover gives each USV that *sees an evader* and
+*fewer than* ``min_friends`` *friends* the heuristic's action for that step, and every other USV
+the policy's. With ``min_friends = 11`` at 12v6 a whole fleet that is still gathered keeps the
+policy; once USVs fail (or spread), the hunters of an evader in view encircle it by the
+heuristic's rule: join groups that still need hunters, spread over the far side, close the ring.
+
+The heuristic runs on every USV at every step, taken or not, so that its evader memory follows the
+episode. It reads only the USV's own observation, so the fleet stays decentralised. It is not
+learned: a fleet run with it is "policy + handover", and results say so (docs/results.md,
+section 46).
+
+Usage::
+
+    from usvhunt_sb3.evaluation import evaluate, load_model
+    from usvhunt_sb3.policies.guard import add_separation_guard
+    from usvhunt_sb3.policies.handover import add_hunt_handover
+
+    model = add_separation_guard(load_model(pretrained_path(), config), config, 150.0, sparse=(50.0, 10.0, 11))
+    model = add_hunt_handover(model, config, min_friends=11)
+    evaluate(model, config, seeds=range(540000, 540100))
+
+or ``python benchmarks/heuristic_oracle.py --policies pretrained --guard 150 --guard-sparse 50:10:11
+--handover 11`` (the guard acts on the policy's actions; the heuristic's rows are its own).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from ..config import HuntConfig
+from .scripted import HeuristicPolicy
+
+__all__ = ["add_hunt_handover", "check_min_friends", "handover_label", "handover_rows"]
+
+
+def check_min_friends(min_friends: Any, name: str = "min_friends") -> int:
+    """``min_friends`` as an int if it is a whole number >= 1.
+
+    :param min_friends: the handover's threshold (friends in view).
+    :param name: the field named in the error.
+    :raises ValueError: otherwise, naming ``name`` and the allowed range.
+    """
+    try:
+        whole = not isinstance(min_friends, bool) and int(min_friends) == min_friends
+    except (TypeError, ValueError, OverflowError):  # NaN, inf, a string
+        whole = False
+    if not whole or min_friends < 1:
+        raise ValueError(f"{name}={min_friends!r} is out of range: allowed integers >= 1")
+    return int(min_friends)
+
+
+def handover_rows(obs: Mapping[str, np.ndarray], min_friends: int) -> np.ndarray:
+    """The USVs whose action the heuristic gives: those that see an evader and fewer than ``min_friends`` friends.
+
+    :param obs: batch-first observation dict with ``evaders_mask`` and ``friends_mask``.
+    :param min_friends: the threshold, an integer >= 1.
+    :return: (B,) bool.
+    """
+    sees = (np.asarray(obs["evaders_mask"]) > 0.5).any(axis=-1)
+    few = (np.asarray(obs["friends_mask"]) > 0.5).sum(axis=-1) < min_friends
+    return sees & few
+
+
+def handover_label(min_friends: int) -> str:
+    """The handover's name in result names: ``handover11``.
+
+    :param min_friends: the threshold.
+    """
+    return f"handover{min_friends:d}"
+
+
+class _Handover:
+    """The per-step choice between the policy's actions and the heuristic's (shared by both wrappers)."""
+
+    def __init__(self, config: HuntConfig, min_friends: int, heuristic: HeuristicPolicy | None) -> None:
+        self.min_friends = check_min_friends(min_friends)
+        self.heuristic = HeuristicPolicy(config) if heuristic is None else heuristic
+        if not isinstance(self.heuristic, HeuristicPolicy):
+            raise TypeError(f"heuristic must be a HeuristicPolicy, got {type(self.heuristic).__name__}")
+        #: Active USV-steps and how many of them the heuristic gave (for the share in results).
+        self.steps = self.taken = 0
+
+    def choose(
+        self, actions: np.ndarray, obs: Mapping[str, np.ndarray], episode_start: np.ndarray | None
+    ) -> np.ndarray:
+        # The heuristic steps on every row, so that its memory follows the episode either way.
+        theirs = self.heuristic(obs, episode_start=episode_start)
+        rows = handover_rows(obs, self.min_friends)
+        active = np.abs(np.asarray(obs["self"])).sum(axis=-1) > 0  # a failed USV's observation is zero
+        self.steps += int(active.sum())
+        self.taken += int((rows & active).sum())
+        out = np.asarray(actions, dtype=np.float32).copy()
+        out[rows] = theirs[rows]
+        return out
+
+    @property
+    def share(self) -> float:
+        """The share of active USV-steps that took the heuristic's action (0 before any step)."""
+        return self.taken / self.steps if self.steps else 0.0
+
+
+class _HandoverCallable:
+    """A batched callable policy with the handover on its actions (keeps ``reset`` working)."""
+
+    def __init__(self, policy: Callable[..., np.ndarray], handover: _Handover) -> None:
+        self.policy, self.handover = policy, handover
+
+    def reset(self, *args: Any, **kwargs: Any) -> None:
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(*args, **kwargs)
+        self.handover.heuristic.reset()
+
+    def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
+        return self.handover.choose(self.policy(obs, *args, **kwargs), obs, kwargs.get("episode_start"))
+
+
+def add_hunt_handover(
+    policy: Any, config: HuntConfig, min_friends: int = 11, heuristic: HeuristicPolicy | None = None
+) -> Any:
+    """Hand the hunt to the heuristic for USVs that see an evader and fewer than ``min_friends`` friends.
+
+    Apply it after :func:`~usvhunt_sb3.policies.guard.add_separation_guard`: the guard then acts on
+    the policy's actions only, and the heuristic's rows keep their own separation.
+
+    :param policy: an SB3 model whose ``predict(obs, ..., episode_start=...)`` takes batch-first
+        Dict observations (wrapped in place), or a batched callable ``obs -> (B, 2) actions``.
+    :param config: the world's parameters.
+    :param min_friends: a USV that observes fewer friends than this (and an evader) takes the
+        heuristic's action; an integer >= 1. 11 at 12v6: every USV but the gathered whole fleet's.
+    :param heuristic: the heuristic to hand over to (default: ``HeuristicPolicy(config)``).
+    :return: the model (changed in place; ``policy.handover.share`` counts the heuristic's share of
+        active USV-steps), or a new callable with the same ``handover`` attribute.
+    :raises ValueError: on a ``min_friends`` out of range.
+    :raises TypeError: on a policy that is neither, or a heuristic that is not a HeuristicPolicy.
+    """
+    handover = _Handover(config, min_friends, heuristic)
+    if hasattr(policy, "predict"):
+        original = policy.predict
+
+        def predict(obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
+            actions, state = original(obs, *args, **kwargs)
+            start = kwargs.get("episode_start")
+            if start is None:  # SB3's predict takes state and episode_start by position too
+                start = args[1] if len(args) > 1 else None
+            return handover.choose(actions, obs, start), state
+
+        policy.predict = predict
+        policy.handover = handover
+        return policy
+    if callable(policy):
+        wrapped = _HandoverCallable(policy, handover)
+        wrapped.handover = handover
+        return wrapped
+    raise TypeError(f"policy must be an SB3 model or a callable obs -> actions, got {type(policy).__name__}")
