@@ -149,6 +149,8 @@ def test_unknown_keys_are_rejected_with_the_valid_ones(tmp_path):
         ("teacher_model", 3, r"teacher_model=3 is invalid"),
         ("teacher_guard", 0, r"teacher_guard=0 is out of range: allowed \(0, inf\]"),
         ("teacher_guard", "far", r"teacher_guard must be a number"),
+        ("teacher_handover", 0, r"teacher_handover=0 is out of range: allowed integers >= 1"),
+        ("teacher_handover", 11, r"teacher_handover needs teacher_model"),
         ("action_guard", {"separation": -1}, r"action_guard.separation=-1.0 is out of range: allowed \(0, inf\)"),
         ("action_guard", 150, r"action_guard must be a mapping"),
     ],
@@ -445,6 +447,25 @@ def test_a_saved_model_with_the_guard_teaches_the_bc_term(tmp_path):
     record = yaml.safe_load((run_dir / "config.yml").read_text())
     assert record["bc_teacher"]["model"] == str(tmp_path / "source.zip") and record["bc_teacher"]["guard"] == 100.0
     assert len(record["bc_teacher"]["sha256"]) == 64
+
+
+def test_a_saved_model_handing_over_to_the_heuristic_teaches_the_bc_term(tmp_path):
+    from usvhunt_sb3.algos.dpomh.teacher import ModelTeacher
+    from usvhunt_sb3.policies import HeuristicPolicy
+
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
+                      verbose=0)  # fmt: skip
+    source.save(tmp_path / "source.zip")
+    hp = {**TINY, "bc_coef": 1.0, "teacher_model": str(tmp_path / "source.zip"), "teacher_handover": 3,
+          "teacher_kwargs": {"gain": 0.1}}  # fmt: skip
+    model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", init_from=tmp_path / "source.zip",
+                           env_kwargs=SHORT, hyperparams=hp, verbose=0)  # fmt: skip
+    teacher = model.teacher
+    assert isinstance(teacher.policy, ModelTeacher) and teacher.handover.min_friends == 3
+    assert isinstance(teacher.handover.heuristic, HeuristicPolicy) and teacher.handover.heuristic.params["gain"] == 0.1
+    assert model.rollout_buffer.labelled and teacher.handover.steps > 0
+    record = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert record["bc_teacher"]["handover"] == 3 and record["hyperparams"]["teacher_handover"] == 3
 
 
 def test_action_guard_puts_the_guard_in_the_training_loop(tmp_path):

@@ -525,11 +525,14 @@ def train(
         # Every parameter of the teacher, defaults included: a later default does not rewrite the record.
         record["teacher_params"] = HeuristicPolicy(hunt_config, **hp.get("teacher_kwargs", {})).params
     if uses_teacher(hp) and (hp.get("teacher_model") is not None or hp.get("teacher_guard") is not None):
+        # (teacher_handover needs teacher_model, so it is recorded here too)
         import hashlib
 
         teacher = "heuristic" if hp.get("teacher_model") is None else _init_path(hp["teacher_model"])
         digest = None if teacher == "heuristic" else hashlib.sha256(Path(teacher).read_bytes()).hexdigest()
         record["bc_teacher"] = {"model": str(teacher), "sha256": digest, "guard": hp.get("teacher_guard")}
+        if hp.get("teacher_handover") is not None:
+            record["bc_teacher"]["handover"] = hp["teacher_handover"]
     config_path.write_text(yaml.safe_dump(to_plain(record), sort_keys=False))
 
     tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)
@@ -732,7 +735,10 @@ def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:
 
     The heuristic with ``teacher_kwargs`` or, with ``teacher_model``, that saved model's deterministic
     actions (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`); with ``teacher_guard``, either
-    one with the separation guard of :mod:`usvhunt_sb3.policies.guard` on its actions.
+    one with the separation guard of :mod:`usvhunt_sb3.policies.guard` on its actions; with
+    ``teacher_handover`` K, the model's labels with the hunt handed over to the heuristic
+    (``teacher_kwargs``) where a USV sees an evader and fewer than K friends
+    (:func:`~usvhunt_sb3.policies.handover.add_hunt_handover`).
 
     :param hp: validated hyperparameters.
     :param config: the training world.
@@ -746,7 +752,13 @@ def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:
         from .algos.dpomh.teacher import ModelTeacher
         from .evaluation import load_model
 
-        return ModelTeacher(load_model(_init_path(hp["teacher_model"]), config, device="cpu"), config, guard)
+        teacher = ModelTeacher(load_model(_init_path(hp["teacher_model"]), config, device="cpu"), config, guard)
+        if hp.get("teacher_handover") is None:
+            return teacher
+        from .policies.handover import add_hunt_handover
+
+        to = HeuristicPolicy(config, **hp.get("teacher_kwargs", {}))
+        return add_hunt_handover(teacher, config, hp["teacher_handover"], to)
     teacher = HeuristicPolicy(config, **hp.get("teacher_kwargs", {}))
     return teacher if guard is None else add_separation_guard(teacher, config, guard)
 

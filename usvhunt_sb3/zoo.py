@@ -52,6 +52,9 @@ Keys (all optional in a section; the merged result is validated):
                         (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`; not ``pretrain``)
 ``teacher_guard``       null or > 0 (m): add the separation guard of
                         :mod:`usvhunt_sb3.policies.guard` to the ``bc_coef`` teacher's actions
+``teacher_handover``    null or an integer K >= 1, with ``teacher_model``: where a USV sees an
+                        evader and fewer than K friends, the heuristic (``teacher_kwargs``)
+                        labels it instead of the model (:mod:`usvhunt_sb3.policies.handover`)
 ``action_guard``        null (off) or ``{separation: R, horizon: T, sparse: [R2, T2, K]}``: the
                         separation guard of :mod:`usvhunt_sb3.policies.guard` in the loop, on
                         every action the training worlds step with
@@ -138,6 +141,7 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
+    "teacher_handover",
     "action_guard",
     "env_kwargs",
     "curriculum",
@@ -156,6 +160,7 @@ _RUN_KEYS = (
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
+    "teacher_handover",
     "action_guard",
 )
 #: ... and the keys passed to the algorithm's constructor.
@@ -395,6 +400,12 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
             raise ValueError(f"teacher_model={model!r} is invalid: allowed null, 'pretrained' or a saved model's path")
     if out.get("teacher_guard") is not None:
         out["teacher_guard"] = _as_float("teacher_guard", out["teacher_guard"], 0.0, low_open=True)
+    if out.get("teacher_handover") is not None:
+        from .policies.handover import check_min_friends
+
+        out["teacher_handover"] = check_min_friends(out["teacher_handover"], "teacher_handover")
+        if out.get("teacher_model") is None:  # the heuristic would hand over to itself: nothing would change
+            raise ValueError("teacher_handover needs teacher_model (a saved model that hands over to the heuristic)")
     if out.get("action_guard") is not None:
         from .policies.guard import check_action_guard
 
