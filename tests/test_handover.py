@@ -61,15 +61,16 @@ def test_callable_takes_the_heuristic_on_its_rows_only_and_the_heuristic_steps_o
     cfg = HuntConfig()
     heur = _Recorder(cfg)
     policy = add_hunt_handover(lambda obs: np.full((4, 2), -0.25, dtype=np.float32), cfg, 3, heur)
-    obs = _masks(evaders=[1, 0, 1, 1], friends=[1, 1, 3, 0])
-    obs["self"] = np.array([[1.0], [1.0], [1.0], [0.0]], dtype=np.float32)  # the last USV has failed
+    obs = _masks(evaders=[1, 0, 1, 0], friends=[1, 1, 3, 0])
+    # The last USV has failed (its observation is all zeros); the second is at rest but sees a friend.
+    obs["self"] = np.array([[1.0], [0.0], [1.0], [0.0]], dtype=np.float32)
     out = policy(obs)
     assert out.dtype == np.float32
-    assert out.tolist() == [[0.5, 0.5], [-0.25, -0.25], [-0.25, -0.25], [0.5, 0.5]]
-    out = policy(_masks(evaders=[0, 0, 0, 0], friends=[0, 0, 0, 0]) | {"self": obs["self"]})
+    assert out.tolist() == [[0.5, 0.5], [-0.25, -0.25], [-0.25, -0.25], [-0.25, -0.25]]
+    assert policy.handover.share == pytest.approx(1 / 3)  # 1 of the 3 active USVs
+    out = policy(_masks(evaders=[0, 0, 0, 0], friends=[0, 0, 0, 0]) | {"self": np.ones((4, 1), np.float32)})
     assert np.all(out == -0.25) and heur.calls == 2  # not taken, but stepped: its memory follows the episode
-    # The share counts active USVs only: 1 of 3 in the first step, 0 of 3 in the second.
-    assert policy.handover.share == pytest.approx(1 / 6)
+    assert policy.handover.share == pytest.approx(1 / 7)  # 1 of 3 + 4 active USV-steps
     policy.reset()
     assert heur.resets >= 1
     with pytest.raises(TypeError, match="SB3 model or a callable"):

@@ -11,8 +11,10 @@ heuristic's rule: join groups that still need hunters, spread over the far side,
 
 The heuristic runs on every USV at every step, taken or not, so that its evader memory follows the
 episode. It reads only the USV's own observation, so the fleet stays decentralised. It is not
-learned: a fleet run with it is "policy + handover", and results say so (docs/results.md,
-section 46).
+learned: a fleet run with it is "policy + handover", and results say so. With the switching guard
+and ``min_friends = 11`` the shipped policy completes 0.543 of 600 fresh 12v6 episodes with 6 of 12
+USVs failing (0.39 without the handover, the heuristic 0.42) and is level on whole fleets, at 24v12
+and at 48v24 (docs/results.md, section 46).
 
 Usage::
 
@@ -94,7 +96,11 @@ class _Handover:
         # The heuristic steps on every row, so that its memory follows the episode either way.
         theirs = self.heuristic(obs, episode_start=episode_start)
         rows = handover_rows(obs, self.min_friends)
-        active = np.abs(np.asarray(obs["self"])).sum(axis=-1) > 0  # a failed USV's observation is zero
+        # A failed USV's observation is all zeros; an active one at rest still sees its friends.
+        active = np.abs(np.asarray(obs["self"])).sum(axis=-1) > 0
+        active |= (np.asarray(obs["friends_mask"]) > 0.5).any(axis=-1) | (np.asarray(obs["evaders_mask"]) > 0.5).any(
+            axis=-1
+        )
         self.steps += int(active.sum())
         self.taken += int((rows & active).sum())
         out = np.asarray(actions, dtype=np.float32).copy()
