@@ -61,6 +61,7 @@ __all__ = [
     "check_action_guard",
     "check_guard_options",
     "check_horizon",
+    "check_min_friends",
     "check_sparse",
     "check_separation",
     "guard_actions",
@@ -94,6 +95,23 @@ def check_horizon(horizon: float, name: str = "horizon") -> float:
     return float(horizon)
 
 
+def check_min_friends(min_friends: Any, name: str = "min_friends") -> int:
+    """``min_friends`` as an int if it is a whole number >= 1 (a threshold of friends in view:
+    the sparse guard's, the hunt handover's).
+
+    :param min_friends: the threshold.
+    :param name: the field named in the error.
+    :raises ValueError: otherwise, naming ``name`` and the allowed range.
+    """
+    try:
+        whole = not isinstance(min_friends, bool) and int(min_friends) == min_friends
+    except (TypeError, ValueError, OverflowError):  # NaN, inf, a string
+        whole = False
+    if not whole or min_friends < 1:
+        raise ValueError(f"{name}={min_friends!r} is out of range: allowed integers >= 1")
+    return int(min_friends)
+
+
 #: A second guard for USVs that see few friends: (separation m, horizon s, min_friends). A USV that
 #: observes fewer than ``min_friends`` friends is guarded by it instead of the first.
 SparseGuard = tuple[float, float, int]
@@ -115,14 +133,9 @@ def check_sparse(sparse: SparseGuard | None, name: str = "sparse") -> SparseGuar
     if parts != 3:
         raise ValueError(f"{name}={sparse!r} must be (separation, horizon, min_friends)")
     separation, horizon, min_friends = sparse
-    try:
-        whole = not isinstance(min_friends, bool) and int(min_friends) == min_friends
-    except (TypeError, ValueError, OverflowError):  # NaN, inf, a string
-        whole = False
-    if not whole or min_friends < 1:
-        raise ValueError(f"{name} min_friends={min_friends} is out of range: allowed integers >= 1")
+    min_friends = check_min_friends(min_friends, f"{name} min_friends")
     separation = check_separation(separation, f"{name} separation")
-    return separation, check_horizon(horizon, f"{name} horizon"), int(min_friends)
+    return separation, check_horizon(horizon, f"{name} horizon"), min_friends
 
 
 def parse_sparse_guard(text: str) -> SparseGuard:

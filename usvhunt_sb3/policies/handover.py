@@ -38,25 +38,10 @@ from typing import Any
 import numpy as np
 
 from ..config import HuntConfig
+from .guard import check_min_friends
 from .scripted import HeuristicPolicy
 
 __all__ = ["add_hunt_handover", "check_min_friends", "handover_label", "handover_rows"]
-
-
-def check_min_friends(min_friends: Any, name: str = "min_friends") -> int:
-    """``min_friends`` as an int if it is a whole number >= 1.
-
-    :param min_friends: the handover's threshold (friends in view).
-    :param name: the field named in the error.
-    :raises ValueError: otherwise, naming ``name`` and the allowed range.
-    """
-    try:
-        whole = not isinstance(min_friends, bool) and int(min_friends) == min_friends
-    except (TypeError, ValueError, OverflowError):  # NaN, inf, a string
-        whole = False
-    if not whole or min_friends < 1:
-        raise ValueError(f"{name}={min_friends!r} is out of range: allowed integers >= 1")
-    return int(min_friends)
 
 
 def handover_rows(obs: Mapping[str, np.ndarray], min_friends: int) -> np.ndarray:
