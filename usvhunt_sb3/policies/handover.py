@@ -21,6 +21,7 @@ Usage::
     from usvhunt_sb3.evaluation import evaluate, load_model
     from usvhunt_sb3.policies.guard import add_separation_guard
     from usvhunt_sb3.policies.handover import add_hunt_handover
+    from usvhunt_sb3.pretrained import pretrained_path
 
     model = add_separation_guard(load_model(pretrained_path(), config), config, 150.0, sparse=(50.0, 10.0, 11))
     model = add_hunt_handover(model, config, min_friends=11)
