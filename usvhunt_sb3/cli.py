@@ -133,7 +133,9 @@ def add_handover_arguments(parser: argparse.ArgumentParser, whom: str = "a learn
     )
 
 
-def parse_handover(parser: argparse.ArgumentParser, args: argparse.Namespace, *, learned: bool = True) -> Any:
+def parse_handover(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, *, learned: bool = True
+) -> dict[str, float] | None:
     """Check the flags of :func:`add_handover_arguments`; exit on a bad one, naming it.
 
     :param parser: the parser whose ``error`` reports a bad flag (exit status 2).
