@@ -52,9 +52,13 @@ def handover_rows(obs: Mapping[str, np.ndarray], min_friends: int) -> np.ndarray
     :param min_friends: the threshold, an integer >= 1.
     :return: (B,) bool.
     """
-    sees = (np.asarray(obs["evaders_mask"]) > 0.5).any(axis=-1)
-    few = (np.asarray(obs["friends_mask"]) > 0.5).sum(axis=-1) < min_friends
-    return sees & few
+    sees, n_friends = _in_view(obs)
+    return sees & (n_friends < min_friends)
+
+
+def _in_view(obs: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each USV sees an evader (B,) and how many friends it sees (B,)."""
+    return (np.asarray(obs["evaders_mask"]) > 0.5).any(axis=-1), (np.asarray(obs["friends_mask"]) > 0.5).sum(axis=-1)
 
 
 def handover_label(min_friends: int) -> str:
@@ -81,12 +85,10 @@ class _Handover:
     ) -> np.ndarray:
         # The heuristic steps on every row, so that its memory follows the episode either way.
         theirs = self.heuristic(obs, episode_start=episode_start)
-        rows = handover_rows(obs, self.min_friends)
+        sees, n_friends = _in_view(obs)
+        rows = sees & (n_friends < self.min_friends)  # handover_rows, from the masks read once
         # A failed USV's observation is all zeros; an active one at rest still sees its friends.
-        active = np.abs(np.asarray(obs["self"])).sum(axis=-1) > 0
-        active |= (np.asarray(obs["friends_mask"]) > 0.5).any(axis=-1) | (np.asarray(obs["evaders_mask"]) > 0.5).any(
-            axis=-1
-        )
+        active = (np.abs(np.asarray(obs["self"])).sum(axis=-1) > 0) | sees | (n_friends > 0)
         self.steps += int(active.sum())
         self.taken += int((rows & active).sum())
         out = np.asarray(actions, dtype=np.float32).copy()
