@@ -135,6 +135,25 @@ def test_exclude_critic_keys_ignores_global_inputs() -> None:
 # --------------------------------------------------------------------------- errors
 
 
+def test_row_counts_tell_a_set_from_the_same_set_twice() -> None:
+    space = make_space(k=6)
+    plain = trained_stats(seeded(space, embed_dim=8))
+    counted = trained_stats(seeded(space, embed_dim=8, use_count=True, count_scale=4.0))
+    assert counted.features_dim == plain.features_dim + 1
+    assert counted.layout["pts.count"] == slice(16, 17) and counted.layout["vec"] == slice(17, 19)
+    obs = random_obs(1, 6, n_valid=3, seed=7)
+    twice = dict(obs, pts=torch.cat([obs["pts"][:, :3]] * 2, dim=1), pts_mask=torch.ones(1, 6))
+    # Max and average pooling cannot tell them apart; the count can.
+    assert torch.allclose(plain(twice), plain(obs), atol=ATOL, rtol=RTOL)
+    assert counted(obs)[0, 16].item() == pytest.approx(3 / 4.0)
+    assert counted(twice)[0, 16].item() == pytest.approx(6 / 4.0)
+    # The rest of the layout is the plain extractor's (same seed, same weights).
+    rest = [i for i in range(counted.features_dim) if i != 16]
+    assert torch.allclose(counted(obs)[:, rest], plain(obs), atol=ATOL, rtol=RTOL)
+    empty = random_obs(2, 6, n_valid=0)
+    assert torch.equal(counted(empty)[:, 16], torch.zeros(2))
+
+
 def test_errors() -> None:
     with pytest.raises(TypeError, match="Dict observation space following"):
         FEBExtractor(spaces.Box(0, 1, (3,)))  # type: ignore[arg-type]
@@ -145,6 +164,9 @@ def test_errors() -> None:
             FEBExtractor(make_space(), dropout=p)
     with pytest.raises(ValueError, match="use_max and use_mean"):
         FEBExtractor(make_space(), use_max=False, use_mean=False)
+    for scale in (0, -1.0, float("nan"), "10", True):
+        with pytest.raises(ValueError, match="count_scale must be a"):
+            FEBExtractor(make_space(), use_count=True, count_scale=scale)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"unknown exclude_keys \['nope'\]; available keys: \['pts', 'vec'\]"):
         FEBExtractor(make_space(), exclude_keys=["nope", "vec"])
     with pytest.raises(ValueError, match="unknown exclude_keys"):

@@ -6,6 +6,7 @@ import json
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch as th
 import yaml
@@ -431,6 +432,47 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
               env_kwargs=SHORT, hyperparams=wider, verbose=0)  # fmt: skip
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "d", init_from=tmp_path / "nope.zip", **common)
+
+
+class ActionsAtStart(BaseCallback):
+    """The new policy's and a source policy's deterministic actions on the first observation."""
+
+    def __init__(self, source) -> None:
+        super().__init__()
+        self.source = source
+
+    def _on_training_start(self) -> None:
+        obs, starts = self.model._last_obs, np.ones(self.training_env.num_envs, dtype=bool)
+        self.actions, _ = self.model.policy.predict(obs, None, starts, deterministic=True)
+        self.expected, _ = self.source.policy.predict(obs, None, starts, deterministic=True)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_init_from_widens_a_policy_without_counts_to_one_with_them(tmp_path):
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
+                      verbose=0)  # fmt: skip
+    source.save(tmp_path / "source.zip")
+    feb = {**TINY["policy_kwargs"]["features_extractor_kwargs"], "use_count": True, "count_scale": 5.0}
+    hp = {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], "features_extractor_kwargs": feb}}
+    start = ActionsAtStart(source)
+    model, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", init_from=tmp_path / "source.zip",
+                     callback=start, env_kwargs=SHORT, hyperparams=hp, verbose=0)  # fmt: skip
+    # The count columns start at zero, so the widened policy acts exactly as the saved one.
+    np.testing.assert_allclose(start.actions, start.expected, atol=1e-6)
+    for role in ("pi", "vf"):
+        encoder = getattr(model.policy, f"{role}_features_extractor")
+        layout = encoder.extractor.layout
+        counts = [cols.start for part, cols in layout.items() if part.endswith(".count")]
+        assert counts and "friends.count" in layout
+        saved = getattr(source.policy, f"{role}_features_extractor").pre_rnn[0].weight
+        assert encoder.pre_rnn[0].weight.shape[1] == saved.shape[1] + len(counts)
+    # Nothing else is widened: another width still fails by name.
+    wider = {**hp, "policy_kwargs": {**hp["policy_kwargs"], "pre_rnn_arch": [40]}}
+    with pytest.raises(ValueError, match="init_from: the network of .* does not fit"):
+        train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "c", init_from=tmp_path / "source.zip",
+              env_kwargs=SHORT, hyperparams=wider, verbose=0)  # fmt: skip
 
 
 def test_a_saved_model_with_the_guard_teaches_the_bc_term(tmp_path):

@@ -779,7 +779,7 @@ def _init_weights(model: BaseAlgorithm, path: Path, verbose: int, warm_start: bo
         # The policy's tensors only, all of them: the new run's optimiser starts afresh (an exported
         # policy, usvhunt_sb3.pretrained, has no optimiser state anyway).
         _, params, _ = load_from_zip_file(str(path), device=model.device)
-        model.policy.load_state_dict(params["policy"])
+        model.policy.load_state_dict(_widen_for_counts(params["policy"], model.policy, verbose))
     except (RuntimeError, ValueError, KeyError, TypeError) as err:
         raise ValueError(
             f"init_from: the network of {str(path)!r} does not fit this run's (same algo and "
@@ -787,6 +787,44 @@ def _init_weights(model: BaseAlgorithm, path: Path, verbose: int, warm_start: bo
         ) from err
     if verbose >= 1:
         print(f"init_from: weights of {path} ({'then the warm start' if warm_start else 'no warm start'})")
+
+
+def _widen_for_counts(saved: dict[str, Any], policy: Any, verbose: int = 0) -> dict[str, Any]:
+    """Fit weights saved without ``use_count`` to a network with it: the count columns start at zero.
+
+    The first pre-RNN layer of each FEB encoder reads the extractor's features; a network built with
+    ``features_extractor_kwargs.use_count`` has one more column per set. Its other columns take the
+    saved weights, the new ones zeros, so the new network starts as the saved policy and can learn
+    to read the counts. Anything else is returned unchanged (``load_state_dict`` then judges it).
+
+    :param saved: the saved policy's state dict.
+    :param policy: the new run's policy.
+    :param verbose: print what was widened when >= 1.
+    :return: the state dict to load.
+    """
+    from .algos.dpomh.policies import PreRNNEncoder
+    from .extractors.feb import FEBExtractor
+
+    state = policy.state_dict()
+    out = dict(saved)
+    for name, module in policy.named_modules(remove_duplicate=False):
+        if not (isinstance(module, PreRNNEncoder) and isinstance(module.extractor, FEBExtractor)):
+            continue
+        layout = module.extractor.layout
+        if len(module.pre_rnn) == 0 or not any(part.endswith(".count") for part in layout):
+            continue
+        key = f"{name}.pre_rnn.0.weight"
+        old, new = saved.get(key), state.get(key)
+        # Columns in the order of the layout (ascending), without the counts: the saved layout.
+        keep = [i for part, cols in layout.items() if not part.endswith(".count") for i in range(cols.start, cols.stop)]
+        if old is None or new is None or tuple(old.shape) != (new.shape[0], len(keep)):
+            continue
+        widened = new.new_zeros(new.shape)
+        widened[:, keep] = old.to(new.dtype)
+        out[key] = widened
+        if verbose >= 1:
+            print(f"init_from: {key} widened from {len(keep)} to {new.shape[1]} columns (counts start at 0)")
+    return out
 
 
 def _close_logger(model: BaseAlgorithm) -> None:

@@ -11,6 +11,10 @@ Each set is embedded permutation-invariantly: masked running standardisation of 
 column, a shared per-row ``Linear(F, embed_dim)`` + activation, dropout, then masked column-wise max
 (CMP) and average (CAP) pooling over the rows. No learned weight or buffer depends on the capacity
 ``K``, so a model built for one ``K`` accepts inputs with any other ``K``.
+
+Max and average pooling cannot tell how many rows a set holds (a set and the same set twice pool
+alike), so a policy with them alone cannot see how many friends it has in view. ``use_count`` (an
+extension, off by default) appends each set's number of valid rows divided by ``count_scale``.
 """
 
 from __future__ import annotations
@@ -107,6 +111,9 @@ class SetEmbedding(nn.Module):
     :param dropout: dropout probability on the row embeddings (train mode only).
     :param standardize: apply :class:`MaskedRunningStandardizer` first.
     :param activation_fn: activation class applied after the linear layer.
+    :param use_count: also output the number of valid rows divided by ``count_scale`` (one column,
+        after the pooling).
+    :param count_scale: divisor of the row count (> 0).
     """
 
     def __init__(
@@ -118,11 +125,15 @@ class SetEmbedding(nn.Module):
         dropout: float = 0.0,
         standardize: bool = True,
         activation_fn: type[nn.Module] = nn.ReLU,
+        use_count: bool = False,
+        count_scale: float = 10.0,
     ) -> None:
         super().__init__()
         self.embed_dim = embed_dim
         self.use_max = use_max
         self.use_mean = use_mean
+        self.use_count = bool(use_count)
+        self.count_scale = float(count_scale)
         self.norm = MaskedRunningStandardizer(num_features) if standardize else None
         self.linear = nn.Linear(num_features, embed_dim)
         self.activation = activation_fn()
@@ -131,14 +142,14 @@ class SetEmbedding(nn.Module):
     @property
     def output_dim(self) -> int:
         """Width of the pooled output."""
-        return self.embed_dim * (int(self.use_max) + int(self.use_mean))
+        return self.embed_dim * (int(self.use_max) + int(self.use_mean)) + int(self.use_count)
 
     def forward(self, items: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Embed and pool a batch of sets.
 
         :param items: shape ``(B, K, F)``; any ``K`` (including 0) is accepted.
         :param mask: shape ``(B, K)``; values > 0.5 mark valid rows.
-        :return: shape ``(B, output_dim)``: ``[max, mean]`` (the enabled ones, in that order).
+        :return: shape ``(B, output_dim)``: ``[max, mean, count]`` (the enabled ones, in that order).
         """
         x = items.to(self.linear.weight.dtype)
         valid = mask > MASK_THRESHOLD
@@ -161,6 +172,8 @@ class SetEmbedding(nn.Module):
         if self.use_mean:
             count = valid3.sum(dim=1).clamp(min=1).to(emb.dtype)
             pooled.append(torch.where(valid3, emb, zero).sum(dim=1) / count)
+        if self.use_count:
+            pooled.append(valid.sum(dim=1, keepdim=True).to(emb.dtype) / self.count_scale)
         return torch.cat(pooled, dim=1)
 
 
@@ -168,10 +181,12 @@ class FEBExtractor(BaseFeaturesExtractor):
     """Feature embedding block: embeds every set of a contract Dict observation and passes flat keys.
 
     Output layout: keys sorted by name (sets and flat keys interleaved, masks omitted); a set
-    contributes ``[max, mean]`` (the enabled ones), a flat key its flattened values. The slice of
-    each part is in :attr:`layout` (e.g. ``layout["friends.max"]``, ``layout["self"]``).
+    contributes ``[max, mean, count]`` (the enabled ones), a flat key its flattened values. The slice
+    of each part is in :attr:`layout` (e.g. ``layout["friends.max"]``, ``layout["self"]``,
+    ``layout["friends.count"]``).
 
-    ``features_dim = sum over sets of embed_dim * (use_max + use_mean) + sum of flat sizes``.
+    ``features_dim = sum over sets of (embed_dim * (use_max + use_mean) + use_count) + sum of flat
+    sizes``.
 
     :param observation_space: a ``gymnasium.spaces.Dict`` following :mod:`usvhunt_sb3.contract`.
     :param embed_dim: width of each set's row embedding (>= 1).
@@ -183,6 +198,9 @@ class FEBExtractor(BaseFeaturesExtractor):
     :param exclude_critic_keys: ignore every key for which :func:`~usvhunt_sb3.contract.is_critic_key`
         holds; this makes the actor blind to the global state.
     :param activation_fn: activation class applied after the per-row linear layer.
+    :param use_count: append each set's number of valid rows / ``count_scale`` (an extension: max
+        and average pooling cannot count the rows). Off in the paper's FEB.
+    :param count_scale: divisor of the row counts, > 0 (10: a 12v6 USV's 11 friends give 1.1).
     :raises TypeError: if ``observation_space`` is not a Dict space.
     :raises ValueError: on invalid arguments, unknown ``exclude_keys`` or nothing left to extract.
     """
@@ -198,6 +216,8 @@ class FEBExtractor(BaseFeaturesExtractor):
         exclude_keys: Sequence[str] = (),
         exclude_critic_keys: bool = False,
         activation_fn: type[nn.Module] = nn.ReLU,
+        use_count: bool = False,
+        count_scale: float = 10.0,
     ) -> None:
         if not isinstance(observation_space, gymnasium.spaces.Dict):
             raise TypeError(
@@ -211,6 +231,10 @@ class FEBExtractor(BaseFeaturesExtractor):
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
         if not (use_max or use_mean):
             raise ValueError("at least one of use_max and use_mean must be True")
+        if isinstance(count_scale, bool) or not isinstance(count_scale, (int, float, np.number)):
+            raise ValueError(f"count_scale must be a number > 0, got {count_scale!r}")
+        if not (np.isfinite(count_scale) and count_scale > 0):
+            raise ValueError(f"count_scale must be a finite number > 0, got {count_scale!r}")
         keys, set_keys, flat_keys = select_keys(observation_space, exclude_keys, exclude_critic_keys)
         if not keys:
             raise ValueError(
@@ -227,6 +251,9 @@ class FEBExtractor(BaseFeaturesExtractor):
                     if on:
                         layout[f"{key}.{part}"] = slice(offset, offset + int(embed_dim))
                         offset += int(embed_dim)
+                if use_count:
+                    layout[f"{key}.count"] = slice(offset, offset + 1)
+                    offset += 1
             else:
                 size = int(np.prod(observation_space.spaces[key].shape))
                 layout[key] = slice(offset, offset + size)
@@ -252,6 +279,8 @@ class FEBExtractor(BaseFeaturesExtractor):
                     dropout=dropout,
                     standardize=standardize,
                     activation_fn=activation_fn,
+                    use_count=use_count,
+                    count_scale=float(count_scale),
                 )
                 for key in self.set_keys
             ]
