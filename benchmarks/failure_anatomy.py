@@ -22,15 +22,19 @@ the evader memory (``HuntConfig.evader_memory``) plays in a world that gives it.
 memory it also counts, over active USV-steps, the share whose memory holds a *ghost* (a captured
 evader not yet forgotten: one captured out of the USV's view, or beyond 0.9 d_obs, is still
 dead-reckoned on), and over blind USV-steps the share with an empty memory set (nothing to follow)
-and the commanded speed there. ``--guard`` applies to learned models only.
+and the commanded speed there. ``--guard`` and ``--handover`` apply to learned models only.
 
 ``--env-kwargs KEY=VALUE ...`` changes the world (e.g. ``evader_memory=true share_captures=true``);
 ``--guard R [--guard-horizon T] [--guard-sparse R:T:K]`` adds the separation guard to learned
-models, as in ``benchmarks/heuristic_oracle.py``::
+models, and ``--handover K [--handover-heuristic SPEC]`` then the hunt handover (the heuristic's
+action for a USV that sees an evader and fewer than K friends), as in
+``benchmarks/heuristic_oracle.py``::
 
     python benchmarks/failure_anatomy.py --failures 6 --seed-base 230000 --guard 150 --guard-sparse 50:10:11 \\
         --policies heuristic:observed_memory=1:own_memory=0,logs/run/model.zip \\
         --env-kwargs evader_memory=true share_captures=true
+    python benchmarks/failure_anatomy.py --failures 6 --policies pretrained --guard 150 --guard-sparse 50:10:11 \\
+        --handover 11
 
 Results: a table on stdout and a JSON record (``--out``, default ``results/failure_anatomy.json``).
 """
@@ -42,9 +46,16 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.cli import add_guard_arguments, add_world_arguments, parse_world_and_guard
+from usvhunt_sb3.cli import (
+    add_guard_arguments,
+    add_handover_arguments,
+    add_world_arguments,
+    parse_handover,
+    parse_world_and_guard,
+)
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.policies.guard import add_separation_guard, guard_label
+from usvhunt_sb3.policies.handover import add_hunt_handover, handover_label
 from usvhunt_sb3.provenance import write_results
 
 #: Seconds at the end of a failed episode over which "lost" and the ring counts are judged.
@@ -198,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--failures", type=int, default=0, help="USVs failing, one every 15 s (default: 0)")
     add_world_arguments(parser)
     add_guard_arguments(parser)
+    add_handover_arguments(parser)
     parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: %(default)s)")
     parser.add_argument("--out", default="results/failure_anatomy.json", help="JSON output")
     args = parser.parse_args(argv)
@@ -214,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     learned = any(kwargs is None for kwargs in policies.values())
     owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
     env_kwargs = parse_world_and_guard(parser, args, owners, learned=learned)
+    handover_kwargs = parse_handover(parser, args, learned=learned)
 
     import torch
 
@@ -240,6 +253,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.guard is not None:
             model = add_separation_guard(model, config, args.guard, args.guard_horizon, args.guard_sparse)
             name += "+" + guard_label(args.guard, args.guard_horizon, args.guard_sparse)
+        if handover_kwargs is not None:
+            model = add_hunt_handover(model, config, args.handover, HeuristicPolicy(config, **handover_kwargs))
+            name += "+" + handover_label(args.handover)
+            if args.handover_heuristic != "heuristic":
+                name += "(" + args.handover_heuristic + ")"
         players[name] = model
     records = []
     print(
@@ -250,7 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for name, policy in players.items():
         result = anatomy(policy, config, seeds)
-        records.append({"policy": name, **result})
+        record = {"policy": name, **result}
+        if hasattr(policy, "handover"):
+            record["handover_share"] = policy.handover.share
+        records.append(record)
         r = result
         print(
             f"{name} | {r['success_rate']:.2f} | {r['failures']} | {_fmt(r['free_per_failure'])} | "

@@ -108,3 +108,21 @@ def test_script_takes_world_overrides_and_the_guard(tmp_path, capsys, tiny_model
             + ["share_sightings=true"]
         )
     assert f"--policies {plain}: share_sightings=true relays sightings" in capsys.readouterr().err
+
+
+def test_script_takes_the_handover(tmp_path, capsys):
+    out = tmp_path / "fa.json"
+    argv = ["--scenario", "6v3", "--episodes", "1", "--failures", "3", "--policies", "pretrained", "--out", str(out)]
+    argv += ["--guard", "150", "--handover", "5", "--env-kwargs", "t_max=30"]
+    assert MOD["main"](argv) == 0
+    record = json.loads(out.read_text())["records"][0]
+    assert record["policy"] == "pretrained+guard150+handover5"
+    assert 0.0 < record["handover_share"] <= 1.0
+    for bad, message in (
+        (["--policies", "heuristic", "--handover", "5"], "--handover applies to learned models only"),
+        (["--policies", "pretrained", "--handover", "0"], "--handover=0 is out of range"),
+        (["--policies", "pretrained", "--handover-heuristic", "heuristic:gain=0.1"], "needs --handover K"),
+    ):
+        with pytest.raises(SystemExit):
+            MOD["main"](["--scenario", "3v1", "--episodes", "1", *bad])
+        assert message in capsys.readouterr().err
