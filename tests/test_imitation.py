@@ -68,8 +68,9 @@ def test_validate_pretrain_defaults_and_errors():
         validate_pretrain({"log_std": 3})
     with pytest.raises(ValueError, match=r"pretrain\.epochs must be an integer >= 1, got True"):
         validate_pretrain({"epochs": True})
-    with pytest.raises(ValueError, match=r"pretrain\.teacher must be 'heuristic'"):
+    with pytest.raises(ValueError, match=r"pretrain\.teacher must be one of \['heuristic', 'bc_teacher'\], got 'ra"):
         validate_pretrain({"teacher": "random"})
+    assert validate_pretrain({"teacher": "bc_teacher"})["teacher"] == "bc_teacher"
     with pytest.raises(ValueError, match=r"pretrain\.bucket must be true or false, got 'yes'"):
         validate_pretrain({"bucket": "yes"})
 

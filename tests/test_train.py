@@ -450,6 +450,29 @@ class ActionsAtStart(BaseCallback):
         return True
 
 
+def test_dagger_towards_a_saved_model_that_hands_over(tmp_path):
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
+                      verbose=0)  # fmt: skip
+    source.save(tmp_path / "source.zip")
+    dagger = {"teacher": "bc_teacher", "steps": 0, "dagger_rounds": 1, "dagger_steps": 8, "epochs": 1, "on_init": True}
+    hp = {**TINY, "teacher_model": str(tmp_path / "source.zip"), "teacher_handover": 3, "pretrain": dagger}
+    start = WeightsAtStart()
+    model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", init_from=tmp_path / "source.zip",
+                           callback=start, env_kwargs=SHORT, hyperparams=hp, verbose=0)  # fmt: skip
+    report = json.loads((run_dir / "pretrain.json").read_text())
+    assert report["teacher"] == "bc_teacher" and report["bc_teacher"]["handover"] == 3
+    assert report["bc_teacher"]["model"] == str(tmp_path / "source.zip") and len(report["bc_teacher"]["sha256"]) == 64
+    assert report["env_steps"] == 8 * 6 and len(report["fits"]) == 1
+    # The DAgger fit moved the loaded weights before PPO started.
+    expected = source.policy.state_dict()
+    assert any(not th.equal(start.weights[k], expected[k]) for k in expected)
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["bc_teacher"]["handover"] == 3
+    no_model = {**TINY, "pretrain": dagger}
+    with pytest.raises(ValueError, match="pretrain.teacher='bc_teacher' needs teacher_model"):
+        train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "c", init_from=tmp_path / "source.zip",
+              env_kwargs=SHORT, hyperparams=no_model, verbose=0)  # fmt: skip
+
+
 def test_init_from_widens_a_policy_without_counts_to_one_with_them(tmp_path):
     source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
                       verbose=0)  # fmt: skip

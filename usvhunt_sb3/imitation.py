@@ -60,6 +60,10 @@ PRETRAIN_DEFAULTS: dict[str, Any] = {
     "on_init": False,  # with train's init_from: DAgger fine-tuning of the loaded weights (else skipped)
 }
 
+#: ``pretrain.teacher`` values: the heuristic (``teacher_kwargs``), or the teacher of the ``bc_coef``
+#: term (``teacher_model`` with ``teacher_guard`` / ``teacher_handover``; built by the caller).
+PRETRAIN_TEACHERS = ("heuristic", "bc_teacher")
+
 #: Base of the world seeds of the first learner play after a resume (fresh episodes rather than a
 #: replay of the teacher's; clear of the evaluation seeds 10_000 + k and of PPO's resume seeds).
 _RESUME_SEED_OFFSET = 2**30
@@ -78,8 +82,8 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"pretrain: unknown key(s) {unknown}; valid keys: {list(PRETRAIN_DEFAULTS)}")
     out = {**PRETRAIN_DEFAULTS, **dict(section)}
-    if out["teacher"] != "heuristic":
-        raise ValueError(f"pretrain.teacher must be 'heuristic', got {out['teacher']!r}")
+    if out["teacher"] not in PRETRAIN_TEACHERS:
+        raise ValueError(f"pretrain.teacher must be one of {list(PRETRAIN_TEACHERS)}, got {out['teacher']!r}")
     from .zoo import _as_float, _as_int  # the zoo's number checks, so the messages read alike
 
     for key, low in (("steps", 0), ("dagger_rounds", 0), ("dagger_steps", 1), ("epochs", 1), ("batch_episodes", 1)):
@@ -449,6 +453,8 @@ def pretrain(
     verbose: int = 0,
     state_dir: str | Path | None = None,
     teacher_kwargs: Mapping[str, float] | None = None,
+    expert: Callable[..., np.ndarray] | None = None,
+    expert_record: Mapping[str, Any] | None = None,
     **settings: Any,
 ) -> dict[str, Any]:
     """Warm-start ``model``'s policy: BC on teacher play, then DAgger rounds on the learner's play.
@@ -470,8 +476,14 @@ def pretrain(
         recording: about 1.4 kB per transition at 12v6). None: nothing is saved.
     :param teacher_kwargs: keyword arguments of the teacher,
         :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (the zoo's ``teacher_kwargs``).
+    :param expert: with ``teacher="bc_teacher"``, the teacher that labels (a batched
+        ``expert(actor_obs, episode_start=...)`` with ``reset()``, e.g.
+        :func:`usvhunt_sb3.train.make_bc_teacher`); must be None otherwise.
+    :param expert_record: what ``expert`` is (e.g. its model's path and digest, the handover): part
+        of the key of an interrupted warm start, and of the report (``bc_teacher``).
     :param settings: keys of :data:`PRETRAIN_DEFAULTS` (the zoo's ``pretrain`` section), checked
-        by :func:`validate_pretrain`: ``teacher`` (``"heuristic"``), ``steps`` (VecEnv steps of
+        by :func:`validate_pretrain`: ``teacher`` (``"heuristic"`` or ``"bc_teacher"``, see
+        :data:`PRETRAIN_TEACHERS`), ``steps`` (VecEnv steps of
         teacher play), ``dagger_rounds`` (rounds after the first fit), ``dagger_steps`` (VecEnv
         steps of learner play per round), ``epochs`` (:func:`fit` epochs per fit),
         ``batch_episodes``, ``learning_rate`` and ``vf_coef`` (of the fits), ``log_std`` (given to
@@ -494,10 +506,21 @@ def pretrain(
     teacher_kwargs = dict(teacher_kwargs or {})
     start = time.perf_counter()
     policy = model.policy
-    expert = HeuristicPolicy(config, **teacher_kwargs)
+    heuristic = HeuristicPolicy(config, **teacher_kwargs)
+    if settings["teacher"] == "bc_teacher":
+        if expert is None:
+            raise ValueError("pretrain.teacher='bc_teacher' needs the teacher (expert=...): set teacher_model")
+    elif expert is not None:
+        raise ValueError(f"pretrain: an expert was given but pretrain.teacher is {settings['teacher']!r}")
+    else:
+        expert = heuristic
     # Another teacher is another warm start: an interrupted one resumes only with the same teacher,
     # keyed on every parameter so that a change of HeuristicPolicy's defaults counts too.
-    key_settings = {**settings, "teacher_params": expert.params}
+    key_settings = {**settings, "teacher_params": heuristic.params}
+    if settings["teacher"] == "bc_teacher":
+        from .zoo import to_plain
+
+        key_settings["bc_teacher"] = to_plain(dict(expert_record or {}))
     fit_kw = dict(
         epochs=settings["epochs"],
         batch_episodes=settings["batch_episodes"],
@@ -575,7 +598,10 @@ def pretrain(
     out = {"env_steps": int(env_steps), "wall_time_s": wall, "resumed": resumed, "fits": fits, **settings}
     # Which fit (see fit): a state saved by a version before the change resumed with the new one.
     out["skip_padding"] = True if store is None or store.all_new_fit else "mixed"
-    return {**out, "teacher_kwargs": teacher_kwargs, "teacher_params": expert.params}
+    out = {**out, "teacher_kwargs": teacher_kwargs, "teacher_params": heuristic.params}
+    if settings["teacher"] == "bc_teacher":
+        out["bc_teacher"] = key_settings["bc_teacher"]
+    return out
 
 
 class _WarmStartState:

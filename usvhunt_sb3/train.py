@@ -524,15 +524,11 @@ def train(
 
         # Every parameter of the teacher, defaults included: a later default does not rewrite the record.
         record["teacher_params"] = HeuristicPolicy(hunt_config, **hp.get("teacher_kwargs", {})).params
-    if uses_teacher(hp) and (hp.get("teacher_model") is not None or hp.get("teacher_guard") is not None):
-        # (teacher_handover needs teacher_model, so it is recorded here too)
-        import hashlib
-
-        teacher = "heuristic" if hp.get("teacher_model") is None else _init_path(hp["teacher_model"])
-        digest = None if teacher == "heuristic" else hashlib.sha256(Path(teacher).read_bytes()).hexdigest()
-        record["bc_teacher"] = {"model": str(teacher), "sha256": digest, "guard": hp.get("teacher_guard")}
-        if hp.get("teacher_handover") is not None:
-            record["bc_teacher"]["handover"] = hp["teacher_handover"]
+    pretrain_teacher = (hp.get("pretrain") or {}).get("teacher")
+    if (uses_teacher(hp) or pretrain_teacher == "bc_teacher") and (
+        hp.get("teacher_model") is not None or hp.get("teacher_guard") is not None
+    ):
+        record["bc_teacher"] = _bc_teacher_record(hp)
     config_path.write_text(yaml.safe_dump(to_plain(record), sort_keys=False))
 
     tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)
@@ -656,6 +652,12 @@ def _pretrain(
         if verbose >= 1:
             print(f"pretrain: reusing {saved}")
         return
+    expert, expert_record = None, None
+    if hp["pretrain"].get("teacher") == "bc_teacher":
+        # DAgger towards the bc_coef term's teacher (a saved model, maybe handing over to the heuristic).
+        if hp.get("teacher_model") is None:
+            raise ValueError("pretrain.teacher='bc_teacher' needs teacher_model (a saved model or 'pretrained')")
+        expert, expert_record = make_bc_teacher(hp, hunt_config), _bc_teacher_record(hp)
     try:
         result = pretrain(
             model,
@@ -666,6 +668,8 @@ def _pretrain(
             verbose=verbose,
             state_dir=state_dir,
             teacher_kwargs=hp.get("teacher_kwargs"),
+            expert=expert,
+            expert_record=expert_record,
             **hp["pretrain"],
         )
     except KeyboardInterrupt:
@@ -728,6 +732,19 @@ def _keep_recorded_teacher(hp: dict[str, Any], record: Mapping[str, Any], verbos
     if changed and verbose >= 1:
         print(f"--resume: the teacher keeps the parameters the run started with: {', '.join(changed)}")
     hp["teacher_kwargs"] = {k: float(v) for k, v in kept.items()}
+
+
+def _bc_teacher_record(hp: Mapping[str, Any]) -> dict[str, Any]:
+    """What the ``bc_coef`` term's teacher is: its model's path and SHA-256, the guard, the handover."""
+    import hashlib
+
+    # (teacher_handover needs teacher_model, so it is recorded here too)
+    teacher = "heuristic" if hp.get("teacher_model") is None else _init_path(hp["teacher_model"])
+    digest = None if teacher == "heuristic" else hashlib.sha256(Path(teacher).read_bytes()).hexdigest()
+    record = {"model": str(teacher), "sha256": digest, "guard": hp.get("teacher_guard")}
+    if hp.get("teacher_handover") is not None:
+        record["handover"] = hp["teacher_handover"]
+    return record
 
 
 def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:

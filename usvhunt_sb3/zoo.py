@@ -49,7 +49,8 @@ Keys (all optional in a section; the merged result is validated):
                         ``{}``: its defaults)
 ``teacher_model``       null (the heuristic) or a saved model's path, or ``pretrained``: its
                         deterministic actions teach the ``bc_coef`` term instead
-                        (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`; not ``pretrain``)
+                        (:class:`~usvhunt_sb3.algos.dpomh.teacher.ModelTeacher`; ``pretrain``
+                        too with its ``teacher: bc_teacher``)
 ``teacher_guard``       null or > 0 (m): add the separation guard of
                         :mod:`usvhunt_sb3.policies.guard` to the ``bc_coef`` teacher's actions
 ``teacher_handover``    null or an integer K >= 1, with ``teacher_model``: where a USV sees an
@@ -65,7 +66,9 @@ Keys (all optional in a section; the merged result is validated):
 ``curriculum``          null (off) or keyword arguments of
                         :class:`~usvhunt_sb3.callbacks.CurriculumCallback`
 ``pretrain``            null (off) or settings of the warm start by behaviour cloning of
-                        the heuristic (keys of :data:`usvhunt_sb3.imitation.PRETRAIN_DEFAULTS`)
+                        the heuristic (keys of :data:`usvhunt_sb3.imitation.PRETRAIN_DEFAULTS`);
+                        ``teacher: bc_teacher``: of the ``bc_coef`` term's teacher instead
+                        (``teacher_model``, ``teacher_guard``, ``teacher_handover``)
 ======================  ==============================================================
 """
 
@@ -416,6 +419,8 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         from .imitation import validate_pretrain
 
         out["pretrain"] = validate_pretrain(out["pretrain"])
+        if out["pretrain"]["teacher"] == "bc_teacher" and out.get("teacher_model") is None:
+            raise ValueError("pretrain.teacher='bc_teacher' needs teacher_model (a saved model or 'pretrained')")
     if env_id is not None:
         env_id = canonical_env_id(env_id)
         n_usvs, _ = parse_scenario(env_id)
