@@ -14,6 +14,10 @@ PPO then improves on it with the real reward. This module does the cloning:
    action to the teacher's (MSE) and the critic to the discounted Monte-Carlo return;
 3. :func:`pretrain` runs BC then DAgger rounds and sets the policy's log-std for fine-tuning.
 
+``pretrain.teacher: bc_teacher`` labels with the ``bc_coef`` term's teacher instead (a saved model,
+maybe with the guard or the hunt handover; built by :func:`usvhunt_sb3.train.make_bc_teacher`):
+DAgger of a trained policy towards another, e.g. the policy with the handover (``steps: 0``).
+
 With ``state_dir``, :func:`pretrain` saves its progress (the recordings once, the policy, the
 optimiser and the random states after every epoch) so that an interrupted warm start (Ctrl-C, a
 crash, a pre-empted job) resumes where it stopped: at most one epoch is lost, and the fit it
