@@ -113,3 +113,38 @@ def test_heuristic_oracle_handover_flags(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main([*flags, *argv])
         assert message in capsys.readouterr().err
+
+
+def test_handover_vec_env_steps_with_the_heuristic_on_the_handed_over_rows():
+    """The handover in the loop plays exactly what a plain VecEnv plays when given the handover's
+    choice of the same observations (a twin heuristic stepping alongside), and not the raw actions."""
+    from usvhunt_sb3.contract import is_critic_key
+    from usvhunt_sb3.policies.handover import HandoverVecEnv, _Handover
+    from usvhunt_sb3.vec_env import make_vec_env
+
+    # Evaders in view from the start; a short radio range, so that some USVs see fewer than 3 friends.
+    cfg = HuntConfig.from_scenario("6v3", t_max=30.0, d_obs=3000.0, d_comm=300.0)
+    looped = HandoverVecEnv(make_vec_env(cfg, n_envs=2, seed=3), cfg, 3)
+    plain, raw = make_vec_env(cfg, n_envs=2, seed=3), make_vec_env(cfg, n_envs=2, seed=3)
+    twin = _Handover(cfg, 3, None)
+    rng = np.random.default_rng(0)
+    obs_l, obs_p, obs_r = looped.reset(), plain.reset(), raw.reset()
+    starts = np.ones(plain.num_envs, dtype=bool)
+    for _ in range(40):
+        actions = rng.uniform(-1.0, 1.0, size=(looped.num_envs, 2)).astype(np.float32)
+        chosen = twin.choose(actions, {k: v for k, v in obs_p.items() if not is_critic_key(k)}, starts)
+        obs_l, _, dones_l, _ = looped.step(actions)
+        obs_p, _, dones_p, _ = plain.step(chosen)
+        obs_r, _, _, _ = raw.step(actions)
+        starts = dones_p.astype(bool)
+        for key in obs_l:
+            np.testing.assert_array_equal(obs_l[key], obs_p[key])
+        np.testing.assert_array_equal(dones_l, dones_p)
+    assert looped.handover.taken == twin.taken > 0 and 0.0 < looped.handover.share < 1.0
+    assert not np.array_equal(obs_l["self"], obs_r["self"])  # the heuristic's rows went elsewhere
+    with pytest.raises(RuntimeError, match="reset"):
+        HandoverVecEnv(make_vec_env(cfg, seed=0), cfg, 5).step_async(np.zeros((6, 2), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"min_friends=0 is out of range"):
+        HandoverVecEnv(raw, cfg, 0)
+    for env in (looped, plain, raw):
+        env.close()

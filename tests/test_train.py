@@ -554,6 +554,25 @@ def test_action_guard_puts_the_guard_in_the_training_loop(tmp_path):
     assert (run_dir / "pretrain.json").is_file() and _guard_of(model.get_env()) is not None
 
 
+def test_the_handover_in_the_loop(tmp_path):
+    from usvhunt_sb3.policies.guard import ActionGuardVecEnv
+    from usvhunt_sb3.policies.handover import HandoverVecEnv
+
+    guard = {"separation": 150.0}
+    hp = {**TINY, "action_handover": 5, "action_guard": guard}
+    model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT,
+                           hyperparams=hp, verbose=0)  # fmt: skip
+    outer = _guard_of(model.get_env())
+    # The guard outside (on the policy's actions), the handover inside it.
+    assert isinstance(outer, ActionGuardVecEnv) and isinstance(outer.venv, HandoverVecEnv)
+    assert outer.venv.handover.min_friends == 5 and outer.venv.handover.steps > 0
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["hyperparams"]["action_handover"] == 5
+    for bad in (0, 2.5, "11"):
+        with pytest.raises(ValueError, match=r"action_handover=.* is out of range: allowed integers >= 1"):
+            train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", env_kwargs=SHORT,
+                  hyperparams={**TINY, "action_handover": bad}, verbose=0)  # fmt: skip
+
+
 def _guard_of(venv):
     from usvhunt_sb3.policies.guard import ActionGuardVecEnv
 

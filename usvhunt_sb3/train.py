@@ -685,7 +685,12 @@ def _pretrain(
 
 
 def _guarded(venv: Any, config: HuntConfig, hp: Mapping[str, Any]) -> Any:
-    """``venv`` with the separation guard in the loop if the hyperparameters ask for one (``action_guard``)."""
+    """``venv`` with the hunt handover (``action_handover``) and the separation guard (``action_guard``)
+    in the loop if the hyperparameters ask for them; the guard outside, on the policy's actions only."""
+    if hp.get("action_handover") is not None:
+        from .policies.handover import HandoverVecEnv
+
+        venv = HandoverVecEnv(venv, config, hp["action_handover"])
     guard = hp.get("action_guard")
     if guard is None:
         return venv

@@ -61,6 +61,10 @@ Keys (all optional in a section; the merged result is validated):
                         every action the training worlds step with
                         (:class:`~usvhunt_sb3.policies.guard.ActionGuardVecEnv`; ``horizon`` 0
                         and ``sparse`` null by default)
+``action_handover``     null (off) or an integer K >= 1: the hunt handover in the loop; a USV
+                        that sees an evader and fewer than K friends steps with the default
+                        heuristic's action (:class:`~usvhunt_sb3.policies.handover.HandoverVecEnv`;
+                        inside the ``action_guard``, which acts on the policy's actions)
 ``env_kwargs``          :class:`~usvhunt_sb3.config.HuntConfig` overrides (not ``n_usvs`` /
                         ``n_evaders``: the env id fixes them)
 ``curriculum``          null (off) or keyword arguments of
@@ -146,6 +150,7 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "teacher_guard",
     "teacher_handover",
     "action_guard",
+    "action_handover",
     "env_kwargs",
     "curriculum",
     "pretrain",
@@ -165,6 +170,7 @@ _RUN_KEYS = (
     "teacher_guard",
     "teacher_handover",
     "action_guard",
+    "action_handover",
 )
 #: ... and the keys passed to the algorithm's constructor.
 _ALGO_KEYS = tuple(k for k in HYPERPARAM_KEYS if k not in _RUN_KEYS)
@@ -409,6 +415,10 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         out["teacher_handover"] = check_min_friends(out["teacher_handover"], "teacher_handover")
         if out.get("teacher_model") is None:  # the heuristic would hand over to itself: nothing would change
             raise ValueError("teacher_handover needs teacher_model (a saved model that hands over to the heuristic)")
+    if out.get("action_handover") is not None:
+        from .policies.guard import check_min_friends
+
+        out["action_handover"] = check_min_friends(out["action_handover"], "action_handover")
     if out.get("action_guard") is not None:
         from .policies.guard import check_action_guard
 

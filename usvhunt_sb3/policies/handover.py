@@ -37,12 +37,15 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from ..config import HuntConfig
+from ..contract import is_critic_key
 from .guard import check_min_friends
 from .scripted import HeuristicPolicy
 
-__all__ = ["add_hunt_handover", "check_min_friends", "handover_label", "handover_rows"]
+__all__ = ["HandoverVecEnv", "add_hunt_handover", "check_min_friends", "handover_label", "handover_rows"]
 
 
 def handover_rows(obs: Mapping[str, np.ndarray], min_friends: int) -> np.ndarray:
@@ -154,3 +157,56 @@ def add_hunt_handover(
         wrapped.handover = handover
         return wrapped
     raise TypeError(f"policy must be an SB3 model or a callable obs -> actions, got {type(policy).__name__}")
+
+
+class HandoverVecEnv(VecEnvWrapper):
+    """The hunt handover in the loop: each step, the rows of :func:`handover_rows` step with the
+    heuristic's action instead of the one given.
+
+    PPO keeps the policy's own sampled actions and their log-probabilities, so training stays
+    on-policy: on a handed-over row the world ignores that row's action, which then only adds noise
+    to the gradient. The policy learns the rest of the hunt (search, approach, the gathered whole
+    fleet) around the heuristic's rings, as it will be run with ``--handover K``. The heuristic reads
+    each row's own observation (the critic's ``global_*`` keys are withheld) and steps on every row
+    at every step, as in :func:`add_hunt_handover`.
+
+    :param venv: a VecEnv of hunting worlds whose observations have ``evaders_mask``,
+        ``friends_mask`` and ``self`` (e.g. :func:`~usvhunt_sb3.vec_env.make_vec_env`).
+    :param config: the worlds' parameters.
+    :param min_friends: the threshold K, an integer >= 1.
+    :param heuristic: the heuristic handed over to (default: ``HeuristicPolicy(config)``).
+    :raises ValueError: on a ``min_friends`` out of range.
+    """
+
+    def __init__(
+        self, venv: VecEnv, config: HuntConfig, min_friends: int, heuristic: HeuristicPolicy | None = None
+    ) -> None:
+        super().__init__(venv)
+        self.handover = _Handover(config, min_friends, heuristic)
+        self._obs: dict[str, np.ndarray] | None = None
+        self._starts = np.ones(self.num_envs, dtype=bool)
+
+    def reset(self) -> VecEnvObs:
+        """Reset the worlds (and the heuristic's memory) and keep their observations for the first step."""
+        obs = self.venv.reset()
+        self._obs = {k: v for k, v in obs.items() if not is_critic_key(k)}
+        self._starts = np.ones(self.num_envs, dtype=bool)
+        self.handover.heuristic.reset()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Step with ``actions``, the heuristic's on the handed-over rows.
+
+        :param actions: (num_envs, 2) actions answering the last observations.
+        :raises RuntimeError: before the first :meth:`reset`.
+        """
+        if self._obs is None:
+            raise RuntimeError("HandoverVecEnv: reset() must come before the first step")
+        self.venv.step_async(self.handover.choose(actions, self._obs, self._starts))
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Finish the step; where an episode ended the next observation starts a new one."""
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self._obs = {k: v for k, v in obs.items() if not is_critic_key(k)}
+        self._starts = np.asarray(dones, dtype=bool).copy()
+        return obs, rewards, dones, infos
