@@ -146,6 +146,28 @@ def test_fit_imitates_the_teacher():
     assert np.mean((np.clip(demo.actions[0], -1, 1) - action) ** 2) < 4 * later["bc_loss"] + 0.05
 
 
+def test_fit_with_the_heading_speed_error_keeps_the_teachers_speed():
+    """Every state labelled twice, with opposite unit actions: the student cannot tell the heading. The
+    MSE fit shrinks its mean action towards 0 (a slower USV); the heading_speed error keeps it at the
+    teacher's speed, 1."""
+    config = HuntConfig(**SMALL)
+    norms = {}
+    for metric in ("mse", "heading_speed"):
+        th.manual_seed(0)
+        model, venv = _model(config)
+        demo = collect(venv, HeuristicPolicy(config), steps=40)
+        unit = demo.actions / np.maximum(np.linalg.norm(demo.actions, axis=-1, keepdims=True), 1e-6)
+        flipped = Demonstrations(demo.obs, -unit, demo.starts, demo.rewards, demo.dones)
+        both = Demonstrations.concat([Demonstrations(demo.obs, unit, demo.starts, demo.rewards, demo.dones), flipped])
+        fit(model.policy, both, epochs=15, batch_episodes=4, learning_rate=3e-3, bc_metric=metric)
+        obs0 = {k: v[0] for k, v in demo.obs.items()}
+        action, _ = model.predict(obs0, episode_start=np.ones(6, dtype=bool), deterministic=True)
+        norms[metric] = float(np.linalg.norm(action, axis=-1).mean())
+    assert norms["mse"] < 0.3 and norms["heading_speed"] > 0.6, norms
+    with pytest.raises(ValueError, match=r"pretrain\.bc_metric must be one of \['mse', 'heading_speed'\]"):
+        validate_pretrain({"bc_metric": "l1"})
+
+
 def test_evaluate_bc_measures_the_fit_without_training():
     th.manual_seed(0)
     config = HuntConfig(**SMALL)
@@ -402,6 +424,7 @@ def test_pretrain_state_of_an_older_teacher_resumes_at_its_neutral_parameters(tm
     assert set(HeuristicPolicy.NEUTRAL) <= set(state["key"]["settings"]["teacher_params"])
     for name in HeuristicPolicy.NEUTRAL:
         del state["key"]["settings"]["teacher_params"][name]
+    del state["key"]["settings"]["bc_metric"]  # nor the fit's error (MSE then)
     assert state.pop("skip_padding") is True  # that version's fits encoded the padding
     th.save(state, file)
     with pytest.raises(ValueError, match=r"teacher_params.search_outward \(saved 0.0, now 0.5\)"):

@@ -62,6 +62,7 @@ PRETRAIN_DEFAULTS: dict[str, Any] = {
     "dagger_log_std": -1.2,  # of the learner while it plays the DAgger rounds (wider: more varied states)
     "bucket": False,  # minibatches of episodes of similar length (less padding; see fit)
     "on_init": False,  # with train's init_from: DAgger fine-tuning of the loaded weights (else skipped)
+    "bc_metric": "mse",  # the fit's error of the mean action (see usvhunt_sb3.algos.dpomh.dpomh.bc_error)
 }
 
 #: ``pretrain.teacher`` values: the heuristic (``teacher_kwargs``), or the teacher of the ``bc_coef``
@@ -99,6 +100,10 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
     for key in ("bucket", "on_init"):
         if not isinstance(out[key], bool):
             raise ValueError(f"pretrain.{key} must be true or false, got {out[key]!r}")
+    from .algos.dpomh.dpomh import BC_METRICS
+
+    if out["bc_metric"] not in BC_METRICS:
+        raise ValueError(f"pretrain.bc_metric must be one of {list(BC_METRICS)}, got {out['bc_metric']!r}")
     if out["steps"] == 0 and out["dagger_rounds"] == 0:
         raise ValueError("pretrain.steps=0 (no teacher play) needs dagger_rounds >= 1: there is nothing to fit")
     return out
@@ -296,8 +301,11 @@ def _batch_losses(
     flat_act: th.Tensor,
     flat_ret: th.Tensor,
     skip_padding: bool = True,
+    bc_metric: str = "mse",
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
     """BC and value losses of one minibatch of episodes (padded to the longest), and their masks."""
+    from .algos.dpomh.dpomh import bc_error
+
     device = flat_act.device
     longest = max(seg[2] for seg in batch)
     steps = np.arange(longest)[:, None]
@@ -309,7 +317,7 @@ def _batch_losses(
     mean, value = _sequence_outputs(policy, flat_obs, idx_t, longest, len(batch), valid_t)
     mask = th.as_tensor(valid.reshape(-1), device=device, dtype=th.float32)
     vmask = mask * th.as_tensor(np.array([seg[3] for seg in batch] * longest), dtype=th.float32, device=device)
-    bc = (((mean - flat_act[idx_t]) ** 2).sum(-1) * mask).sum() / mask.sum()
+    bc = (bc_error(mean, flat_act[idx_t], bc_metric) * mask).sum() / mask.sum()
     vf = (((value - flat_ret[idx_t]) ** 2) * vmask).sum() / vmask.sum().clamp(min=1.0)
     return bc, vf, mask, vmask
 
@@ -359,6 +367,7 @@ def fit(
     resume_state: Mapping[str, Any] | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
     skip_padding: bool = True,
+    bc_metric: str = "mse",
 ) -> dict[str, float]:
     """Behaviour cloning of the actor's mean and Monte-Carlo regression of the critic.
 
@@ -388,6 +397,9 @@ def fit(
         minimap's CNN is most of its fit), and the FEB's running standardisers no longer count the
         padding, copies of the first recorded step of each slot, as data. False: encode every step, the
         fit of versions before 2026-12-17 (bit for bit, for reproducing their results).
+    :param bc_metric: the error of the mean action, ``"mse"`` or ``"heading_speed"``
+        (:func:`~usvhunt_sb3.algos.dpomh.dpomh.bc_error`: the MSE pays an unsure student to shrink
+        its action, a slower USV; ``heading_speed`` does not).
     :return: ``bc_loss`` and ``value_loss`` of the last epoch (transition-weighted means),
         and ``padded_fraction``, the share of the last epoch's minibatch steps that were padding.
     """
@@ -416,7 +428,7 @@ def fit(
         computed = 0
         for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
             batch = [segments[i] for i in chosen]
-            bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret, skip_padding)
+            bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret, skip_padding, bc_metric)
             loss = bc + vf_coef * vf
             optimiser.zero_grad()
             loss.backward()
@@ -533,6 +545,7 @@ def pretrain(
         gamma=float(getattr(model, "gamma", 0.99)),
         progress=progress,
         bucket=settings["bucket"],
+        bc_metric=settings["bc_metric"],
     )
     n_stages = settings["dagger_rounds"] + 1  # stage 0: teacher play and BC; stage k: DAgger round k
     store = None if state_dir is None else _WarmStartState(Path(state_dir), key_settings, seed)
@@ -629,6 +642,9 @@ class _WarmStartState:
             raise ValueError(f"pretrain: cannot read the saved warm start {file} ({err}); delete {self.path}") from err
         saved_key = dict(state["key"])
         saved_settings = dict(saved_key.get("settings", {}))
+        if saved_settings and "bc_metric" not in saved_settings:
+            saved_settings["bc_metric"] = "mse"  # a state saved before the option: its fits were MSE
+            saved_key["settings"] = saved_settings
         if isinstance(saved_settings.get("teacher_params"), dict):
             # A teacher parameter added since the state was saved reads at the value it had then.
             saved_settings["teacher_params"] = HeuristicPolicy.complete_params(saved_settings["teacher_params"])
