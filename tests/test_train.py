@@ -434,6 +434,14 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
         train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "d", init_from=tmp_path / "nope.zip", **common)
 
 
+def _saved_source(tmp_path):
+    """A tiny trained 6v3 model, saved as ``tmp_path / "source.zip"``."""
+    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
+                      verbose=0)  # fmt: skip
+    source.save(tmp_path / "source.zip")
+    return source
+
+
 class ActionsAtStart(BaseCallback):
     """The new policy's and a source policy's deterministic actions on the first observation."""
 
@@ -451,9 +459,7 @@ class ActionsAtStart(BaseCallback):
 
 
 def test_dagger_towards_a_saved_model_that_hands_over(tmp_path):
-    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
-                      verbose=0)  # fmt: skip
-    source.save(tmp_path / "source.zip")
+    source = _saved_source(tmp_path)
     dagger = {"teacher": "bc_teacher", "steps": 0, "dagger_rounds": 1, "dagger_steps": 8, "epochs": 1, "on_init": True}
     hp = {**TINY, "teacher_model": str(tmp_path / "source.zip"), "teacher_handover": 3, "pretrain": dagger}
     start = WeightsAtStart()
@@ -474,9 +480,7 @@ def test_dagger_towards_a_saved_model_that_hands_over(tmp_path):
 
 
 def test_init_from_widens_a_policy_without_counts_to_one_with_them(tmp_path):
-    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
-                      verbose=0)  # fmt: skip
-    source.save(tmp_path / "source.zip")
+    source = _saved_source(tmp_path)
     feb = {**TINY["policy_kwargs"]["features_extractor_kwargs"], "use_count": True, "count_scale": 5.0}
     hp = {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], "features_extractor_kwargs": feb}}
     start = ActionsAtStart(source)
@@ -501,9 +505,7 @@ def test_init_from_widens_a_policy_without_counts_to_one_with_them(tmp_path):
 def test_a_saved_model_with_the_guard_teaches_the_bc_term(tmp_path):
     from usvhunt_sb3.algos.dpomh.teacher import ModelTeacher
 
-    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
-                      verbose=0)  # fmt: skip
-    source.save(tmp_path / "source.zip")
+    _saved_source(tmp_path)
     hp = {**TINY, "bc_coef": 1.0, "teacher_model": str(tmp_path / "source.zip"), "teacher_guard": 100.0}
     model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", init_from=tmp_path / "source.zip",
                            env_kwargs=SHORT, hyperparams=hp, verbose=0)  # fmt: skip
@@ -518,9 +520,7 @@ def test_a_saved_model_handing_over_to_the_heuristic_teaches_the_bc_term(tmp_pat
     from usvhunt_sb3.algos.dpomh.teacher import ModelTeacher
     from usvhunt_sb3.policies import HeuristicPolicy
 
-    source, _ = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "a", env_kwargs=SHORT, hyperparams=TINY,
-                      verbose=0)  # fmt: skip
-    source.save(tmp_path / "source.zip")
+    _saved_source(tmp_path)
     hp = {**TINY, "bc_coef": 1.0, "teacher_model": str(tmp_path / "source.zip"), "teacher_handover": 3,
           "teacher_kwargs": {"gain": 0.1}}  # fmt: skip
     model, run_dir = train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "b", init_from=tmp_path / "source.zip",
