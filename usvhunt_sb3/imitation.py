@@ -42,6 +42,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
+from .algos.dpomh.dpomh import BC_METRICS, bc_error
 from .config import HuntConfig
 from .contract import is_critic_key
 from .policies.scripted import HeuristicPolicy
@@ -100,8 +101,6 @@ def validate_pretrain(section: Mapping[str, Any]) -> dict[str, Any]:
     for key in ("bucket", "on_init"):
         if not isinstance(out[key], bool):
             raise ValueError(f"pretrain.{key} must be true or false, got {out[key]!r}")
-    from .algos.dpomh.dpomh import BC_METRICS
-
     if out["bc_metric"] not in BC_METRICS:
         raise ValueError(f"pretrain.bc_metric must be one of {list(BC_METRICS)}, got {out['bc_metric']!r}")
     if out["steps"] == 0 and out["dagger_rounds"] == 0:
@@ -304,7 +303,6 @@ def _batch_losses(
     bc_metric: str = "mse",
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
     """BC and value losses of one minibatch of episodes (padded to the longest), and their masks."""
-    from .algos.dpomh.dpomh import bc_error
 
     device = flat_act.device
     longest = max(seg[2] for seg in batch)
