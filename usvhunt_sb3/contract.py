@@ -13,7 +13,8 @@ They exist for the critic during training only and never reach the actor.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from gymnasium import spaces
 
@@ -28,6 +29,15 @@ def is_critic_key(key: str) -> bool:
     :return: True for keys reserved for the centralised critic.
     """
     return key.startswith(CRITIC_KEY_PREFIX)
+
+
+def actor_view(obs: Mapping[str, Any]) -> dict[str, Any]:
+    """The keys of an observation dict that a decentralised actor may read (no critic-only key).
+
+    :param obs: an observation dict (batched or not).
+    :return: a new dict without the keys for which :func:`is_critic_key` holds.
+    """
+    return {k: v for k, v in obs.items() if not is_critic_key(k)}
 
 
 def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:

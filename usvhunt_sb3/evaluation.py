@@ -44,7 +44,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from .config import HuntConfig
-from .contract import is_critic_key
+from .contract import actor_view
 from .envs.usv_hunt import REWARD_TERMS, USVHuntEnv
 from .policies.scripted import SCRIPTED_POLICIES, HeuristicPolicy, RandomPolicy, stack_observations
 
@@ -378,7 +378,7 @@ class _Actor:
             )
             return np.asarray(actions)
         # Scripted policies are decentralised: they get the actor's keys only.
-        return np.asarray(self.policy({k: v for k, v in obs.items() if not is_critic_key(k)}))
+        return np.asarray(self.policy(actor_view(obs)))
 
 
 def _describe(policy: Policy) -> str:

@@ -44,7 +44,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from .algos.dpomh.dpomh import BC_METRICS, bc_error
 from .config import HuntConfig
-from .contract import is_critic_key
+from .contract import actor_view
 from .policies.scripted import HeuristicPolicy
 
 __all__ = ["Demonstrations", "collect", "evaluate_bc", "fit", "pretrain", "PRETRAIN_DEFAULTS", "validate_pretrain"]
@@ -185,7 +185,7 @@ def collect(
         for k, v in obs.items():
             rec_obs[k][t] = v
         starts[t] = start
-        label = np.asarray(teacher({k: v for k, v in obs.items() if not is_critic_key(k)}, episode_start=start))
+        label = np.asarray(teacher(actor_view(obs), episode_start=start))
         actions[t] = label
         if learner is None:
             act = label
@@ -303,7 +303,6 @@ def _batch_losses(
     bc_metric: str = "mse",
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
     """BC and value losses of one minibatch of episodes (padded to the longest), and their masks."""
-
     device = flat_act.device
     longest = max(seg[2] for seg in batch)
     steps = np.arange(longest)[:, None]

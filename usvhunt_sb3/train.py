@@ -654,9 +654,7 @@ def _pretrain(
         return
     expert, expert_record = None, None
     if hp["pretrain"].get("teacher") == "bc_teacher":
-        # DAgger towards the bc_coef term's teacher (a saved model, maybe handing over to the heuristic).
-        if hp.get("teacher_model") is None:
-            raise ValueError("pretrain.teacher='bc_teacher' needs teacher_model (a saved model or 'pretrained')")
+        # DAgger towards the bc_coef term's teacher (validate_hyperparams made sure it has teacher_model).
         expert, expert_record = make_bc_teacher(hp, hunt_config), _bc_teacher_record(hp)
     try:
         result = pretrain(

@@ -41,7 +41,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from ..config import HuntConfig
-from ..contract import is_critic_key
+from ..contract import actor_view
 from .guard import check_min_friends
 from .scripted import HeuristicPolicy
 
@@ -189,7 +189,7 @@ class HandoverVecEnv(VecEnvWrapper):
     def reset(self) -> VecEnvObs:
         """Reset the worlds (and the heuristic's memory) and keep their observations for the first step."""
         obs = self.venv.reset()
-        self._obs = {k: v for k, v in obs.items() if not is_critic_key(k)}
+        self._obs = actor_view(obs)
         self._starts = np.ones(self.num_envs, dtype=bool)
         self.handover.heuristic.reset()
         return obs
@@ -207,6 +207,6 @@ class HandoverVecEnv(VecEnvWrapper):
     def step_wait(self) -> VecEnvStepReturn:
         """Finish the step; where an episode ended the next observation starts a new one."""
         obs, rewards, dones, infos = self.venv.step_wait()
-        self._obs = {k: v for k, v in obs.items() if not is_critic_key(k)}
+        self._obs = actor_view(obs)
         self._starts = np.asarray(dones, dtype=bool).copy()
         return obs, rewards, dones, infos
