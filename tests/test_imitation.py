@@ -574,6 +574,58 @@ def test_bc_term_pulls_the_policy_to_the_teacher():
     assert polar < 0.7 * before and polar < 0.7 * control
 
 
+def test_bc_min_friends_weighs_only_rows_that_see_enough_friends(tmp_path):
+    """``bc_min_friends``: rows of USVs that see fewer friends leave the teacher term; where no row
+    qualifies the same updates do not imitate the teacher."""
+    config = HuntConfig(**SMALL)
+    blind = HuntConfig(**SMALL, d_comm=1.0)  # nobody sees a friend
+
+    def run(world: HuntConfig, bc_min_friends: int) -> tuple[float, float, DPOMHPPO]:
+        demo = collect(make_vec_env(world, n_envs=2, seed=11), HeuristicPolicy(world), steps=20)
+        model = DPOMHPPO(
+            env=make_vec_env(world, n_envs=2, seed=0),
+            n_steps=32,
+            batch_size=48,
+            n_epochs=10,
+            learning_rate=3e-3,
+            vf_coef=0.0,
+            bc_coef=100.0,
+            bc_min_friends=bc_min_friends,
+            max_grad_norm=10.0,
+            seed=0,
+            policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+        )
+        model.set_teacher(HeuristicPolicy(world))
+
+        def gap() -> float:
+            obs = {k: v[0] for k, v in demo.obs.items()}
+            action, _ = model.predict(obs, episode_start=np.ones(6), deterministic=True)
+            return float(np.mean((action - demo.actions[0]) ** 2))
+
+        before = gap()
+        model.learn(4 * 32 * 6)
+        return before, gap(), model
+
+    before, after, model = run(config, 1)  # the USVs start in sight of each other: every row counts
+    assert after < 0.7 * before and model.logger.name_to_value["train/bc_rows"] > 0.9
+    before, after, model = run(blind, 1)
+    model.save(tmp_path / "m.zip")
+    assert DPOMHPPO.load(tmp_path / "m.zip").bc_min_friends == 1
+    assert model.logger.name_to_value["train/bc_rows"] == 0.0 and model.logger.name_to_value["train/bc_loss"] == 0.0
+    assert after > 0.7 * before  # nothing pulled it to the teacher
+    _, _, model = run(blind, 0)  # 0: every row, as before
+    assert "train/bc_rows" not in model.logger.name_to_value and model.logger.name_to_value["train/bc_loss"] > 0
+    # Errors name the field and the range; the setting is saved with the model.
+    with pytest.raises(ValueError, match=r"bc_min_friends=-1 is out of range: allowed an integer >= 0"):
+        DPOMHPPO(env=make_vec_env(config, n_envs=1), bc_min_friends=-1)
+    with pytest.raises(ValueError, match=r"bc_min_friends=1\.5 is out of range"):
+        validate_hyperparams({"bc_min_friends": 1.5})
+    assert validate_hyperparams({"bc_min_friends": 8})["bc_min_friends"] == 8
+    too_many = DPOMHPPO(env=make_vec_env(config, n_envs=1), n_steps=8, batch_size=24, bc_min_friends=3)
+    with pytest.raises(ValueError, match=r"bc_min_friends=3 is out of range for this world: allowed 0\.\.2"):
+        too_many.learn(8)
+
+
 def test_bc_error_heading_speed_does_not_pay_for_shrinking():
     from usvhunt_sb3.algos.dpomh.dpomh import bc_error
 

@@ -44,6 +44,8 @@ Keys (all optional in a section; the merged result is validated):
                         PPO; ``lin_`` fades it linearly to 0 over the run)
 ``bc_metric``           ``mse`` (default) or ``heading_speed``: the error of that term
                         (:func:`~usvhunt_sb3.algos.dpomh.dpomh.bc_error`)
+``bc_min_friends``      integer >= 0: that term weighs only the rows of USVs that see at least
+                        this many friends (0, default: every row)
 ``teacher_kwargs``      keyword arguments of the teacher of ``bc_coef`` and ``pretrain``,
                         :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (numbers;
                         ``{}``: its defaults)
@@ -145,6 +147,7 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "target_kl",
     "bc_coef",
     "bc_metric",
+    "bc_min_friends",
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
@@ -377,6 +380,10 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         from .algos.dpomh.dpomh import check_bc_metric
 
         check_bc_metric(out["bc_metric"])
+    if "bc_min_friends" in out:
+        from .algos.dpomh.dpomh import check_bc_min_friends
+
+        out["bc_min_friends"] = check_bc_min_friends(out["bc_min_friends"])
     if "max_grad_norm" in out:
         out["max_grad_norm"] = _as_float("max_grad_norm", out["max_grad_norm"], 0.0, low_open=True)
     if out.get("target_kl") is not None:

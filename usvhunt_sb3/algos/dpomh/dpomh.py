@@ -27,7 +27,7 @@ from usvhunt_sb3.algos.dpomh.policies import DPOMHPolicy
 from usvhunt_sb3.algos.dpomh.teacher import TEACHER_KEY, TeacherRolloutBuffer
 from usvhunt_sb3.contract import split_keys
 
-__all__ = ["DPOMHPPO", "check_capacity_compatible"]
+__all__ = ["DPOMHPPO", "check_bc_min_friends", "check_capacity_compatible"]
 
 SelfDPOMHPPO = TypeVar("SelfDPOMHPPO", bound="DPOMHPPO")
 
@@ -119,6 +119,23 @@ def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tens
     return (norm - speed) ** 2 + 2.0 * speed**2 * (1.0 - cos)
 
 
+#: The observation key whose valid rows count the friends a USV sees (``bc_min_friends``).
+FRIENDS_MASK_KEY = "friends_mask"
+
+
+def check_bc_min_friends(value: Any, name: str = "bc_min_friends") -> int:
+    """Validate ``bc_min_friends``: an integer >= 0 (0: the teacher term weighs every row).
+
+    :param value: the setting.
+    :param name: the name in the error message.
+    :return: the value as an int.
+    :raises ValueError: if it is not an integer >= 0.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+        raise ValueError(f"{name}={value!r} is out of range: allowed an integer >= 0 (0: every row)")
+    return int(value)
+
+
 def _check_bc_coef(value: Any, name: str) -> float:
     if isinstance(value, bool) or not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
         raise ValueError(f"{name}={value!r} is out of range: must be a finite number >= 0")
@@ -164,6 +181,12 @@ class DPOMHPPO(RecurrentPPO):
         config sets it.
     :param bc_metric: the error of that term, one of :data:`BC_METRICS` (see :func:`bc_error`):
         ``"mse"`` (default) or ``"heading_speed"``.
+    :param bc_min_friends: the term weighs only the rows of USVs that see at least this many
+        friends (valid rows of ``friends_mask``); the others learn from PPO's terms alone. 0
+        (default): every row. With 8 at 12v6 a whole fleet keeps the teacher on about 95 % of its
+        rows, while a fleet with 6 of 12 failed leaves the teacher (which hunts poorly there)
+        behind. A threshold above the friends set's capacity turns the term off; ``learn()``
+        refuses it.
     :param _init_setup_model: build the networks now.
     """
 
@@ -199,9 +222,11 @@ class DPOMHPPO(RecurrentPPO):
         device: th.device | str = "auto",
         bc_coef: float | Schedule = 0.0,
         bc_metric: str = "mse",
+        bc_min_friends: int = 0,
         _init_setup_model: bool = True,
     ) -> None:
         self.bc_metric = check_bc_metric(bc_metric)
+        self.bc_min_friends = check_bc_min_friends(bc_min_friends)
         if callable(bc_coef):
             _check_bc_coef(bc_coef(1.0), "bc_coef(1.0)")
             self.bc_coef: float | Schedule = bc_coef
@@ -242,6 +267,13 @@ class DPOMHPPO(RecurrentPPO):
                 f"usvhunt_sb3.contract, got {type(self.observation_space).__name__}"
             )
         super()._setup_model()
+        if self.bc_min_friends > 0 and not (
+            isinstance(self.observation_space, spaces.Dict) and FRIENDS_MASK_KEY in self.observation_space.spaces
+        ):
+            raise ValueError(
+                f"bc_min_friends={self.bc_min_friends} needs a {FRIENDS_MASK_KEY!r} key in the observation "
+                "(usvhunt_sb3.contract); set it to 0 for this observation"
+            )
         if isinstance(self.rollout_buffer, RecurrentDictRolloutBuffer):
             # Same buffer, plus room for teacher labels (unused while bc_coef is 0).
             self.rollout_buffer = TeacherRolloutBuffer(
@@ -318,6 +350,7 @@ class DPOMHPPO(RecurrentPPO):
         clip_range = self.clip_range(self._current_progress_remaining)
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
         entropy_losses, pg_losses, value_losses, bc_losses, clip_fractions = [], [], [], [], []
+        bc_rows: list[float] = []
         approx_kl_divs: list[float] = []
         continue_training = True
         loss = th.zeros(())
@@ -351,7 +384,15 @@ class DPOMHPPO(RecurrentPPO):
                 value_losses.append(value_loss.item())
                 entropy_loss = -th.mean(-log_prob[mask]) if entropy is None else -th.mean(entropy[mask])
                 entropy_losses.append(entropy_loss.item())
-                bc_loss = th.mean(bc_error(mean, teacher_actions, self.bc_metric)[mask])
+                if self.bc_min_friends > 0:
+                    # Only where the USV sees enough friends; the mean over those rows (0 if none).
+                    friends = (observations[FRIENDS_MASK_KEY] > 0.5).sum(dim=-1)
+                    rows = (mask & (friends >= self.bc_min_friends)).float()
+                    bc_rows.append(rows.sum().item() / max(mask.sum().item(), 1))
+                    error = bc_error(mean, teacher_actions, self.bc_metric)
+                    bc_loss = (error * rows).sum() / rows.sum().clamp(min=1.0)
+                else:
+                    bc_loss = th.mean(bc_error(mean, teacher_actions, self.bc_metric)[mask])
                 bc_losses.append(bc_loss.item())
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + bc_coef * bc_loss
                 with th.no_grad():
@@ -376,6 +417,8 @@ class DPOMHPPO(RecurrentPPO):
         self.logger.record("train/value_loss", np.mean(value_losses))
         self.logger.record("train/bc_loss", np.mean(bc_losses))
         self.logger.record("train/bc_coef", bc_coef)
+        if bc_rows:
+            self.logger.record("train/bc_rows", np.mean(bc_rows))
         self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
         self.logger.record("train/clip_fraction", np.mean(clip_fractions))
         self.logger.record("train/loss", loss.item())
@@ -405,7 +448,15 @@ class DPOMHPPO(RecurrentPPO):
         :param reset_num_timesteps: reset the timestep counter (and start a new tensorboard run).
         :param progress_bar: show a progress bar.
         :return: the trained model.
+        :raises ValueError: if ``bc_min_friends`` exceeds the capacity of the friends set.
         """
+        if self.bc_min_friends > 0 and isinstance(self.observation_space, spaces.Dict):
+            capacity = int(self.observation_space.spaces[FRIENDS_MASK_KEY].shape[-1])
+            if self.bc_min_friends > capacity:
+                raise ValueError(
+                    f"bc_min_friends={self.bc_min_friends} is out of range for this world: allowed 0..{capacity} "
+                    f"(the capacity of {FRIENDS_MASK_KEY!r}); above it the teacher term weighs no row"
+                )
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
