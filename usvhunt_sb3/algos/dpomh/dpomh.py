@@ -184,9 +184,9 @@ class DPOMHPPO(RecurrentPPO):
     :param bc_min_friends: the term weighs only the rows of USVs that see at least this many
         friends (valid rows of ``friends_mask``); the others learn from PPO's terms alone. 0
         (default): every row. With 8 at 12v6 a whole fleet keeps the teacher on about 95 % of its
-        rows, while a fleet with 6 of 12 failed leaves the teacher (which hunts poorly there)
-        behind. A threshold above the friends set's capacity turns the term off; ``learn()``
-        refuses it.
+        rows, while a fleet with 6 of 12 failed leaves the teacher behind; measured, that lost
+        0.09-0.14 success with a broken fleet (docs/results.md section 48). ``learn()`` refuses
+        a threshold above the friends set's capacity (it would turn the term off).
     :param _init_setup_model: build the networks now.
     """
 
