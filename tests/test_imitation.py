@@ -533,44 +533,44 @@ def test_bc_coef_zero_is_plain_recurrent_ppo():
         assert th.equal(a, b)
 
 
+def _fit_towards_teacher(world: HuntConfig, **algo_kwargs) -> tuple[float, float, DPOMHPPO]:
+    """PPO updates with the teacher term (PPO's own terms weighted ~0): the squared gap between the
+    policy's and the heuristic's actions on a heuristic demo, before and after, and the model."""
+    demo = collect(make_vec_env(world, n_envs=2, seed=11), HeuristicPolicy(world), steps=20)
+    model = DPOMHPPO(
+        env=make_vec_env(world, n_envs=2, seed=0),
+        n_steps=32,
+        batch_size=48,
+        n_epochs=10,
+        learning_rate=3e-3,
+        vf_coef=0.0,
+        max_grad_norm=10.0,
+        seed=0,
+        policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+        **algo_kwargs,
+    )
+    model.set_teacher(HeuristicPolicy(world))
+
+    def gap() -> float:
+        obs = {k: v[0] for k, v in demo.obs.items()}
+        action, _ = model.predict(obs, episode_start=np.ones(6), deterministic=True)
+        return float(np.mean((action - demo.actions[0]) ** 2))
+
+    before = gap()
+    model.learn(4 * 32 * 6)
+    return before, gap(), model
+
+
 def test_bc_term_pulls_the_policy_to_the_teacher():
     """With only the teacher term (PPO terms weighted ~0) PPO updates imitate the heuristic; the same
     updates without it do not."""
     config = HuntConfig(**SMALL)
-    venv = make_vec_env(config, n_envs=2, seed=11)
-    demo = collect(venv, HeuristicPolicy(config), steps=20)
-
-    def run(bc_coef: float, bc_metric: str = "mse") -> tuple[float, float, DPOMHPPO]:
-        model = DPOMHPPO(
-            env=make_vec_env(config, n_envs=2, seed=0),
-            n_steps=32,
-            batch_size=48,
-            n_epochs=10,
-            learning_rate=3e-3,
-            vf_coef=0.0,
-            bc_coef=bc_coef,
-            bc_metric=bc_metric,
-            max_grad_norm=10.0,
-            seed=0,
-            policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
-        )
-        model.set_teacher(HeuristicPolicy(config))
-
-        def gap() -> float:
-            obs = {k: v[0] for k, v in demo.obs.items()}
-            action, _ = model.predict(obs, episode_start=np.ones(6), deterministic=True)
-            return float(np.mean((action - demo.actions[0]) ** 2))
-
-        before = gap()
-        model.learn(4 * 32 * 6)
-        return before, gap(), model
-
-    before, after, model = run(100.0)
+    before, after, model = _fit_towards_teacher(config, bc_coef=100.0)
     assert model.rollout_buffer.labelled
     assert model.logger.name_to_value.get("train/bc_loss", 0.0) >= 0.0
-    _, control, _ = run(0.0)
+    _, control, _ = _fit_towards_teacher(config, bc_coef=0.0)
     assert after < 0.7 * before and after < 0.7 * control
-    _, polar, _ = run(100.0, "heading_speed")
+    _, polar, _ = _fit_towards_teacher(config, bc_coef=100.0, bc_metric="heading_speed")
     assert polar < 0.7 * before and polar < 0.7 * control
 
 
@@ -581,30 +581,7 @@ def test_bc_min_friends_weighs_only_rows_that_see_enough_friends(tmp_path):
     blind = HuntConfig(**SMALL, d_comm=1.0)  # nobody sees a friend
 
     def run(world: HuntConfig, bc_min_friends: int) -> tuple[float, float, DPOMHPPO]:
-        demo = collect(make_vec_env(world, n_envs=2, seed=11), HeuristicPolicy(world), steps=20)
-        model = DPOMHPPO(
-            env=make_vec_env(world, n_envs=2, seed=0),
-            n_steps=32,
-            batch_size=48,
-            n_epochs=10,
-            learning_rate=3e-3,
-            vf_coef=0.0,
-            bc_coef=100.0,
-            bc_min_friends=bc_min_friends,
-            max_grad_norm=10.0,
-            seed=0,
-            policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
-        )
-        model.set_teacher(HeuristicPolicy(world))
-
-        def gap() -> float:
-            obs = {k: v[0] for k, v in demo.obs.items()}
-            action, _ = model.predict(obs, episode_start=np.ones(6), deterministic=True)
-            return float(np.mean((action - demo.actions[0]) ** 2))
-
-        before = gap()
-        model.learn(4 * 32 * 6)
-        return before, gap(), model
+        return _fit_towards_teacher(world, bc_coef=100.0, bc_min_friends=bc_min_friends)
 
     before, after, model = run(config, 1)  # the USVs start in sight of each other: every row counts
     assert after < 0.7 * before and model.logger.name_to_value["train/bc_rows"] > 0.9
