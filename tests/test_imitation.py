@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 import yaml
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from usvhunt_sb3 import DPOMHPPO, HeuristicPolicy, HuntConfig, make_vec_env
 from usvhunt_sb3.imitation import (
@@ -533,6 +535,20 @@ def test_bc_coef_zero_is_plain_recurrent_ppo():
         assert th.equal(a, b)
 
 
+class _SpaceEnv(gym.Env):
+    """A one-agent env of the given spaces with random observations (for space checks only)."""
+
+    def __init__(self, observation_space: gym.spaces.Space, action_space: gym.spaces.Space) -> None:
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[object, dict]:
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action: object) -> tuple[object, float, bool, bool, dict]:
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
 def _fit_towards_teacher(world: HuntConfig, **algo_kwargs) -> tuple[float, float, DPOMHPPO]:
     """PPO updates with the teacher term (PPO's own terms weighted ~0): the squared gap between the
     policy's and the heuristic's actions on a heuristic demo, before and after, and the model."""
@@ -598,6 +614,13 @@ def test_bc_min_friends_weighs_only_rows_that_see_enough_friends(tmp_path):
     with pytest.raises(ValueError, match=r"bc_min_friends=1\.5 is out of range"):
         validate_hyperparams({"bc_min_friends": 1.5})
     assert validate_hyperparams({"bc_min_friends": 8})["bc_min_friends"] == 8
+    # A world without the friends set cannot count friends: refused when the model is built.
+    sets = dict(evaders=gym.spaces.Box(-1, 1, (3, 4), np.float32), evaders_mask=gym.spaces.Box(0, 1, (3,), np.float32))
+    no_friends = DummyVecEnv([lambda: _SpaceEnv(gym.spaces.Dict(sets), gym.spaces.Box(-1, 1, (2,), np.float32))])
+    kwargs = dict(n_steps=8, batch_size=8, policy_kwargs=dict(centralised_critic=False))
+    DPOMHPPO(env=no_friends, **kwargs)  # fine without the option
+    with pytest.raises(ValueError, match=r"bc_min_friends=2 needs a 'friends_mask' key in the observation"):
+        DPOMHPPO(env=no_friends, bc_min_friends=2, **kwargs)
     too_many = DPOMHPPO(env=make_vec_env(config, n_envs=1), n_steps=8, batch_size=24, bc_min_friends=3)
     with pytest.raises(ValueError, match=r"bc_min_friends=3 is out of range for this world: allowed 0\.\.2"):
         too_many.learn(8)
