@@ -23,7 +23,7 @@ from usvhunt_sb3.imitation import (
     pretrain,
     validate_pretrain,
 )
-from usvhunt_sb3.zoo import validate_hyperparams
+from usvhunt_sb3.zoo import uses_teacher, validate_hyperparams
 
 SMALL = dict(n_usvs=3, n_evaders=1, t_max=20.0)
 #: Hyperparameters of a seconds-long `train` run on usv_hunt-3v1 (the tests add a pretrain section).
@@ -624,6 +624,29 @@ def test_bc_min_friends_weighs_only_rows_that_see_enough_friends(tmp_path):
     too_many = DPOMHPPO(env=make_vec_env(config, n_envs=1), n_steps=8, batch_size=24, bc_min_friends=3)
     with pytest.raises(ValueError, match=r"bc_min_friends=3 is out of range for this world: allowed 0\.\.2"):
         too_many.learn(8)
+
+
+def test_bc_sparse_coef_weighs_the_rows_below_the_threshold(tmp_path):
+    """``bc_sparse_coef``: a second teacher term on the rows that ``bc_min_friends`` leaves out; in a
+    world where nobody sees a friend it alone (``bc_coef`` 0) pulls the policy to the teacher."""
+    blind = HuntConfig(**SMALL, d_comm=1.0)  # every row is below the threshold
+    before, after, model = _fit_towards_teacher(blind, bc_coef=0.0, bc_min_friends=1, bc_sparse_coef=100.0)
+    assert model.rollout_buffer.labelled  # labelled although bc_coef is 0
+    values = model.logger.name_to_value
+    assert values["train/bc_rows"] == 0.0 and values["train/bc_sparse_loss"] > 0.0
+    assert after < 0.7 * before
+    model.save(tmp_path / "m.zip")
+    assert DPOMHPPO.load(tmp_path / "m.zip").bc_sparse_coef == 100.0
+    config = HuntConfig(**SMALL)
+    with pytest.raises(ValueError, match=r"bc_sparse_coef=1\.0 needs bc_min_friends > 0"):
+        DPOMHPPO(env=make_vec_env(config, n_envs=1), bc_sparse_coef=1.0)
+    with pytest.raises(ValueError, match=r"bc_sparse_coef=-1 is out of range: must be a finite number >= 0"):
+        DPOMHPPO(env=make_vec_env(config, n_envs=1), bc_min_friends=1, bc_sparse_coef=-1)
+    with pytest.raises(ValueError, match=r"bc_sparse_coef=2\.0 needs bc_min_friends > 0"):
+        validate_hyperparams({"bc_sparse_coef": 2.0})
+    hp = validate_hyperparams({"bc_min_friends": 8, "bc_sparse_coef": 3})
+    assert hp["bc_sparse_coef"] == 3.0 and uses_teacher(hp)
+    assert not uses_teacher(validate_hyperparams({"bc_min_friends": 8}))
 
 
 def test_bc_error_heading_speed_does_not_pay_for_shrinking():

@@ -46,6 +46,8 @@ Keys (all optional in a section; the merged result is validated):
                         (:func:`~usvhunt_sb3.algos.dpomh.dpomh.bc_error`)
 ``bc_min_friends``      integer >= 0: that term weighs only the rows of USVs that see at least
                         this many friends (0, default: every row)
+``bc_sparse_coef``      >= 0, only with ``bc_min_friends`` > 0: weight of a second teacher term on
+                        the rows of USVs that see fewer friends (0, default: none)
 ``teacher_kwargs``      keyword arguments of the teacher of ``bc_coef`` and ``pretrain``,
                         :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (numbers;
                         ``{}``: its defaults)
@@ -148,6 +150,7 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "bc_coef",
     "bc_metric",
     "bc_min_friends",
+    "bc_sparse_coef",
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
@@ -384,6 +387,10 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         from .algos.dpomh.dpomh import check_bc_min_friends
 
         out["bc_min_friends"] = check_bc_min_friends(out["bc_min_friends"])
+    if "bc_sparse_coef" in out:
+        from .algos.dpomh.dpomh import check_bc_sparse_coef
+
+        out["bc_sparse_coef"] = check_bc_sparse_coef(out["bc_sparse_coef"], out.get("bc_min_friends", 0))
     if "max_grad_norm" in out:
         out["max_grad_norm"] = _as_float("max_grad_norm", out["max_grad_norm"], 0.0, low_open=True)
     if out.get("target_kl") is not None:
@@ -495,12 +502,13 @@ def _number(name: str, value: Any, expected: str) -> float | int:
 
 
 def uses_teacher(hp: Mapping[str, Any]) -> bool:
-    """Whether validated hyperparameters ask for the behaviour-cloning term (``bc_coef`` > 0 or a schedule).
+    """Whether validated hyperparameters ask for a behaviour-cloning term (``bc_coef`` > 0 or a
+    schedule, or ``bc_sparse_coef`` > 0).
 
     :param hp: validated hyperparameters.
     """
     bc = hp.get("bc_coef", 0.0)
-    return isinstance(bc, str) or callable(bc) or float(bc) > 0
+    return isinstance(bc, str) or callable(bc) or float(bc) > 0 or float(hp.get("bc_sparse_coef", 0.0)) > 0
 
 
 def parse_schedule(name: str, value: Any) -> float | Callable[[float], float]:

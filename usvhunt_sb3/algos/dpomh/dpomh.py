@@ -27,7 +27,7 @@ from usvhunt_sb3.algos.dpomh.policies import DPOMHPolicy
 from usvhunt_sb3.algos.dpomh.teacher import TEACHER_KEY, TeacherRolloutBuffer
 from usvhunt_sb3.contract import split_keys
 
-__all__ = ["DPOMHPPO", "check_bc_min_friends", "check_capacity_compatible"]
+__all__ = ["DPOMHPPO", "check_bc_min_friends", "check_bc_sparse_coef", "check_capacity_compatible"]
 
 SelfDPOMHPPO = TypeVar("SelfDPOMHPPO", bound="DPOMHPPO")
 
@@ -136,6 +136,23 @@ def check_bc_min_friends(value: Any, name: str = "bc_min_friends") -> int:
     return int(value)
 
 
+def check_bc_sparse_coef(value: Any, bc_min_friends: int) -> float:
+    """Validate ``bc_sparse_coef``: a finite number >= 0, and above 0 only with ``bc_min_friends`` > 0.
+
+    :param value: the setting.
+    :param bc_min_friends: the threshold it goes with (already validated).
+    :return: the value as a float.
+    :raises ValueError: if it is out of range, or set without a threshold.
+    """
+    value = _check_bc_coef(value, "bc_sparse_coef")
+    if value > 0 and bc_min_friends == 0:
+        raise ValueError(
+            f"bc_sparse_coef={value!r} needs bc_min_friends > 0 (the rows below that threshold are the ones it "
+            "weighs); with bc_min_friends=0 the teacher term already weighs every row by bc_coef"
+        )
+    return value
+
+
 def _check_bc_coef(value: Any, name: str) -> float:
     if isinstance(value, bool) or not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
         raise ValueError(f"{name}={value!r} is out of range: must be a finite number >= 0")
@@ -187,6 +204,11 @@ class DPOMHPPO(RecurrentPPO):
         rows, while a fleet with 6 of 12 failed leaves the teacher behind; measured, that lost
         0.09-0.14 success with a broken fleet (docs/results.md section 48). ``learn()`` refuses
         a threshold above the friends set's capacity (it would turn the term off).
+    :param bc_sparse_coef: with ``bc_min_friends`` K > 0, the weight of a second teacher term, the
+        mean error over the rows of USVs that see *fewer* than K friends (a constant >= 0; 0,
+        default: those rows leave the teacher, as above). ``bc_coef`` keeps weighing the other
+        rows' mean, so ``bc_sparse_coef`` above ``bc_coef`` leans on the teacher harder where the
+        fleet is thin (TensorBoard: ``train/bc_sparse_loss``). Refused without ``bc_min_friends``.
     :param _init_setup_model: build the networks now.
     """
 
@@ -223,10 +245,12 @@ class DPOMHPPO(RecurrentPPO):
         bc_coef: float | Schedule = 0.0,
         bc_metric: str = "mse",
         bc_min_friends: int = 0,
+        bc_sparse_coef: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         self.bc_metric = check_bc_metric(bc_metric)
         self.bc_min_friends = check_bc_min_friends(bc_min_friends)
+        self.bc_sparse_coef = check_bc_sparse_coef(bc_sparse_coef, self.bc_min_friends)
         if callable(bc_coef):
             _check_bc_coef(bc_coef(1.0), "bc_coef(1.0)")
             self.bc_coef: float | Schedule = bc_coef
@@ -315,7 +339,8 @@ class DPOMHPPO(RecurrentPPO):
         return [*super()._excluded_save_params(), "teacher"]
 
     def collect_rollouts(self, env: Any, callback: Any, rollout_buffer: Any, n_rollout_steps: int) -> bool:
-        """RecurrentPPO's rollout collection; then the teacher labels the rollout when ``bc_coef > 0``.
+        """RecurrentPPO's rollout collection; then the teacher labels the rollout when ``bc_coef``
+        or ``bc_sparse_coef`` is above 0.
 
         :param env: the VecEnv.
         :param callback: the callback.
@@ -328,7 +353,7 @@ class DPOMHPPO(RecurrentPPO):
         # between the rollout and train(), so read the schedule where train() will.
         after = 1.0 - float(self.num_timesteps) / float(max(self._total_timesteps, 1))
         if (
-            self.current_bc_coef(after) > 0
+            (self.current_bc_coef(after) > 0 or self.bc_sparse_coef > 0)
             and self.teacher is not None
             and isinstance(rollout_buffer, TeacherRolloutBuffer)
         ):
@@ -351,6 +376,7 @@ class DPOMHPPO(RecurrentPPO):
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
         entropy_losses, pg_losses, value_losses, bc_losses, clip_fractions = [], [], [], [], []
         bc_rows: list[float] = []
+        bc_sparse_losses: list[float] = []
         approx_kl_divs: list[float] = []
         continue_training = True
         loss = th.zeros(())
@@ -384,6 +410,7 @@ class DPOMHPPO(RecurrentPPO):
                 value_losses.append(value_loss.item())
                 entropy_loss = -th.mean(-log_prob[mask]) if entropy is None else -th.mean(entropy[mask])
                 entropy_losses.append(entropy_loss.item())
+                sparse_term = th.zeros(())
                 if self.bc_min_friends > 0:
                     # Only where the USV sees enough friends; the mean over those rows (0 if none).
                     friends = (observations[FRIENDS_MASK_KEY] > 0.5).sum(dim=-1)
@@ -391,10 +418,21 @@ class DPOMHPPO(RecurrentPPO):
                     bc_rows.append(rows.sum().item() / max(mask.sum().item(), 1))
                     error = bc_error(mean, teacher_actions, self.bc_metric)
                     bc_loss = (error * rows).sum() / rows.sum().clamp(min=1.0)
+                    if self.bc_sparse_coef > 0:
+                        sparse = mask.float() - rows  # valid rows below the threshold
+                        sparse_loss = (error * sparse).sum() / sparse.sum().clamp(min=1.0)
+                        bc_sparse_losses.append(sparse_loss.item())
+                        sparse_term = self.bc_sparse_coef * sparse_loss
                 else:
                     bc_loss = th.mean(bc_error(mean, teacher_actions, self.bc_metric)[mask])
                 bc_losses.append(bc_loss.item())
-                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + bc_coef * bc_loss
+                loss = (
+                    policy_loss
+                    + self.ent_coef * entropy_loss
+                    + self.vf_coef * value_loss
+                    + bc_coef * bc_loss
+                    + sparse_term
+                )
                 with th.no_grad():
                     log_ratio = log_prob - rollout_data.old_log_prob
                     approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
@@ -419,6 +457,8 @@ class DPOMHPPO(RecurrentPPO):
         self.logger.record("train/bc_coef", bc_coef)
         if bc_rows:
             self.logger.record("train/bc_rows", np.mean(bc_rows))
+        if bc_sparse_losses:
+            self.logger.record("train/bc_sparse_loss", np.mean(bc_sparse_losses))
         self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
         self.logger.record("train/clip_fraction", np.mean(clip_fractions))
         self.logger.record("train/loss", loss.item())
