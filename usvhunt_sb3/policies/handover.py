@@ -13,8 +13,9 @@ The heuristic runs on every USV at every step, taken or not, so that its evader 
 episode. It reads only the USV's own observation, so the fleet stays decentralised. It is not
 learned: a fleet run with it is "policy + handover", and results say so. With the switching guard
 and ``min_friends = 11`` the shipped policy completes 0.543 of 600 fresh 12v6 episodes with 6 of 12
-USVs failing (0.39 without the handover, the heuristic 0.42; 0.518 over 1,400, sections 47-48) and
-is level on whole fleets, at 24v12 and at 48v24 (docs/results.md, section 46).
+USVs failing (0.39 without the handover, the heuristic 0.42), but 0.502 over the 2,600 played since
+(0.509 over all 3,200: about half, docs/results.md sections 47-49), and is level on whole fleets, at
+24v12 and at 48v24 (section 46).
 
 Usage::
 
