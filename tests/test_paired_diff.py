@@ -101,3 +101,38 @@ def test_bad_inputs_fail_by_name(tmp_path, capsys):
     with pytest.raises(SystemExit):
         MOD["main"]([str(tmp_path / "missing.json"), "--baseline", "pretrained"])
     assert "no such file" in capsys.readouterr().err
+
+
+def test_rates_pool_each_policys_own_blocks_with_the_wilson_interval(tmp_path, capsys):
+    from usvhunt_sb3.evaluation import proportion_interval
+
+    records = [
+        _rec("rule", [True, False, True, True], failures=6),
+        _rec("rule", [False, False, True, False], base=30000, failures=6),
+        _rec("rule", [False, False, True, False], base=30000, failures=6),  # the same block again: counted once
+        _rec("rule", [True, True], base=40000),  # whole fleets: a group of its own
+        _rec("other", [True, True, True, True], failures=6),
+    ]
+    rates = MOD["pooled_rates"](records)
+    assert [(r["failures"], r["method"], r["blocks"], r["episodes"]) for r in rates] == [
+        (0, "rule", 1, 2),
+        (6, "other", 1, 4),
+        (6, "rule", 2, 8),
+    ]
+    rule = rates[-1]
+    assert rule["is_success"] == proportion_interval([1, 0, 1, 1, 0, 0, 1, 0])
+    assert rule["is_success"]["ci95_low"] < 0.5 < rule["is_success"]["ci95_high"]
+    assert rule["completion_time_s"] == pytest.approx((4 * 200.0 + 4 * 400.0) / 8)
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"records": records}))
+    rows = MOD["main"]([str(path), "--rates"])  # no baseline needed
+    assert rows == rates
+    printed = capsys.readouterr().out
+    assert "12v6 failures 6: rule: success 0.500 [" in printed and "over 8 episodes of 2 blocks" in printed
+    rows = MOD["main"]([str(path), "--rates", "--baseline", "rule"])  # both: the rates first
+    assert rows[: len(rates)] == rates and rows[-1]["method"] == "other"
+    with pytest.raises(SystemExit):
+        MOD["main"]([str(path)])
+    assert "give --baseline (paired differences) or --rates" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no episode_records"):
+        MOD["pooled_rates"]([{"method": "rule", "scenario": "12v6"}])
