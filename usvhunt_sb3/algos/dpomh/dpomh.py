@@ -209,6 +209,8 @@ class DPOMHPPO(RecurrentPPO):
         default: those rows leave the teacher, as above). ``bc_coef`` keeps weighing the other
         rows' mean, so ``bc_sparse_coef`` above ``bc_coef`` leans on the teacher harder where the
         fleet is thin (TensorBoard: ``train/bc_sparse_loss``). Refused without ``bc_min_friends``.
+        Measured with K = 8 and W = 3 (docs/results.md section 49): +0.05 with a broken fleet, as
+        the plain term, and 15-17 s slower on whole fleets.
     :param _init_setup_model: build the networks now.
     """
 
