@@ -351,7 +351,11 @@ def test_ctrl_c_with_workers_checkpoints_the_running_runs_only(tmp_path: Path, h
         start_new_session=True,  # its own process group, as a terminal would give it
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if how.startswith("sigterm") else None,
+        # A terminal's Ctrl-C reaches a process whose SIGINT is the default; a test runner started in
+        # the background (`nohup pytest &` from a script) ignores SIGINT, and children inherit that.
+        preexec_fn=lambda: signal.signal(
+            signal.SIGINT, signal.SIG_IGN if how.startswith("sigterm") else signal.SIG_DFL
+        ),
     )
     try:
         deadline = time.monotonic() + 240
