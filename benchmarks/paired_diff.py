@@ -47,7 +47,7 @@ def _check_episodes(records: Sequence[Mapping[str, Any]]) -> None:
         if "episode_records" not in rec:
             raise ValueError(
                 f"record of {rec.get('method')!r} ({rec.get('scenario')}) has no episode_records: "
-                "rerun heuristic_oracle.py to pair it"
+                "rerun heuristic_oracle.py to pair or pool it"
             )
 
 
