@@ -21,7 +21,9 @@ With ``--gap REF=OTHER`` (once per training seed) it also prints the gap REF min
 metric, per pair on the blocks of episodes that both policies played (the same scenario, failures
 and evaluation seeds, so the worlds are the same), then the mean and Student-t interval of the
 pairs' gaps: the issue's "gap as mean +- CI over seeds". A scenario (with its failures) where some
-pair played no common block is left out of the gaps; if none is left, that is an error.
+pair played no common block is left out of the gaps; if none is left, that is an error. With
+``--gap`` the first table is split in two, the references' seeds and the others' seeds, instead
+of pooling both recipes' policies into one row (policies named in no pair are left out of it).
 """
 
 from __future__ import annotations
@@ -183,22 +185,41 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
     exclude = [p.strip() for p in args.exclude.split(",") if p.strip()]
     try:
+        pairs = [_parse_pair(g) for g in args.gap]
         rows = summarise_seeds(records, metrics, exclude)
     except ValueError as err:
         parser.error(str(err))
-    print(markdown(rows, metrics))
+    sides: dict[str, list[dict[str, Any]]] = {}
+    if pairs:
+        # Two recipes pooled into one row would read as one recipe's seeds: summarise each side.
+        for side, names in (("reference", {p[0] for p in pairs}), ("other", {p[1] for p in pairs})):
+            try:
+                sides[side] = summarise_seeds([r for r in records if r["method"] in names], metrics)
+            except ValueError as err:
+                parser.error(f"--gap {side} side: {err}")
+            print(f"{side} side of --gap ({len(names)} policies):\n")
+            print(markdown(sides[side], metrics) + "\n")
+    else:
+        print(markdown(rows, metrics))
     gaps: list[dict[str, Any]] = []
-    if args.gap:
+    if pairs:
         try:
-            gaps = seed_gaps(records, [_parse_pair(g) for g in args.gap], metrics)
+            gaps = seed_gaps(records, pairs, metrics)
         except ValueError as err:
             parser.error(str(err))
-        print("\nreference minus other, paired by training seed (mean +- 95 % CI over the pairs):\n")
+        print("reference minus other, paired by training seed (mean +- 95 % CI over the pairs):\n")
         print(markdown([{**g, "policies": g["pairs"]} for g in gaps], metrics))
     if args.out:
         from usvhunt_sb3.provenance import write_results
 
-        write_results(args.out, rows=rows, gaps=gaps, inputs=[str(f) for f in args.files])
+        write_results(
+            args.out,
+            rows=rows,
+            gaps=gaps,
+            reference_rows=sides.get("reference", []),
+            other_rows=sides.get("other", []),
+            inputs=[str(f) for f in args.files],
+        )
     return rows
 
 

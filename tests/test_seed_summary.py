@@ -102,6 +102,26 @@ def test_command_line_gap(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "paired by training seed" in text and "0.20 +- n/a (0.20)" in text and "-30.00 +- n/a" in text
     assert json.loads(out.read_text())["gaps"][0]["success_rate"]["per_seed"] == pytest.approx([0.2])
+    # each side of the gap gets its own table, not one row pooling both recipes
+    assert "reference side of --gap (1 policies)" in text and "other side of --gap (1 policies)" in text
+    assert "0.90 +- n/a (0.90)" in text and "0.70 +- n/a (0.70)" in text
+    saved = json.loads(out.read_text())
+    assert saved["reference_rows"][0]["policies"] == ["a0"] and saved["other_rows"][0]["policies"] == ["b0"]
+    assert saved["rows"][0]["policies"] == ["a0", "b0"]  # the pooled rows stay in the JSON
     for bad in ("a0", "a0=", "a0=zz"):
         with pytest.raises(SystemExit):
             MOD["main"]([str(f), "--gap", bad])
+
+
+def test_command_line_gap_sides_count_each_recipe_s_seeds(tmp_path, capsys):
+    f = tmp_path / "a.json"
+    recs = [_full("a0", 0.9, 250.0, 10000), _full("b0", 0.7, 280.0, 10000)]
+    recs += [_full("a1", 0.8, 260.0, 10000), _full("b1", 0.6, 290.0, 10000)]
+    f.write_text(json.dumps({"records": recs}))
+    MOD["main"]([str(f), "--metrics", "success_rate", "--gap", "a0=b0", "--gap", "a1=b1"])
+    lines = capsys.readouterr().out.splitlines()
+    ref = lines[lines.index("reference side of --gap (2 policies):") + 4]
+    other = lines[lines.index("other side of --gap (2 policies):") + 4]
+    assert "| 12v6 | 0 | 2 | 100 | 0.85 +- " in ref and "(0.90 / 0.80)" in ref
+    assert "| 12v6 | 0 | 2 | 100 | 0.65 +- " in other and "(0.70 / 0.60)" in other
+    assert not any("| 4 |" in line for line in lines)  # no row pools the four policies
