@@ -189,8 +189,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         rows = summarise_seeds(records, metrics, exclude)
     except ValueError as err:
         parser.error(str(err))
+    gaps: list[dict[str, Any]] = []
     sides: dict[str, list[dict[str, Any]]] = {}
     if pairs:
+        try:  # first, so that an unknown policy gets the error that names the files' policies
+            gaps = seed_gaps(records, pairs, metrics)
+        except ValueError as err:
+            parser.error(str(err))
         # Two recipes pooled into one row would read as one recipe's seeds: summarise each side.
         for side, names in (("reference", {p[0] for p in pairs}), ("other", {p[1] for p in pairs})):
             try:
@@ -201,12 +206,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             print(markdown(sides[side], metrics) + "\n")
     else:
         print(markdown(rows, metrics))
-    gaps: list[dict[str, Any]] = []
     if pairs:
-        try:
-            gaps = seed_gaps(records, pairs, metrics)
-        except ValueError as err:
-            parser.error(str(err))
         print("reference minus other, paired by training seed (mean +- 95 % CI over the pairs):\n")
         print(markdown([{**g, "policies": g["pairs"]} for g in gaps], metrics))
     if args.out:

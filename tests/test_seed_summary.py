@@ -111,6 +111,10 @@ def test_command_line_gap(tmp_path, capsys):
     for bad in ("a0", "a0=", "a0=zz"):
         with pytest.raises(SystemExit):
             MOD["main"]([str(f), "--gap", bad])
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        MOD["main"]([str(f), "--metrics", "success_rate", "--gap", "a0=zz"])
+    assert "no record of policy 'zz'" in capsys.readouterr().err
 
 
 def test_command_line_gap_sides_count_each_recipe_s_seeds(tmp_path, capsys):
