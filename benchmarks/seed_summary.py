@@ -204,11 +204,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 parser.error(f"--gap {side} side: {err}")
             print(f"{side} side of --gap ({len(names)} policies):\n")
             print(markdown(sides[side], metrics) + "\n")
-    else:
-        print(markdown(rows, metrics))
-    if pairs:
         print("reference minus other, paired by training seed (mean +- 95 % CI over the pairs):\n")
         print(markdown([{**g, "policies": g["pairs"]} for g in gaps], metrics))
+    else:
+        print(markdown(rows, metrics))
     if args.out:
         from usvhunt_sb3.provenance import write_results
 
