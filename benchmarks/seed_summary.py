@@ -24,6 +24,8 @@ pairs' gaps: the issue's "gap as mean +- CI over seeds". A scenario (with its fa
 pair played no common block is left out of the gaps; if none is left, that is an error. With
 ``--gap`` the first table is split in two, the references' seeds and the others' seeds, instead
 of pooling both recipes' policies into one row (policies named in no pair are left out of it).
+Last, for planning, it prints how many pairs of seeds would resolve each gap (a Student-t interval
+that excludes zero) if the gap's mean and spread held: a projection, not a measurement.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usvhunt_sb3.evaluation import confidence_interval
+from usvhunt_sb3.evaluation import confidence_interval, samples_to_resolve
 from usvhunt_sb3.provenance import read_records
 
 DEFAULT_METRICS = ("success_rate", "completion_time_s", "collisions_per_episode", "reward_per_step")
@@ -95,7 +97,9 @@ def seed_gaps(
     :param metrics: record fields to compare.
     :return: one row per (scenario, failures) that every pair played: ``scenario``, ``failures``,
         ``pairs``, ``episodes`` (common episodes per pair), and per metric
-        ``{"per_seed": [...], **confidence_interval(...)}`` of the gaps.
+        ``{"per_seed": [...], **confidence_interval(...), "seeds_to_resolve": n}`` of the gaps, where
+        ``n`` is :func:`~usvhunt_sb3.evaluation.samples_to_resolve` of the gaps' mean and spread
+        (``None`` for one pair, a zero mean, or more than 1000 seeds).
     :raises ValueError: if ``pairs`` is empty, a policy has no record, a record lacks a metric, or
         no (scenario, failures) has a common block for every pair.
     """
@@ -128,7 +132,10 @@ def seed_gaps(
             row: dict[str, Any] = {"scenario": scenario, "failures": failures, "pairs": [list(p) for p in pairs]}
             row["episodes"] = episodes
             for metric in metrics:
-                row[metric] = {"per_seed": gaps[metric], **confidence_interval(gaps[metric])}
+                stats = confidence_interval(gaps[metric])
+                # A planning projection: seeds a gap with this mean and spread would need to be resolved.
+                needed = samples_to_resolve(stats["mean"], stats["std"]) if stats["n"] > 1 else None
+                row[metric] = {"per_seed": gaps[metric], **stats, "seeds_to_resolve": needed}
             rows.append(row)
     if not rows:
         raise ValueError("no scenario where every pair played a common block of evaluation seeds")
@@ -151,6 +158,15 @@ def markdown(rows: Sequence[Mapping[str, Any]], metrics: Sequence[str]) -> str:
         head = f"| {row['scenario']} | {row['failures']} | {len(row['policies'])} | {episodes} | "
         lines.append(head + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _needed(stats: Mapping[str, Any]) -> str:
+    if stats["n"] < 2:
+        return "n/a (one pair)"
+    if stats["mean"] == 0.0:
+        return "never (zero mean)"
+    n = stats.get("seeds_to_resolve")
+    return "> 1000" if n is None else str(n)
 
 
 def _parse_pair(text: str) -> tuple[str, str]:
@@ -206,6 +222,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             print(markdown(sides[side], metrics) + "\n")
         print("reference minus other, paired by training seed (mean +- 95 % CI over the pairs):\n")
         print(markdown([{**g, "policies": g["pairs"]} for g in gaps], metrics))
+        print("\nseeds that would resolve each gap if its mean and spread held (a projection, not a measurement):")
+        for g in gaps:
+            needed = ", ".join(f"{m} {_needed(g[m])}" for m in metrics)
+            print(f"  {g['scenario']} failures {g['failures']} ({len(g['pairs'])} pairs now): {needed}")
     else:
         print(markdown(rows, metrics))
     if args.out:

@@ -20,6 +20,7 @@ from usvhunt_sb3.evaluation import (
     paired_difference,
     proportion_interval,
     resolve_checkpoint,
+    samples_to_resolve,
 )
 from usvhunt_sb3.policies.scripted import HeuristicPolicy, RandomPolicy
 
@@ -93,6 +94,22 @@ def test_callable_policies_and_config_overrides():
         evaluate("random", cfg, episodes=0)
     with pytest.raises(ValueError, match="difficulty"):
         evaluate("random", cfg, episodes=1, difficulty=2.0)
+
+
+def test_samples_to_resolve_projects_the_seeds_a_gap_needs():
+    # docs/results.md section 51's three-seed gaps: reward per step 0.0013 (sd 0.0014), time -6.1 s (sd 12.8)
+    assert samples_to_resolve(0.0013, 0.0014) == 7
+    assert samples_to_resolve(-6.1, 12.8) == 20
+    # the projection is the first n whose Student-t half-width falls below |mean|
+    n = samples_to_resolve(0.2, 0.1)
+    assert n == 4 and confidence_interval([0.1, 0.2, 0.3])["ci95_half_width"] > 0.2
+    assert samples_to_resolve(1.0, 0.0) == 2
+    assert samples_to_resolve(0.0, 1.0) is None and samples_to_resolve(0.01, 10.0, max_n=50) is None
+    for bad in ((math.nan, 1.0), (1.0, -1.0), (1.0, math.inf)):
+        with pytest.raises(ValueError, match="finite"):
+            samples_to_resolve(*bad)
+    with pytest.raises(ValueError, match="max_n"):
+        samples_to_resolve(1.0, 1.0, max_n=1)
 
 
 def test_confidence_interval():

@@ -129,3 +129,26 @@ def test_command_line_gap_sides_count_each_recipe_s_seeds(tmp_path, capsys):
     assert "| 12v6 | 0 | 2 | 100 | 0.85 +- " in ref and "(0.90 / 0.80)" in ref
     assert "| 12v6 | 0 | 2 | 100 | 0.65 +- " in other and "(0.70 / 0.60)" in other
     assert not any("| 4 |" in line for line in lines)  # no row pools the four policies
+
+
+def test_gap_projects_the_seeds_that_would_resolve_it(tmp_path, capsys):
+    # gaps +0.10 / +0.20 / +0.30 in success: mean 0.2, sd 0.1; t(2) * 0.1 / sqrt(3) = 0.248 > 0.2,
+    # t(3) * 0.1 / sqrt(4) = 0.159 < 0.2: four pairs would resolve it if mean and spread held
+    recs = []
+    for k, gap in enumerate((0.10, 0.20, 0.30)):
+        ref = {**_full(f"a{k}", 0.6 + gap, 250.0, 10000), "collisions_per_episode": 0.1}
+        recs += [ref, {**_full(f"b{k}", 0.6, 250.0 + 10 * k, 10000), "collisions_per_episode": 0.1}]
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps({"records": recs}))
+    out = tmp_path / "rows.json"
+    gaps = " ".join(f"--gap a{k}=b{k}" for k in range(3)).split()
+    MOD["main"](
+        [str(f), "--metrics", "success_rate,completion_time_s,collisions_per_episode", *gaps, "--out", str(out)]
+    )
+    text = capsys.readouterr().out
+    assert "(3 pairs now): success_rate 4, completion_time_s" in text
+    assert "collisions_per_episode never (zero mean)" in text
+    saved = json.loads(out.read_text())["gaps"][0]
+    assert saved["success_rate"]["seeds_to_resolve"] == 4
+    # completion gaps 0 / -10 / -20 s: mean -10, sd 10: t(5) 2.571 * 10 / sqrt(6) = 10.5, t(6) ... / sqrt(7) = 9.25
+    assert saved["completion_time_s"]["seeds_to_resolve"] == 7

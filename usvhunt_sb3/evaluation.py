@@ -56,6 +56,7 @@ __all__ = [
     "HuntEvalCallback",
     "confidence_interval",
     "proportion_interval",
+    "samples_to_resolve",
     "evaluate",
     "eval_seeds",
     "format_paired",
@@ -147,6 +148,31 @@ def confidence_interval(values: Sequence[float], bounds: tuple[float, float] | N
     if bounds is not None and n > 1:
         low, high = max(low, bounds[0]), min(high, bounds[1])
     return {"mean": mean, "std": std, "ci95_low": low, "ci95_high": high, "ci95_half_width": half, "n": n}
+
+
+def samples_to_resolve(mean: float, std: float, max_n: int = 1000) -> int | None:
+    """How many samples a Student-t 95 % interval needs to exclude zero, if ``mean`` and ``std`` held.
+
+    A projection for planning (how many more training seeds would resolve a gap), not a
+    measurement: the next samples' mean and spread will differ from these.
+
+    :param mean: the observed mean (e.g. of the gaps between paired training seeds).
+    :param std: the observed sample standard deviation (ddof=1), >= 0.
+    :param max_n: the largest sample size to consider, >= 2.
+    :return: the smallest ``n >= 2`` with ``t_{0.975, n-1} * std / sqrt(n) < |mean|``; ``None``
+        if ``mean`` is zero or no ``n <= max_n`` is enough.
+    :raises ValueError: if ``std`` is negative or not finite, ``mean`` is not finite, or ``max_n < 2``.
+    """
+    if not (math.isfinite(mean) and math.isfinite(std)) or std < 0:
+        raise ValueError(f"samples_to_resolve needs a finite mean and a finite std >= 0, got {mean}, {std}")
+    if max_n < 2:
+        raise ValueError(f"max_n must be >= 2, got {max_n}")
+    if mean == 0.0:
+        return None
+    for n in range(2, max_n + 1):
+        if _t975(n - 1) * std / math.sqrt(n) < abs(mean):
+            return n
+    return None
 
 
 def proportion_interval(values: Sequence[float]) -> dict[str, float]:
