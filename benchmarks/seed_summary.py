@@ -25,7 +25,9 @@ pair played no common block is left out of the gaps; if none is left, that is an
 ``--gap`` the first table is split in two, the references' seeds and the others' seeds, instead
 of pooling both recipes' policies into one row (policies named in no pair are left out of it).
 Last, for planning, it prints how many pairs of seeds would resolve each gap (a Student-t interval
-that excludes zero) if the gap's mean and spread held: a projection, not a measurement.
+that excludes zero) if the gap's mean and spread held: a projection, not a measurement. ``--pool``
+(with ``--gap``) adds every pair's episodes, paired by evaluation seed, pooled into one interval:
+narrower, because it ignores the spread between training seeds; a supplement, not the issue's test.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usvhunt_sb3.evaluation import confidence_interval, samples_to_resolve
+from usvhunt_sb3.evaluation import METRICS, confidence_interval, samples_to_resolve
 from usvhunt_sb3.provenance import read_records
 
 DEFAULT_METRICS = ("success_rate", "completion_time_s", "collisions_per_episode", "reward_per_step")
@@ -142,6 +144,52 @@ def seed_gaps(
     return rows
 
 
+def pooled_gaps(
+    records: Sequence[Mapping[str, Any]], pairs: Sequence[tuple[str, str]], metrics: Sequence[str] = DEFAULT_METRICS
+) -> list[dict[str, Any]]:
+    """Gap ``reference - other`` over every paired episode of every pair, pooled into one interval.
+
+    The episodes of all pairs' common blocks are paired by evaluation seed and their differences
+    get one Student-t interval. It is narrower than :func:`seed_gaps`'s interval over seeds because
+    it ignores how much a training seed moves the result: a supplement to that, not a substitute.
+
+    :param records: ``records`` of heuristic_oracle JSON files, with ``episode_records``.
+    :param pairs: ``(reference, other)`` policy names, one per training seed.
+    :param metrics: aggregate metrics; each maps to its per-episode field by
+        :data:`usvhunt_sb3.evaluation.METRICS` (e.g. ``success_rate`` -> ``is_success``).
+    :return: one row per (scenario, failures) of :func:`seed_gaps`: ``scenario``, ``failures``,
+        ``episodes`` (pooled pairs) and per metric :func:`~usvhunt_sb3.evaluation.confidence_interval`.
+    :raises ValueError: as :func:`seed_gaps`, or if a record has no ``episode_records`` or its
+        episodes' seeds differ from its partner's.
+    """
+    rows = []
+    blocks = _per_policy(records)
+    for gap in seed_gaps(records, pairs, metrics):
+        policies = blocks[(gap["scenario"], gap["failures"])]
+        diffs: dict[str, list[float]] = {metric: [] for metric in metrics}
+        for ref, other in pairs:
+            for block in sorted(set(policies[ref]) & set(policies[other])):
+                eps = []
+                for name in (ref, other):
+                    rec = policies[name][block]
+                    if not rec.get("episode_records"):
+                        raise ValueError(f"record of {name!r} on {list(block)} has no episode_records to pool")
+                    eps.append(rec["episode_records"])
+                if [e["seed"] for e in eps[0]] != [e["seed"] for e in eps[1]]:
+                    raise ValueError(f"{ref!r} and {other!r} played different episodes on {list(block)}")
+                for metric in metrics:
+                    key = METRICS.get(metric, metric)
+                    if any(key not in e for e in (*eps[0], *eps[1])):
+                        raise ValueError(f"episode records have no {key!r} (metric {metric!r})")
+                    diffs[metric] += [float(a[key]) - float(b[key]) for a, b in zip(*eps, strict=True)]
+        row: dict[str, Any] = {"scenario": gap["scenario"], "failures": gap["failures"]}
+        row["episodes"] = len(diffs[metrics[0]]) if metrics else 0
+        for metric in metrics:
+            row[metric] = confidence_interval(diffs[metric])
+        rows.append(row)
+    return rows
+
+
 def markdown(rows: Sequence[Mapping[str, Any]], metrics: Sequence[str]) -> str:
     """The rows as a Markdown table: per-seed values, then mean +- half-width (n seeds)."""
     lines = ["| scenario | failures | seeds | episodes / seed | " + " | ".join(metrics) + " |"]
@@ -169,6 +217,11 @@ def _needed(stats: Mapping[str, Any]) -> str:
     return "> 1000" if n is None else str(n)
 
 
+def _interval(stats: Mapping[str, Any], metric: str) -> str:
+    digits = 4 if metric == "reward_per_step" else 2
+    return f"{stats['mean']:+.{digits}f} [{stats['ci95_low']:+.{digits}f}, {stats['ci95_high']:+.{digits}f}]"
+
+
 def _parse_pair(text: str) -> tuple[str, str]:
     ref, sep, other = text.partition("=")
     if not sep or not ref or not other:
@@ -192,8 +245,15 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         metavar="REF=OTHER",
         help="also print the gap REF minus OTHER paired by training seed; once per seed",
     )
+    parser.add_argument(
+        "--pool",
+        action="store_true",
+        help="with --gap: also pool every pair's paired episodes into one interval (ignores the seeds' spread)",
+    )
     parser.add_argument("--out", default=None, help="also write the rows (and gaps) as JSON here")
     args = parser.parse_args(argv)
+    if args.pool and not args.gap:
+        parser.error("--pool needs --gap: it pools the paired episodes of the --gap pairs")
     try:
         records = read_records(args.files)
     except (FileNotFoundError, ValueError) as err:
@@ -206,6 +266,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     except ValueError as err:
         parser.error(str(err))
     gaps: list[dict[str, Any]] = []
+    pooled: list[dict[str, Any]] = []
     sides: dict[str, list[dict[str, Any]]] = {}
     if pairs:
         try:  # first, so that an unknown policy gets the error that names the files' policies
@@ -226,6 +287,15 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         for g in gaps:
             needed = ", ".join(f"{m} {_needed(g[m])}" for m in metrics)
             print(f"  {g['scenario']} failures {g['failures']} ({len(g['pairs'])} pairs now): {needed}")
+        if args.pool:
+            try:
+                pooled = pooled_gaps(records, pairs, metrics)
+            except ValueError as err:
+                parser.error(f"--pool: {err}")
+            print("\nreference minus other, every pair's episodes pooled (ignores the spread between seeds):")
+            for row in pooled:
+                cells = ", ".join(f"{m} {_interval(row[m], m)}" for m in metrics)
+                print(f"  {row['scenario']} failures {row['failures']} ({row['episodes']} episodes): {cells}")
     else:
         print(markdown(rows, metrics))
     if args.out:
@@ -235,6 +305,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             args.out,
             rows=rows,
             gaps=gaps,
+            pooled_gaps=pooled,
             reference_rows=sides.get("reference", []),
             other_rows=sides.get("other", []),
             inputs=[str(f) for f in args.files],

@@ -152,3 +152,38 @@ def test_gap_projects_the_seeds_that_would_resolve_it(tmp_path, capsys):
     assert saved["success_rate"]["seeds_to_resolve"] == 4
     # completion gaps 0 / -10 / -20 s: mean -10, sd 10: t(5) 2.571 * 10 / sqrt(6) = 10.5, t(6) ... / sqrt(7) = 9.25
     assert saved["completion_time_s"]["seeds_to_resolve"] == 7
+
+
+def _episodes(method: str, base: int, times: list[float]) -> dict:
+    eps = [{"seed": base + k, "is_success": 1.0, "completion_time_s": t} for k, t in enumerate(times)]
+    return {**_full(method, 1.0, sum(times) / len(times), base, len(times)), "episode_records": eps}
+
+
+def test_pool_pairs_every_pair_s_episodes_into_one_interval(tmp_path, capsys):
+    # two pairs of two episodes: per-episode gaps -10, -20 (pair 0) and +0, -10 (pair 1): pooled mean -10
+    recs = [_episodes("a0", 10000, [240.0, 230.0]), _episodes("b0", 10000, [250.0, 250.0])]
+    recs += [_episodes("a1", 10000, [250.0, 240.0]), _episodes("b1", 10000, [250.0, 250.0])]
+    rows = MOD["pooled_gaps"](recs, [("a0", "b0"), ("a1", "b1")], ["completion_time_s", "success_rate"])
+    assert rows[0]["episodes"] == 4
+    assert rows[0]["completion_time_s"]["mean"] == pytest.approx(-10.0)
+    assert rows[0]["completion_time_s"]["std"] == pytest.approx(math.sqrt(200 / 3))
+    assert rows[0]["success_rate"]["mean"] == 0.0  # success_rate reads the episodes' is_success
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps({"records": recs}))
+    args = [str(f), "--metrics", "completion_time_s", "--gap", "a0=b0", "--gap", "a1=b1"]
+    out = tmp_path / "rows.json"
+    MOD["main"]([*args, "--pool", "--out", str(out)])
+    assert "(4 episodes): completion_time_s -10.00 [" in capsys.readouterr().out
+    assert json.loads(out.read_text())["pooled_gaps"][0]["episodes"] == 4
+    with pytest.raises(SystemExit):  # --pool without --gap
+        MOD["main"]([str(f), "--pool"])
+    assert "--pool needs --gap" in capsys.readouterr().err
+    bare = [{k: v for k, v in r.items() if k != "episode_records"} for r in recs]
+    f.write_text(json.dumps({"records": bare}))
+    with pytest.raises(SystemExit):
+        MOD["main"]([*args, "--pool"])
+    assert "has no episode_records" in capsys.readouterr().err
+    shifted = recs[:1] + [_episodes("b0", 10000, [250.0, 250.0])]
+    shifted[1]["episode_records"][1]["seed"] = 20000  # not the same episodes
+    with pytest.raises(ValueError, match="different episodes"):
+        MOD["pooled_gaps"](shifted, [("a0", "b0")], ["completion_time_s"])
