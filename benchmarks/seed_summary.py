@@ -36,7 +36,7 @@ import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usvhunt_sb3.evaluation import METRICS, confidence_interval, samples_to_resolve
+from usvhunt_sb3.evaluation import METRICS, confidence_interval, paired_values, samples_to_resolve
 from usvhunt_sb3.provenance import read_records
 
 DEFAULT_METRICS = ("success_rate", "completion_time_s", "collisions_per_episode", "reward_per_step")
@@ -175,13 +175,11 @@ def pooled_gaps(
                     if not rec.get("episode_records"):
                         raise ValueError(f"record of {name!r} on {list(block)} has no episode_records to pool")
                     eps.append(rec["episode_records"])
-                if [e["seed"] for e in eps[0]] != [e["seed"] for e in eps[1]]:
-                    raise ValueError(f"{ref!r} and {other!r} played different episodes on {list(block)}")
                 for metric in metrics:
-                    key = METRICS.get(metric, metric)
-                    if any(key not in e for e in (*eps[0], *eps[1])):
-                        raise ValueError(f"episode records have no {key!r} (metric {metric!r})")
-                    diffs[metric] += [float(a[key]) - float(b[key]) for a, b in zip(*eps, strict=True)]
+                    try:  # reference minus other: the other side is paired_values' baseline
+                        diffs[metric] += paired_values(eps[1], eps[0], METRICS.get(metric, metric))
+                    except ValueError as err:
+                        raise ValueError(f"{ref!r} and {other!r} on {list(block)}: {err}") from err
         row: dict[str, Any] = {"scenario": gap["scenario"], "failures": gap["failures"]}
         row["episodes"] = len(diffs[metrics[0]]) if metrics else 0
         for metric in metrics:

@@ -63,6 +63,7 @@ __all__ = [
     "load_model",
     "observes_evader_memory",
     "paired_difference",
+    "paired_values",
     "resolve_checkpoint",
     "summarise",
 ]
@@ -218,6 +219,28 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float
     return out
 
 
+def paired_values(
+    baseline: Sequence[Mapping[str, Any]], other: Sequence[Mapping[str, Any]], key: str = "is_success"
+) -> list[float]:
+    """Per-episode differences ``other - baseline`` of one quantity over the same episodes.
+
+    :param baseline: per-episode records of :func:`evaluate` (``result["records"]``).
+    :param other: the other policy's records, on the same seeds in the same order.
+    :param key: the record field, e.g. ``is_success``, ``completion_time_s``, ``collisions``.
+    :return: one difference per episode.
+    :raises ValueError: if the seeds differ or a record lacks ``key``.
+    """
+    seeds_a, seeds_b = [r["seed"] for r in baseline], [r["seed"] for r in other]
+    if seeds_a != seeds_b:
+        raise ValueError(
+            "the policies played different episodes: pairing needs the same seeds in the same order; "
+            f"got {len(seeds_a)} episodes from seed {seeds_a[:1]} and {len(seeds_b)} from seed {seeds_b[:1]}"
+        )
+    if any(key not in r for r in (*baseline, *other)):
+        raise ValueError(f"paired records: a record has no {key!r}; fields: {sorted(baseline[0]) if baseline else []}")
+    return [float(b[key]) - float(a[key]) for a, b in zip(baseline, other, strict=True)]
+
+
 def paired_difference(
     baseline: Sequence[Mapping[str, Any]], other: Sequence[Mapping[str, Any]], key: str = "is_success"
 ) -> dict[str, float]:
@@ -235,17 +258,7 @@ def paired_difference(
     :return: :func:`confidence_interval` of the differences (Student t, 95 %).
     :raises ValueError: if the seeds differ or a record lacks ``key``.
     """
-    seeds_a, seeds_b = [r["seed"] for r in baseline], [r["seed"] for r in other]
-    if seeds_a != seeds_b:
-        raise ValueError(
-            f"paired_difference needs the same seeds in the same order; got {len(seeds_a)} episodes "
-            f"from seed {seeds_a[:1]} and {len(seeds_b)} from seed {seeds_b[:1]}"
-        )
-    if any(key not in r for r in (*baseline, *other)):
-        raise ValueError(
-            f"paired_difference: a record has no {key!r}; fields: {sorted(baseline[0]) if baseline else []}"
-        )
-    return confidence_interval([float(b[key]) - float(a[key]) for a, b in zip(baseline, other, strict=True)])
+    return confidence_interval(paired_values(baseline, other, key))
 
 
 # ---------------------------------------------------------------------------------- loading
