@@ -145,7 +145,10 @@ def seed_gaps(
 
 
 def pooled_gaps(
-    records: Sequence[Mapping[str, Any]], pairs: Sequence[tuple[str, str]], metrics: Sequence[str] = DEFAULT_METRICS
+    records: Sequence[Mapping[str, Any]],
+    pairs: Sequence[tuple[str, str]],
+    metrics: Sequence[str] = DEFAULT_METRICS,
+    gaps: Sequence[Mapping[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Gap ``reference - other`` over every paired episode of every pair, pooled into one interval.
 
@@ -157,6 +160,8 @@ def pooled_gaps(
     :param pairs: ``(reference, other)`` policy names, one per training seed.
     :param metrics: aggregate metrics; each maps to its per-episode field by
         :data:`usvhunt_sb3.evaluation.METRICS` (e.g. ``success_rate`` -> ``is_success``).
+    :param gaps: the rows :func:`seed_gaps` already returned for these arguments, if the caller has
+        them (they name the scenarios to pool); computed here when ``None``.
     :return: one row per (scenario, failures) of :func:`seed_gaps`: ``scenario``, ``failures``,
         ``episodes`` (pooled pairs) and per metric :func:`~usvhunt_sb3.evaluation.confidence_interval`.
     :raises ValueError: as :func:`seed_gaps`, or if a record has no ``episode_records`` or its
@@ -164,7 +169,7 @@ def pooled_gaps(
     """
     rows = []
     blocks = _per_policy(records)
-    for gap in seed_gaps(records, pairs, metrics):
+    for gap in seed_gaps(records, pairs, metrics) if gaps is None else gaps:
         policies = blocks[(gap["scenario"], gap["failures"])]
         diffs: dict[str, list[float]] = {metric: [] for metric in metrics}
         for ref, other in pairs:
@@ -287,7 +292,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             print(f"  {g['scenario']} failures {g['failures']} ({len(g['pairs'])} pairs now): {needed}")
         if args.pool:
             try:
-                pooled = pooled_gaps(records, pairs, metrics)
+                pooled = pooled_gaps(records, pairs, metrics, gaps=gaps)
             except ValueError as err:
                 parser.error(f"--pool: {err}")
             print("\nreference minus other, every pair's episodes pooled (ignores the spread between seeds):")

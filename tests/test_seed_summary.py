@@ -168,6 +168,8 @@ def test_pool_pairs_every_pair_s_episodes_into_one_interval(tmp_path, capsys):
     assert rows[0]["completion_time_s"]["mean"] == pytest.approx(-10.0)
     assert rows[0]["completion_time_s"]["std"] == pytest.approx(math.sqrt(200 / 3))
     assert rows[0]["success_rate"]["mean"] == 0.0  # success_rate reads the episodes' is_success
+    gaps = MOD["seed_gaps"](recs, [("a0", "b0"), ("a1", "b1")], ["completion_time_s", "success_rate"])
+    assert MOD["pooled_gaps"](recs, [("a0", "b0"), ("a1", "b1")], ["completion_time_s", "success_rate"], gaps) == rows
     f = tmp_path / "a.json"
     f.write_text(json.dumps({"records": recs}))
     args = [str(f), "--metrics", "completion_time_s", "--gap", "a0=b0", "--gap", "a1=b1"]
