@@ -18,6 +18,7 @@ from usvhunt_sb3.envs.usv_hunt import (
     GLOBAL_USV_FEATURES,
     REWARD_TERMS,
     USVHuntEnv,
+    segment_closest_approach,
 )
 
 FAR = 1.0e5  # a position no USV can see or reach within a short episode
@@ -456,6 +457,39 @@ def test_collisions_are_counted_once_per_contact():
     assert infos["usv_0"]["collisions"] == 1
     _, _, _, _, infos = env.step(zero_actions(env))
     assert infos["usv_0"]["collisions"] == 0  # still touching: not a new contact
+
+
+def test_a_contact_between_decision_points_is_counted():
+    # Head-on at 10 m/s each, 2 m apart sideways: 10.2 m apart at t = 1 s and t = 2 s, 2 m at t = 1.5 s.
+    env = make(3, 1)
+    env.reset(
+        seed=0,
+        options={
+            "usv_xy": np.array([[-15.0, 0.0], [15.0, 2.0], [500.0, 0.0]]),
+            "usv_psi": np.array([0.0, np.pi, 0.0]),
+            "usv_v": np.array([10.0, 10.0, 0.0]),
+            "evader_xy": np.array([[FAR, FAR]]),
+        },
+    )
+    counted = []
+    for _ in range(3):
+        acts = {"usv_0": np.array([1.0, 0.0]), "usv_1": np.array([-1.0, 0.0]), "usv_2": np.zeros(2)}
+        _, _, _, _, infos = env.step(acts)
+        assert np.hypot(*(env.usv.xy[0] - env.usv.xy[1])) >= env.config.d_collision  # never at a decision point
+        counted.append(infos["usv_0"]["collisions"])
+    assert counted == [0, 1, 0]
+    assert env.episode_metrics()["collisions_total"] == 1
+
+
+def test_segment_closest_approach_matches_a_fine_sampling():
+    rng = np.random.default_rng(3)
+    start, end = rng.normal(0, 20, (2, 3, 7, 2))
+    got = segment_closest_approach(start, end)
+    s = np.linspace(0.0, 1.0, 20001)[:, None, None, None]
+    brute = np.hypot(*np.moveaxis(start + s * (end - start), -1, 0)).min(axis=0)
+    assert got.shape == (3, 7)
+    np.testing.assert_allclose(got, brute, atol=1e-3)
+    assert segment_closest_approach(start[0, 0], start[0, 0]) == pytest.approx(np.hypot(*start[0, 0]))  # at rest
 
 
 # ---------------------------------------------------------------- episode ends

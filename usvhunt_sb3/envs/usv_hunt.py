@@ -246,6 +246,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.capture_time = np.full(m, np.nan)
         self.prev_action = np.zeros((n, 2))
         self._touching = np.zeros((n, n), dtype=bool)
+        self._step_closest: np.ndarray | None = None  # (N, N) closest approach of the last step
         # Evader memory (HuntConfig.evader_memory): each USV's last sighting of each evader.
         self._mem_xy = np.zeros((n, m, 2))
         self._mem_vel = np.zeros((n, m, 2))
@@ -495,12 +496,17 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         _update_geometry_of([self])
 
     def _count_collisions(self) -> int:
-        """New USV-USV contacts (pairs entering d_collision) this step."""
+        """New USV-USV contacts this step: active pairs that came within d_collision at any time
+        during the step (swept over the sub-steps, see :func:`_move`) and were not in contact at
+        the end of the previous step."""
         act = self.usv_active
-        close = (self._uu_dist < self.config.d_collision) & act[:, None] & act[None, :]
-        np.fill_diagonal(close, False)
-        new = close & ~self._touching
-        self._touching = close
+        both = act[:, None] & act[None, :]
+        np.fill_diagonal(both, False)
+        d_col = self.config.d_collision
+        touching = (self._uu_dist < d_col) & both  # in contact at the end of this step
+        during = touching if self._step_closest is None else (self._step_closest < d_col) & both
+        new = during & ~self._touching
+        self._touching = touching
         return int(new.sum()) // 2  # symmetric, zero diagonal: each pair counted twice
 
     # ------------------------------------------------------------------ reward
@@ -607,8 +613,10 @@ def _advance_worlds(
     ends: list[tuple[np.ndarray, bool, bool, list[dict]]] = [None] * len(envs)  # type: ignore[list-item]
     for members in groups:
         group = [envs[w] for w in members]
-        for env, w, moved in zip(group, members, _move(group, [begun[w] for w in members]), strict=True):
+        moved_bodies, closest = _move(group, [begun[w] for w in members])
+        for k, (env, w, moved) in enumerate(zip(group, members, moved_bodies, strict=True)):
             env._place(begun[w][0], moved)
+            env._step_closest = None if closest is None else closest[k]
         _update_geometry_of(group)
         captures = [env._capture() for env in group]
         newly = [c[0] for c in captures]
@@ -629,8 +637,15 @@ def _batchable(a: USVHuntEnv, b: USVHuntEnv) -> bool:
     return a.config == b.config and a._strategy is b._strategy and is_batched_strategy(a._strategy)
 
 
-def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[Bodies]:
-    """Integrate the sub-steps of one decision step for compatible worlds, stacked as (W, N + M)."""
+def _move(
+    envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]
+) -> tuple[list[Bodies], np.ndarray | None]:
+    """Integrate the sub-steps of one decision step for compatible worlds, stacked as (W, N + M).
+
+    :return: the moved bodies of each world, and the (W, N, N) closest USV-USV approach over the
+        step (:func:`segment_closest_approach` of every sub-step), or ``None`` when no pair of any
+        world started the step near enough to come within ``d_collision`` (the usual case).
+    """
     cfg = envs[0].config
     n = cfg.n_usvs
     bodies = Bodies(
@@ -657,6 +672,17 @@ def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarr
     strategy = envs[0]._strategy
     batched = is_batched_strategy(strategy)
     h = cfg.dt / cfg.substeps
+    # A contact between decision points would be missed by the end-of-step distances (two USVs
+    # closing at 2 v_max cross the 10 m zone in well under dt), so the pairs that start the step
+    # within reach are swept sub-step by sub-step. Speeds never exceed v_max, so no pair farther
+    # apart than d_collision + 2 v_max dt can touch during the step; those few pairs are gathered.
+    reach = cfg.d_collision + 2.0 * cfg.usv_v_max * cfg.dt
+    near = np.triu(_stack([e._uu_dist for e in envs]) < reach, k=1)
+    pairs = np.nonzero(near) if near.any() else None  # (world, i, j) index arrays, i < j
+    if pairs is not None:
+        pw, pi, pj = pairs
+        closest_pairs = np.full(pw.shape, np.inf)
+        rel = bodies.xy[pw, pj] - bodies.xy[pw, pi]
     for _ in range(cfg.substeps):
         if batched:
             view = EvaderView(
@@ -677,7 +703,33 @@ def _move(envs: Sequence[USVHuntEnv], begun: Sequence[tuple[np.ndarray, np.ndarr
             a_v[:, n:][frozen] = 0.0
             a_om[:, n:][frozen] = 0.0
         integrate(bodies, a_v, a_om, limits, h)
-    return [Bodies(bodies.xy[w], bodies.psi[w], bodies.v[w], bodies.omega[w]) for w in range(len(envs))]
+        if pairs is not None:
+            rel_end = bodies.xy[pw, pj] - bodies.xy[pw, pi]
+            np.minimum(closest_pairs, segment_closest_approach(rel, rel_end), out=closest_pairs)
+            rel = rel_end
+    moved = [Bodies(bodies.xy[w], bodies.psi[w], bodies.v[w], bodies.omega[w]) for w in range(len(envs))]
+    if pairs is None:
+        return moved, None
+    closest = np.full((len(envs), n, n), np.inf)
+    closest[pw, pi, pj] = closest[pw, pj, pi] = closest_pairs
+    return moved, closest
+
+
+def segment_closest_approach(rel_start: np.ndarray, rel_end: np.ndarray) -> np.ndarray:
+    """Closest distance of pairs of points that move uniformly in straight lines over an interval.
+
+    :param rel_start: (..., 2) relative positions (one point of each pair minus the other) at the
+        start of the interval.
+    :param rel_end: (..., 2) relative positions at its end.
+    :return: (...) the smallest distance of each pair over the interval.
+    """
+    drel = rel_end - rel_start
+    # the time of closest approach of the relative motion, clipped to the interval (0 at rest:
+    # the numerator is 0 there too)
+    s = -(rel_start * drel).sum(axis=-1) / np.maximum((drel * drel).sum(axis=-1), 1e-300)
+    s = np.clip(s, 0.0, 1.0)
+    at = rel_start + s[..., None] * drel
+    return np.sqrt((at * at).sum(axis=-1))
 
 
 _LIMIT_FIELDS = ("v_max", "a_v_max", "omega_max", "a_omega_max")
