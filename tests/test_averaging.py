@@ -108,6 +108,9 @@ def test_cli_from_a_run_directory_and_its_errors(run_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # --last with zips would be ignored: refused instead
         main([str(tmp_path / "a.zip"), "--last", "2", "--out", str(tmp_path / "d.zip")])
     assert "--last applies to one run directory" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a mistyped run directory is named as missing
+        main([str(tmp_path / "nope_dir"), "--last", "3", "--out", str(tmp_path / "e.zip")])
+    assert "no such run directory or checkpoint: " in capsys.readouterr().err
 
 
 def test_weighted_mean_is_the_point_on_the_line(run_dir, tmp_path, capsys):

@@ -22,6 +22,22 @@ def test_demo_cli_rejects_missing_checkpoint(tmp_path, capsys):
     assert "no such checkpoint" in capsys.readouterr().err
 
 
+def test_demo_cli_names_the_flag_of_a_bad_value(tmp_path, capsys):
+    bad = tmp_path / "config.yml"
+    bad.write_text("n_steps: 128\n")
+    cases = [
+        (["--seed", "-2"], "--seed must be an integer >= 0, got -2"),
+        (["--max-steps", "0"], "--max-steps must be an integer >= 1, got 0"),
+        (["--model", str(bad)], "is not a checkpoint: not a .zip archive written by model.save()"),
+    ]
+    for args, message in cases:
+        with pytest.raises(SystemExit) as exc:
+            main([*args, "--out", str(tmp_path)])
+        assert exc.value.code == 2
+        assert message in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.png"))
+
+
 def test_demo_cli_with_failures(tmp_path, capsys):
     args = ["--model", "heuristic", "--scenario", "3v1", "--failures", "1", "--max-steps", "5", "--out", str(tmp_path)]
     assert main(args) == 0

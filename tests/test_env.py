@@ -683,6 +683,8 @@ def test_missing_or_misshapen_actions_raise():
         env.step(acts)
     with pytest.raises(ValueError, match="usv_0"):
         env.step({**zero_actions(env), "usv_0": np.zeros(3)})
+    with pytest.raises(ValueError, match=r"unknown agent\(s\) \['usv_99'\]; the agents are 'usv_0'..'usv_2'"):
+        env.step({**zero_actions(env), "usv_99": np.zeros(2)})
 
 
 def test_out_of_range_actions_are_clipped():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium
 import numpy as np
 import pytest
@@ -71,6 +73,17 @@ def trained_stats(ext: FEBExtractor, seed: int = 1) -> FEBExtractor:
 
 
 # --------------------------------------------------------------------------- dims & layout
+
+
+def test_a_set_without_its_mask_is_flattened_with_a_warning() -> None:
+    space = make_space()
+    misspelt = spaces.Dict({"pts": space["pts"], "pts_msk": space["pts_mask"], "vec": space["vec"]})
+    with pytest.warns(UserWarning, match=r"'pts' is a Box of shape \(5, 3\) with no 'pts_mask'"):
+        ext = FEBExtractor(misspelt)
+    assert ext.set_keys == [] and ext.features_dim == 15 + 5 + 2  # every key read flat
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        FEBExtractor(make_space())  # a proper set: no warning
 
 
 def test_hunting_features_dim_is_134() -> None:

@@ -285,8 +285,10 @@ def test_parse_policy_specs(tmp_path):
     assert specs == {"heuristic": {}, "random": None, "heuristic:gain=0.05": {"gain": 0.05}, str(ckpt): None}
     with pytest.raises(ValueError, match=r"unknown policy 'random'; choose from heuristic, heuristic:NAME=VALUE$"):
         parse_policy_specs("heuristic,random")
-    with pytest.raises(ValueError, match="unknown policy .*model.zip'; choose from .*, pretrained or a checkpoint"):
+    with pytest.raises(ValueError, match="checkpoint .*model.zip' not found .policies are .*, pretrained or a"):
         parse_policy_specs(str(tmp_path / "missing" / "model.zip"), ("pretrained",), paths=True)
+    with pytest.raises(ValueError, match="unknown policy 'pretraind'; choose from .*, pretrained or a checkpoint"):
+        parse_policy_specs("pretraind", ("pretrained",), paths=True)
     with pytest.raises(ValueError, match="no policy given"):
         parse_policy_specs(" , ")
     with pytest.raises(ValueError, match=r"'heuristic:gain=-1': HeuristicPolicy gain=-1.0 is out of range"):

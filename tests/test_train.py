@@ -175,6 +175,12 @@ def test_malformed_yaml_names_file_and_line(tmp_path):
         load_hyperparams(write(tmp_path, "- 1\n- 2\n"), "6v3")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_hyperparams(tmp_path / "missing.yml", "6v3")
+    with pytest.raises(ValueError, match=r"empty\.yml is empty: expected a 'default:' section"):
+        load_hyperparams(write(tmp_path, "# nothing yet\n", name="empty.yml"), "6v3")
+    other = write(tmp_path, "usv_hunt-24v12:\n  n_steps: 16\n", name="other.yml")
+    with pytest.raises(ValueError, match=r"no 'default' section and none for 'usv_hunt-6v3'.*\['usv_hunt-24v12'\]"):
+        load_hyperparams(other, "6v3")
+    assert load_hyperparams(other, "24v12")["n_steps"] == 16
 
 
 def test_yaml_is_never_executed(tmp_path):
@@ -616,6 +622,25 @@ def test_cli(tmp_path, capsys):
     # errors are reported without a traceback
     assert main(["--env", "usv_hunt-3v1", "--log-folder", str(tmp_path), "--hyperparams", "gamma=2"]) == 2
     assert "gamma=2" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--eval-freq", "-1"], "--eval-freq must be an integer >= 0, got -1"),
+        (["--eval-episodes", "0"], "--eval-episodes must be an integer >= 1, got 0"),
+        (["-n", "0"], "-n/--n-timesteps must be an integer >= 1, got 0"),
+        (["--save-freq", "0"], "--save-freq must be an integer >= 1, got 0"),
+        (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["--num-threads", "0"], "--num-threads must be -1 (torch's own) or an integer >= 1, got 0"),
+    ],
+)
+def test_cli_refuses_out_of_range_flags(tmp_path, capsys, flags, message):
+    with pytest.raises(SystemExit) as exc:
+        main(["--env", "usv_hunt-3v1", "--log-folder", str(tmp_path), *flags])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # refused before any run directory is made
 
 
 def test_sigterm_checkpoints_and_exits_130(tmp_path):

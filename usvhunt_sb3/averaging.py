@@ -196,6 +196,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError as err:
             parser.error(str(err))
     elif args.last is not None:
+        missing = [p for p in args.inputs if p != "pretrained" and not Path(p).exists()]
+        if missing:
+            parser.error(f"no such run directory or checkpoint: {', '.join(map(repr, missing))}")
         parser.error("--last applies to one run directory; with checkpoint zips, every zip given is averaged")
     else:
         paths = [Path(p) for p in args.inputs]

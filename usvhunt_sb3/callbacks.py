@@ -161,7 +161,7 @@ class HuntMetricsCallback(BaseCallback):
 
 
 class CurriculumCallback(BaseCallback):
-    """Raise the hunting difficulty d in [0, 1] during training (ENVIRONMENT.md section 10).
+    """Raise the hunting difficulty d in [0, 1] during training (docs/environment.md section 10).
 
     ``schedule="linear"``: d rises linearly from ``start`` at step 0 to 1 at ``ramp_fraction *
     total_timesteps`` and stays there; it is updated at the start of every rollout.

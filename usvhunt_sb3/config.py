@@ -1,7 +1,7 @@
 """One typed, validated configuration for the hunting world.
 
 Every number of the model lives in :class:`HuntConfig`; its docstring is the parameter
-table. The defaults follow ``ENVIRONMENT.md`` (this project's reading of Xia et al. 2023,
+table. The model is docs/environment.md (this project's reading of Xia et al. 2023,
 whose copy lost its formulas and tables); where a value was changed, the docstring says why.
 """
 
@@ -93,9 +93,10 @@ class HuntConfig:
     spawn_margin`` along the line and whose short half-axis is ``spawn_depth``: the radii scale
     with the fleet's width and keep most evaders within ``d_obs`` of some USV at the start.
 
-    Changed defaults (ENVIRONMENT.md proposed ``d_comm = 800`` and ``d_threat = 500``): with
-    those, the scripted heuristic, which uses only what a USV observes, captured every evader
-    in only 53 % of 100 12v6 episodes (seeds 0-99). Two causes, each fixed by one value:
+    Changed defaults (the first design, docs/environment.md section 13, had ``d_comm = 800``
+    and ``d_threat = 500``): with those, the scripted heuristic, which uses only what a USV
+    observes, captured every evader in only 53 % of 100 12v6 episodes (seeds 0-99). Two
+    causes, each fixed by one value:
     evaders sensed USVs (500 m) farther than USVs see evaders (400 m), so they fled from
     hunters that could not see them and were lost; and groups of one or two hunters lost
     contact with free friends beyond 800 m, so no third hunter ever came. With

@@ -181,6 +181,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
     env_kwargs = parse_world_and_guard(p, args, owners)
     handover_heuristic = parse_handover(p, args, learned=args.model not in ("heuristic", "random"))
+    for flag, value, low in (("--seed", args.seed, 0), ("--max-steps", args.max_steps, 1)):
+        if value is not None and value < low:
+            p.error(f"{flag} must be an integer >= {low}, got {value}")
+    if args.video == "mp4":  # before the episode is played, not after
+        from .envs.rendering import _require_ffmpeg
+
+        try:
+            _require_ffmpeg()
+        except RuntimeError as err:
+            p.error(f"--video mp4: {err}")
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")

@@ -1,13 +1,13 @@
 """Evaluation of trained and scripted hunting policies on fixed seeds, with confidence intervals.
 
 :func:`evaluate` plays whole episodes on raw :class:`~usvhunt_sb3.envs.usv_hunt.USVHuntEnv` worlds,
-one world at a time, at full difficulty (ENVIRONMENT.md section 10) and on a fixed list of reset
+one world at a time, at full difficulty (docs/environment.md section 10) and on a fixed list of reset
 seeds (:data:`EVAL_SEED_BASE` + k by default; :func:`usvhunt_sb3.train.train` seeds world copy k
 with ``seed + k``, and above ``2**20`` when resuming, so these are unused in training as long as
 ``seed + n_envs <= 10_000``). The N agents of a world are batched into one ``predict`` call per step,
 and a recurrent model keeps its RNN state across the steps of an episode.
 
-Metrics (ENVIRONMENT.md section 11), one record per episode, and their mean, sample standard
+Metrics (docs/environment.md section 11), one record per episode, and their mean, sample standard
 deviation (``ddof=1``) and 95 % confidence interval of the mean over episodes, using Student's
 t-distribution with ``n - 1`` degrees of freedom (``mean +- t * std / sqrt(n)``; the interval of
 ``success_rate`` is clipped to [0, 1]; with a single episode ``std`` is 0 and the interval NaN):
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -265,14 +266,22 @@ def paired_difference(
 def resolve_checkpoint(path: str | Path) -> Path:
     """The zip file a path refers to: the file itself, ``path + ".zip"``, or a run dir's ``model.zip``.
 
-    :param path: a ``.zip`` written by ``model.save`` (the suffix may be omitted) or a run directory.
+    :param path: a ``.zip`` written by ``model.save`` (the suffix may be omitted), a run directory,
+        or ``"pretrained"`` for the shipped policy (as ``train --init-from`` and the demo take it).
     :return: the existing zip file.
     :raises FileNotFoundError: if no checkpoint exists there.
+    :raises ValueError: if the file there is not a zip archive (not written by ``model.save``).
     """
+    if str(path) == "pretrained":
+        from .pretrained import pretrained_path
+
+        return pretrained_path()
     p = Path(path)
     candidates = [p / "model.zip", p / "best_model.zip"] if p.is_dir() else [p, p.with_name(p.name + ".zip")]
     for candidate in candidates:
         if candidate.is_file():
+            if not zipfile.is_zipfile(candidate):
+                raise ValueError(f"{str(candidate)!r} is not a checkpoint: not a .zip archive written by model.save()")
             return candidate
     raise FileNotFoundError(
         f"checkpoint not found: {str(p)!r} (expected a .zip written by model.save(), e.g. "

@@ -786,9 +786,8 @@ def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:
 def _init_path(init_from: str | Path) -> Path:
     """The checkpoint ``init_from`` names (``"pretrained"``: the shipped policy)."""
     from .evaluation import resolve_checkpoint
-    from .pretrained import pretrained_path
 
-    return pretrained_path() if str(init_from) == "pretrained" else resolve_checkpoint(init_from)
+    return resolve_checkpoint(init_from)  # it takes "pretrained" too
 
 
 def _init_weights(model: BaseAlgorithm, path: Path, verbose: int, warm_start: bool = False) -> None:
@@ -904,7 +903,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: arguments (default ``sys.argv[1:]``).
     :return: exit status (0, or 130 after Ctrl-C or SIGTERM, with a checkpoint saved).
     """
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    # (flag, value, smallest allowed); None means the flag was not given
+    for flag, value, low in (
+        ("-n/--n-timesteps", args.n_timesteps, 1),
+        ("--seed", args.seed, 0),
+        ("--eval-freq", args.eval_freq, 0),
+        ("--eval-episodes", args.eval_episodes, 1),
+        ("--save-freq", args.save_freq, 1),
+        ("--keep-checkpoints", args.keep_checkpoints, 1),
+    ):
+        if value is not None and value < low:
+            parser.error(f"{flag} must be an integer >= {low}, got {value}")
+    if args.num_threads == 0 or args.num_threads < -1:
+        parser.error(f"--num-threads must be -1 (torch's own) or an integer >= 1, got {args.num_threads}")
     argv_list = list(sys.argv[1:] if argv is None else argv)
     # A scheduler's SIGTERM (preemption, `kill`) checkpoints like Ctrl-C, so --resume loses little.
     signal.signal(signal.SIGTERM, _interrupt)
@@ -912,7 +925,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         env_kwargs = parse_overrides(args.env_kwargs)
         hyperparams = parse_overrides(args.hyperparams)
     except ValueError as err:
-        _parser().error(str(err))
+        parser.error(str(err))
     try:
         model, run_dir = train(
             algo=args.algo,

@@ -208,8 +208,11 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err)
         raise ValueError(f"malformed YAML in {path.name}{where}: {problem}") from err
-    if data is None:
-        return {}
+    if data is None or data == {}:
+        raise ValueError(
+            f"hyperparameter file {path.name} is empty: expected a 'default:' section and/or "
+            "'usv_hunt-NvM:' sections (see zoo_configs/dpomh.yml)"
+        )
     if not isinstance(data, dict):
         raise ValueError(f"{path.name}: the top level must map env ids to sections, got {type(data).__name__}")
     return data
@@ -264,6 +267,11 @@ def load_hyperparams(
             raise ValueError(f"{path.name}: section {key!r} must be a mapping, got {type(section).__name__}")
         _check_known(section, f"{path.name} [{key}]")
         sections[name] = section
+    if "default" not in sections and env_id not in sections:  # nothing of the file would apply
+        raise ValueError(
+            f"{path.name} has no 'default' section and none for {env_id!r}, so none of it applies to "
+            f"this env; its sections: {sorted(sections)}"
+        )
     merged = merge_hyperparams(sections.get("default", {}), sections.get(env_id, {}))
     if overrides:
         _check_known(overrides, "overrides")

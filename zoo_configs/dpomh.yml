@@ -41,7 +41,7 @@ default:
     features_extractor_kwargs:
       embed_dim: 32
   env_kwargs: {}
-  # ENVIRONMENT.md section 10: difficulty d rises linearly from 0 to 1 over the first half.
+  # docs/environment.md section 10: difficulty d rises linearly from 0 to 1 over the first half.
   curriculum:
     schedule: linear
     start: 0.0

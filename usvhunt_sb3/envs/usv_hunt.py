@@ -441,7 +441,13 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         return rewards_vec, done, truncated, infos
 
     def _check_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
-        """Stack the agents' actions, rejecting missing, misshapen and non-finite ones."""
+        """Stack the agents' actions, rejecting missing, unknown, misshapen and non-finite ones."""
+        if len(actions) > len(self.possible_agents):  # equal sizes and no missing agent: none unknown
+            unknown = sorted(set(actions) - set(self.possible_agents))
+            raise ValueError(
+                f"action for unknown agent(s) {unknown}; the agents are {self.possible_agents[0]!r}.."
+                f"{self.possible_agents[-1]!r}"
+            )
         try:
             act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
         except KeyError as exc:
@@ -469,7 +475,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             )
 
     def episode_metrics(self) -> dict[str, Any]:
-        """Metrics of the episode so far (ENVIRONMENT.md section 11).
+        """Metrics of the episode so far (docs/environment.md section 11).
 
         :return: ``is_success`` (all captured), ``completion_time`` (s; t_max when not
             completed), ``captures``, ``collisions_total``, ``reward_per_step`` (fleet mean),

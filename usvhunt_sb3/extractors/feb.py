@@ -19,6 +19,7 @@ extension, off by default) appends each set's number of valid rows divided by ``
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import gymnasium
@@ -242,6 +243,16 @@ class FEBExtractor(BaseFeaturesExtractor):
                 f"excluded: {sorted(exclude_keys) if not isinstance(exclude_keys, str) else [exclude_keys]}, "
                 f"exclude_critic_keys={exclude_critic_keys})"
             )
+        for key in keys:  # a set whose mask key is missing or misspelt would be flattened silently
+            shape = observation_space.spaces[key].shape
+            if key in flat_keys and len(shape) == 2:
+                warnings.warn(
+                    f"FEBExtractor: key {key!r} is a Box of shape {shape} with no {key + MASK_SUFFIX!r} key, so "
+                    f"it is read as a flat vector of {int(np.prod(shape))} values, not as a set of {shape[0]} "
+                    f"rows; add a Box({shape[0]},) mask named {key + MASK_SUFFIX!r} to pool it as a set",
+                    UserWarning,
+                    stacklevel=2,
+                )
 
         layout: dict[str, slice] = {}
         offset = 0

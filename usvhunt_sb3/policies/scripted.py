@@ -649,6 +649,8 @@ def parse_policy_specs(
         if out[spec] is None and spec not in names and not (paths and Path(spec).exists()):
             kinds = ", ".join(["heuristic", "heuristic:NAME=VALUE", *names])
             kinds += " or a checkpoint path" if paths else ""
+            if paths and (spec.endswith(".zip") or "/" in spec):  # meant as a path: say so
+                raise ValueError(f"checkpoint {spec!r} not found (policies are {kinds})")
             raise ValueError(f"unknown policy {spec!r}; choose from {kinds}")
     if not out:
         raise ValueError("no policy given; e.g. heuristic")
