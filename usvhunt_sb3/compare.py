@@ -1709,7 +1709,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--methods",
         default=",".join(DEFAULT_METHODS),
-        help="comma-separated; 'ablations' stands for the five dpomh_* ablations (default: the six others)",
+        help=f"comma-separated; 'ablations': the five dpomh_* ablations (default: {','.join(DEFAULT_METHODS)})",
     )
     p.add_argument("--experiment", "--experiments", dest="experiments", default="training", help="or 'all'")
     p.add_argument("--out", default=None, help="output folder (default: results/<timestamp>); reuse it to resume")

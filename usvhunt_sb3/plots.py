@@ -67,7 +67,7 @@ def _figure(n_rows: int, n_cols: int, width: float = 4.2, height: float = 3.3) -
 
 def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # a wide title is not clipped in a one-column figure
     return path
 
 

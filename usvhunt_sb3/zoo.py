@@ -472,7 +472,8 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
                 raise ValueError(
                     f"batch_size={batch} must divide the rollout size n_steps * n_envs * n_usvs = "
                     f"{out['n_steps']} * {out['n_envs']} * {n_usvs} = {rollout} (so that every minibatch "
-                    f"is full); allowed: a divisor of {rollout}, e.g. {sorted(near)}"
+                    f"is full); allowed: a divisor of {rollout}, e.g. {sorted(near)} "
+                    f"(--hyperparams batch_size={sorted(near)[0]})"
                 )
     return out
 
