@@ -633,6 +633,11 @@ def test_cli(tmp_path, capsys):
         (["--save-freq", "0"], "--save-freq must be an integer >= 1, got 0"),
         (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
         (["--num-threads", "0"], "--num-threads must be -1 (torch's own) or an integer >= 1, got 0"),
+        pytest.param(
+            ["--device", "cuda"],
+            "--device cuda: no CUDA device is available here",
+            marks=pytest.mark.skipif(th.cuda.is_available(), reason="the refusal is for machines without CUDA"),
+        ),
     ],
 )
 def test_cli_refuses_out_of_range_flags(tmp_path, capsys, flags, message):

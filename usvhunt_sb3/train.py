@@ -916,6 +916,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ):
         if value is not None and value < low:
             parser.error(f"{flag} must be an integer >= {low}, got {value}")
+    if str(args.device).startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():  # SB3 would fall back to the CPU without a word
+            parser.error(f"--device {args.device}: no CUDA device is available here; use --device cpu or auto")
     if args.num_threads == 0 or args.num_threads < -1:
         parser.error(f"--num-threads must be -1 (torch's own) or an integer >= 1, got {args.num_threads}")
     argv_list = list(sys.argv[1:] if argv is None else argv)

@@ -424,7 +424,15 @@ def plot_trajectories(
         color = CAPTURED_COLOR if cap_end[j] else EVADER_COLOR
         ax.add_patch(Circle(tuple(ev[-1, j]), d_cap, fill=False, linestyle="--", linewidth=1.0, edgecolor=color))
 
-    label_kw: dict[str, Any] = {"fontsize": 8, "textcoords": "offset points", "xytext": (6, 6), "zorder": 9}
+    # a translucent white box keeps the labels legible over the trajectories
+    box = {"boxstyle": "round,pad=0.15", "facecolor": "white", "edgecolor": "none", "alpha": 0.75}
+    label_kw: dict[str, Any] = {
+        "fontsize": 8,
+        "textcoords": "offset points",
+        "xytext": (6, 6),
+        "zorder": 9,
+        "bbox": box,
+    }
     for j, k in enumerate(_first_true(captured)):
         if k >= 0:
             x, y = ev[k, j]
