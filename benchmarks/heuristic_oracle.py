@@ -140,6 +140,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     add_world_arguments(parser, example="d_obs=1e6 t_max=800")
     parser.add_argument("--out", default="results/heuristic_oracle.json", help="JSON output path")
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar (default: on)"
+    )
     args = parser.parse_args(argv)
     if args.torch_threads < 1:
         parser.error(f"--torch-threads={args.torch_threads} must be >= 1")
@@ -197,7 +200,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     method += "(" + args.handover_heuristic + ")"
             if env_kwargs:  # another world: its own name, so that paired_diff.py can pair it with the default one
                 method += "@" + ",".join(f"{key}={value}" for key, value in env_kwargs.items())
-            result = evaluate(policy, config, seeds=seeds, progress=True)
+            result = evaluate(policy, config, seeds=seeds, progress=args.progress)
             rec = {
                 "method": method,
                 "scenario": config.scenario,

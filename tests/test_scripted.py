@@ -113,6 +113,20 @@ def test_heuristic_oracle_script_takes_other_seeds(tmp_path):
     assert json.loads(out.read_text())["torch_threads"] == 2  # the conftest fixture sets 1 for every test
 
 
+def test_heuristic_oracle_no_progress_hides_the_bar(tmp_path, capsys):
+    import pathlib
+    import runpy
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    main = runpy.run_path(str(script), run_name="bench_oracle")["main"]
+    argv = ["--policies", "random", "--scenarios", "3v1", "--episodes", "2", "--out", str(tmp_path / "o.json")]
+    quiet = main([*argv, "--no-progress"])
+    assert "%|" not in capsys.readouterr().err
+    main(argv)
+    assert "%|" in capsys.readouterr().err  # the bar, on by default
+    assert quiet[0]["success_rate"] == main(argv)[0]["success_rate"]
+
+
 def test_heuristic_oracle_script_takes_heuristic_parameters(tmp_path, capsys):
     import pathlib
     import runpy
