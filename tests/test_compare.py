@@ -445,3 +445,22 @@ def test_env_kwargs_that_other_settings_own_are_refused() -> None:
         with pytest.raises(ValueError, match=f"env_kwargs {key}: set it with {owner}"):
             build_settings("smoke", out="unused", env_kwargs={key: value})
     assert build_settings("mid", out="unused", env_kwargs={"t_max": 300.0}).world_kwargs()["t_max"] == 300.0
+
+
+def test_efficiency_divides_by_the_no_failure_value_of_the_same_seeds():
+    from usvhunt_sb3.compare import _fill_efficiency
+
+    def row(failures: int, reward: float, **seed) -> dict:
+        base = {"experiment": "robustness", "method": "dpomh", "train_scenario": "12v6", "scenario": "12v6"}
+        return {**base, "failures": failures, "reward_per_step": reward, **seed}
+
+    # every seed keeps 90 % of its reward; only seed 0 has its failure run
+    per_seed = [row(0, 0.30, seed=0), row(0, 0.10, seed=1), row(0, 0.10, seed=2), row(3, 0.27, seed=0)]
+    _fill_efficiency(per_seed)
+    assert per_seed[3]["efficiency"] == pytest.approx(0.9)
+    summary = [row(0, 0.5 / 3, seeds=[0, 1, 2]), row(3, 0.27, seeds=[0])]
+    _fill_efficiency(summary)
+    assert summary[1]["efficiency"] is None  # not 0.27 / 0.167 = 1.62: other seeds
+    same = [row(0, 0.2, seeds=[0, 1]), row(3, 0.18, seeds=[0, 1])]
+    _fill_efficiency(same)
+    assert same[1]["efficiency"] == pytest.approx(0.9)

@@ -1343,11 +1343,15 @@ def _aggregate(
 def _fill_efficiency(rows: list[dict[str, Any]]) -> None:
     """Robustness efficiency: reward per step over the same method's (and seed's) no-failure value.
 
-    :param rows: per-seed records (with ``seed``) or summary rows (without), modified in place.
+    A summary row is divided only by the no-failure row of the same training seeds: after a failed
+    run (or in a partial table) the two may hold different seeds, and that cell stays empty.
+
+    :param rows: per-seed records (with ``seed``) or summary rows (with ``seeds``), modified in place.
     """
 
     def key(row: Mapping[str, Any]) -> tuple:
-        return row["method"], row["train_scenario"], row["scenario"], row.get("seed")
+        seeds = tuple(row["seeds"]) if "seeds" in row else row.get("seed")
+        return row["method"], row["train_scenario"], row["scenario"], seeds
 
     baseline = {key(r): r["reward_per_step"] for r in rows if r["experiment"] == "robustness" and r["failures"] == 0}
     for row in rows:
