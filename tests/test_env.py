@@ -18,6 +18,7 @@ from usvhunt_sb3.envs.usv_hunt import (
     GLOBAL_USV_FEATURES,
     REWARD_TERMS,
     USVHuntEnv,
+    observed_active,
     segment_closest_approach,
 )
 
@@ -912,3 +913,17 @@ def test_guidance_with_every_evader_captured_and_k2_zero():
         warnings.simplefilter("error")
         _, terms = _rewards_of([env], [np.zeros(1, bool)], [env._rings])[0]
     assert np.all(terms["guide"] == env.config.r_guide)
+
+
+def test_observed_active_tells_failed_usvs_from_the_observation():
+    env = make(4, 1, max_failures=2, failure_interval=1.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(2):
+        obs, *_ = env.step(zero_actions(env))
+    batch = {k: np.stack([obs[a][k] for a in env.possible_agents]) for k in obs["usv_0"]}
+    assert (~env.usv_active).sum() == 2
+    np.testing.assert_array_equal(observed_active(batch), env.usv_active)
+    actor = {k: v for k, v in batch.items() if not k.startswith("global_")}
+    np.testing.assert_array_equal(observed_active(actor), env.usv_active)  # without the critic's keys
+    time_major = {k: v[None] for k, v in actor.items()}
+    np.testing.assert_array_equal(observed_active(time_major, batch_ndim=2), env.usv_active[None])

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
 import gymnasium as gym
 import numpy as np
@@ -12,10 +14,14 @@ import yaml
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from usvhunt_sb3 import DPOMHPPO, HeuristicPolicy, HuntConfig, make_vec_env
+from usvhunt_sb3.envs.usv_hunt import observed_active
 from usvhunt_sb3.imitation import (
     PRETRAIN_DEFAULTS,
     Demonstrations,
+    _append,
+    _batch_losses,
     _episodes,
+    _flatten,
     _minibatches,
     collect,
     evaluate_bc,
@@ -123,9 +129,14 @@ def test_collect_records_the_teacher_and_episode_bounds():
     for t in range(12):
         obs = {k: v[t] for k, v in demo.obs.items() if not k.startswith("global_")}
         np.testing.assert_allclose(replay(obs, episode_start=demo.starts[t]), demo.actions[t], atol=1e-6)
+    # Every end here is the time limit: truncated, so no episode's return is known.
+    assert np.array_equal(demo.truncated, demo.dones) and demo.truncated.any()
     segments, returns = _episodes(demo, gamma=0.5)
     assert sorted(seg[2] for seg in segments if seg[0] == 0) == [2, 5, 5]
-    assert [seg[3] for seg in segments if seg[0] == 0] == [True, True, False]
+    assert [seg[3] for seg in segments if seg[0] == 0] == [False, False, False]
+    # Had they terminated (no truncation flags), the two ended episodes would be complete.
+    terminated = dataclasses.replace(demo, truncated=None)
+    assert [seg[3] for seg in _episodes(terminated, gamma=0.5)[0] if seg[0] == 0] == [True, True, False]
     # Discounted returns restart at episode ends.
     t = 4
     np.testing.assert_allclose(returns[t, 0], demo.rewards[t, 0], rtol=1e-6)
@@ -184,7 +195,8 @@ def test_evaluate_bc_measures_the_fit_without_training():
     on_train, after = evaluate_bc(model.policy, demo), evaluate_bc(model.policy, held_out)
     assert on_train["bc_loss"] == pytest.approx(last["bc_loss"], rel=0.5)  # the fit's own measure, after its updates
     assert after["bc_loss"] < 0.9 * before["bc_loss"]  # some of what was learnt carries over to unseen episodes
-    assert np.isfinite(after["value_loss"])
+    assert math.isnan(after["value_loss"])  # every held-out episode was truncated: no known return
+    assert np.isfinite(evaluate_bc(model.policy, dataclasses.replace(held_out, truncated=None))["value_loss"])
 
 
 def test_bucketed_fit_imitates_with_less_padding():
@@ -811,3 +823,69 @@ def test_resumed_run_keeps_the_teacher_it_recorded_when_a_default_changed(tmp_pa
     # ... and so does the next resumption, from the rewritten record.
     model, _ = train("dpomh", "usv_hunt-3v1", n_timesteps=72, **again)
     assert model.num_timesteps == 72 and model.teacher.join_weight == 150.0
+
+
+def _broken_world_model(teacher_of, seed: int = 0) -> DPOMHPPO:
+    world = HuntConfig(**SMALL, max_failures=2, failure_interval=3.0)
+    model = DPOMHPPO(
+        env=make_vec_env(world, n_envs=2, seed=seed),
+        n_steps=16,
+        batch_size=48,
+        n_epochs=2,
+        bc_coef=10.0,
+        seed=seed,
+        policy_kwargs=dict(lstm_hidden_size=8, pre_rnn_arch=[8], features_extractor_kwargs=dict(embed_dim=8)),
+    )
+    model.set_teacher(teacher_of(world))
+    model.learn(16 * 2 * 3)
+    return model
+
+
+def test_ppo_teacher_terms_skip_failed_usvs():
+    """A failed USV's action is ignored, so its teacher label must not pull the policy: with labels
+    that differ only on failed USVs' rows, the same updates give the same weights."""
+
+    class Garbled:  # the heuristic, but a far-off action wherever the USV has failed
+        def __init__(self, world: HuntConfig) -> None:
+            self.inner = HeuristicPolicy(world)
+
+        def __call__(self, obs, episode_start=None):
+            act = np.array(self.inner(obs, episode_start=episode_start))
+            act[~observed_active(obs)] = [-1.0, 1.0]
+            return act
+
+    plain = _broken_world_model(HeuristicPolicy)
+    garbled = _broken_world_model(Garbled)
+    active = plain.rollout_buffer.teacher_active.ravel() > 0.5  # (steps * envs, 1) once flattened
+    assert 0.2 < active.mean() < 0.95  # both kinds of rows were in the rollout
+    assert np.array_equal(active, observed_active(plain.rollout_buffer.observations))
+    for a, b in zip(plain.policy.parameters(), garbled.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+
+
+def test_warm_start_skips_failed_usvs_and_append_keeps_every_step():
+    world = HuntConfig(**SMALL, max_failures=2, failure_interval=3.0)
+    demo = collect(make_vec_env(world, n_envs=1, seed=0), HeuristicPolicy(world), steps=12)
+    active = observed_active(demo.obs, batch_ndim=2)
+    assert 0 < active.mean() < 1
+    model, _ = _model(world, n_envs=1)
+    policy = model.policy
+    n = demo.starts.shape[1]
+
+    def bc_of(d: Demonstrations) -> tuple[float, float]:
+        segments, returns = _episodes(d, 0.99)
+        bc, _, bmask, _, _ = _batch_losses(policy, segments, n, *_flatten(d, returns, policy.device))
+        return float(bc.detach()), float(bmask.sum())
+
+    bc, rows = bc_of(demo)
+    assert rows == active.sum()  # only the active USVs' steps are cloned
+    garbled = dataclasses.replace(demo, actions=np.where(active[..., None], demo.actions, 9.0).astype(np.float32))
+    assert bc_of(garbled)[0] == bc
+    # _append of 12 and 5 steps: chunks of 5, the last padded; every recorded step is kept
+    short = collect(make_vec_env(world, n_envs=1, seed=1), HeuristicPolicy(world), steps=5)
+    joined = _append(demo, short)
+    assert joined.starts.shape[0] == 5
+    kept = observed_active(joined.obs, batch_ndim=2).sum()
+    assert kept == active.sum() + observed_active(short.obs, batch_ndim=2).sum()
+    segments, _ = _episodes(joined, 0.99)
+    assert all(observed_active(joined.obs, batch_ndim=2)[t0 : t0 + length, s].any() for s, t0, length, _ in segments)

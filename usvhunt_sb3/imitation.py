@@ -45,6 +45,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from .algos.dpomh.dpomh import BC_METRICS, bc_error
 from .config import HuntConfig
 from .contract import actor_view
+from .envs.usv_hunt import observed_active
 from .policies.scripted import HeuristicPolicy
 
 __all__ = ["Demonstrations", "collect", "evaluate_bc", "fit", "pretrain", "PRETRAIN_DEFAULTS", "validate_pretrain"]
@@ -117,6 +118,9 @@ class Demonstrations:
     :param starts: ``(T, S)`` True where a slot's episode starts with this observation.
     :param rewards: ``(T, S)`` rewards received after the step.
     :param dones: ``(T, S)`` True where the episode ended with the step.
+    :param truncated: ``(T, S)`` True where that end was the time limit (``TimeLimit.truncated``):
+        the return after it is unknown, so such an episode is not used to fit the critic. None (a
+        recording made before 2026-12-25): every end counts as termination.
     """
 
     obs: dict[str, np.ndarray]
@@ -124,6 +128,11 @@ class Demonstrations:
     starts: np.ndarray
     rewards: np.ndarray
     dones: np.ndarray
+    truncated: np.ndarray | None = None
+
+    def truncations(self) -> np.ndarray:
+        """``truncated``, or all False when the recording has none."""
+        return np.zeros_like(self.dones) if self.truncated is None else self.truncated
 
     @property
     def n_transitions(self) -> int:
@@ -142,6 +151,7 @@ class Demonstrations:
             starts=np.concatenate([p.starts for p in parts], axis=1),
             rewards=np.concatenate([p.rewards for p in parts], axis=1),
             dones=np.concatenate([p.dones for p in parts], axis=1),
+            truncated=np.concatenate([p.truncations() for p in parts], axis=1),
         )
 
 
@@ -172,6 +182,7 @@ def collect(
     starts = np.empty((steps, n), dtype=bool)
     rewards = np.empty((steps, n), dtype=np.float32)
     dones = np.empty((steps, n), dtype=bool)
+    truncated = np.zeros((steps, n), dtype=bool)
     start = np.ones(n, dtype=bool)
     state = None
     if hasattr(teacher, "reset"):
@@ -191,26 +202,35 @@ def collect(
             act = label
         else:
             act, state = learner.predict(obs, state=state, episode_start=start, deterministic=deterministic)
-        obs, reward, done, _ = venv.step(np.asarray(act))
+        obs, reward, done, infos = venv.step(np.asarray(act))
         rewards[t] = reward
         dones[t] = done
+        truncated[t] = [bool(d and info.get("TimeLimit.truncated", False)) for d, info in zip(done, infos, strict=True)]
         start = np.asarray(done, dtype=bool)
-    return Demonstrations(rec_obs, actions, starts, rewards, dones)
+    return Demonstrations(rec_obs, actions, starts, rewards, dones, truncated)
 
 
 def _episodes(demo: Demonstrations, gamma: float) -> tuple[list[tuple[int, int, int, bool]], np.ndarray]:
-    """Whole-episode segments ``(slot, t0, length, complete)`` and the discounted returns ``(T, S)``."""
+    """Whole-episode segments ``(slot, t0, length, complete)`` and the discounted returns ``(T, S)``.
+
+    ``complete``: the episode terminated inside the recording (not cut by its end, nor truncated
+    at the time limit), so its returns are known. A segment without one active USV's step (the
+    padding of :func:`_append`) is left out.
+    """
     t_len, n = demo.starts.shape
     returns = np.zeros((t_len, n), dtype=np.float32)
     running = np.zeros(n, dtype=np.float32)
     for t in range(t_len - 1, -1, -1):
         running = demo.rewards[t] + gamma * running * (~demo.dones[t])
         returns[t] = running
+    ended = demo.dones & ~demo.truncations()
+    active = observed_active(demo.obs, batch_ndim=2)
     segments = []
     for s in range(n):
         bounds = list(np.flatnonzero(demo.starts[:, s])) + [t_len]
         for t0, t1 in zip(bounds[:-1], bounds[1:], strict=True):
-            segments.append((s, int(t0), int(t1 - t0), bool(demo.dones[t1 - 1, s])))
+            if active[t0:t1, s].any():
+                segments.append((s, int(t0), int(t1 - t0), bool(ended[t1 - 1, s])))
     return segments, returns
 
 
@@ -284,10 +304,15 @@ def _sequence_outputs(
 def _flatten(
     demo: Demonstrations, returns: np.ndarray, device: Any
 ) -> tuple[dict[str, th.Tensor], th.Tensor, th.Tensor]:
-    """The recording as flat ``(T * S, ...)`` tensors: observations, teacher actions, returns."""
+    """The recording as flat ``(T * S, ...)`` tensors: observations, teacher actions, returns.
+
+    The teacher actions of failed USVs' rows are NaN: the BC term skips them (a failed USV's action
+    is ignored, so its label is no signal; the heuristic would still chase remembered evaders there).
+    """
     t_len, n = demo.starts.shape
     flat_obs = {k: th.as_tensor(v.reshape(t_len * n, *v.shape[2:]), device=device) for k, v in demo.obs.items()}
-    flat_act = th.as_tensor(demo.actions.reshape(t_len * n, 2), device=device)
+    actions = np.where(observed_active(demo.obs, batch_ndim=2)[..., None], demo.actions, np.nan)
+    flat_act = th.as_tensor(actions.reshape(t_len * n, 2).astype(np.float32), device=device)
     flat_ret = th.as_tensor(returns.reshape(t_len * n), device=device)
     return flat_obs, flat_act, flat_ret
 
@@ -314,9 +339,12 @@ def _batch_losses(
     mean, value = _sequence_outputs(policy, flat_obs, idx_t, longest, len(batch), valid_t)
     mask = th.as_tensor(valid.reshape(-1), device=device, dtype=th.float32)
     vmask = mask * th.as_tensor(np.array([seg[3] for seg in batch] * longest), dtype=th.float32, device=device)
-    bc = (bc_error(mean, flat_act[idx_t], bc_metric) * mask).sum() / mask.sum()
+    target = flat_act[idx_t]
+    taught = (mask > 0) & ~th.isnan(target[:, 0])  # real steps of active USVs (see _flatten)
+    bmask = taught.float()
+    bc = bc_error(mean[taught], target[taught], bc_metric).sum() / bmask.sum().clamp(min=1.0)
     vf = (((value - flat_ret[idx_t]) ** 2) * vmask).sum() / vmask.sum().clamp(min=1.0)
-    return bc, vf, mask, vmask
+    return bc, vf, bmask, vmask, mask
 
 
 def evaluate_bc(policy: Any, demo: Demonstrations, batch_episodes: int = 32, gamma: float = 0.99) -> dict[str, float]:
@@ -329,8 +357,9 @@ def evaluate_bc(policy: Any, demo: Demonstrations, batch_episodes: int = 32, gam
     :param demo: the recording.
     :param batch_episodes: episodes per forward pass (memory, not the result).
     :param gamma: discount of the returns.
-    :return: ``bc_loss`` (squared error of the mean action, per transition) and ``value_loss``
-        (over the episodes that end inside the recording).
+    :return: ``bc_loss`` (the MSE of the mean action per transition of an active USV, whatever
+        ``bc_metric`` a fit used) and ``value_loss`` (over the episodes that terminate inside the
+        recording).
     """
     segments, returns = _episodes(demo, gamma)
     n = demo.starts.shape[1]
@@ -339,7 +368,7 @@ def evaluate_bc(policy: Any, demo: Demonstrations, batch_episodes: int = 32, gam
     bc_sum = vf_sum = bc_n = vf_n = 0.0
     with th.no_grad():
         for b0 in range(0, len(segments), batch_episodes):
-            bc, vf, mask, vmask = _batch_losses(
+            bc, vf, mask, vmask, _ = _batch_losses(
                 policy, segments[b0 : b0 + batch_episodes], n, flat_obs, flat_act, flat_ret
             )
             bc_sum += float(bc) * float(mask.sum())
@@ -421,11 +450,13 @@ def fit(
 
         iterator = tqdm(iterator, desc="behaviour cloning", unit="epoch", initial=first_epoch, total=epochs)
     for epoch in iterator:
-        bc_sum = vf_sum = bc_n = vf_n = 0.0
+        bc_sum = vf_sum = bc_n = vf_n = real = 0.0
         computed = 0
         for chosen in _minibatches(lengths, batch_episodes, rng, bucket):
             batch = [segments[i] for i in chosen]
-            bc, vf, mask, vmask = _batch_losses(policy, batch, n, flat_obs, flat_act, flat_ret, skip_padding, bc_metric)
+            bc, vf, mask, vmask, steps = _batch_losses(
+                policy, batch, n, flat_obs, flat_act, flat_ret, skip_padding, bc_metric
+            )
             loss = bc + vf_coef * vf
             optimiser.zero_grad()
             loss.backward()
@@ -435,11 +466,12 @@ def fit(
             bc_n += float(mask.sum())
             vf_sum += float(vf.detach()) * float(vmask.sum())
             vf_n += float(vmask.sum())
-            computed += mask.numel()  # padded steps included
+            real += float(steps.sum())
+            computed += steps.numel()  # padded steps included
         history = {
             "bc_loss": bc_sum / max(bc_n, 1.0),
             "value_loss": vf_sum / max(vf_n, 1.0),
-            "padded_fraction": 1.0 - bc_n / max(computed, 1),
+            "padded_fraction": 1.0 - real / max(computed, 1),
         }
         if progress:
             iterator.set_postfix(history)
@@ -705,6 +737,7 @@ class _WarmStartState:
     def save_recording(self, stage: int, demo: Demonstrations) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
         arrays = {"actions": demo.actions, "starts": demo.starts, "rewards": demo.rewards, "dones": demo.dones}
+        arrays["truncated"] = demo.truncations()
         arrays.update({f"obs.{k}": v for k, v in demo.obs.items()})
         tmp = self.path / f"recording_{stage}.partial.npz"
         np.savez(tmp, **arrays)
@@ -716,22 +749,37 @@ class _WarmStartState:
             return None
         with np.load(file) as data:
             obs = {k[4:]: data[k] for k in data.files if k.startswith("obs.")}
-            return Demonstrations(obs, data["actions"], data["starts"], data["rewards"], data["dones"])
+            truncated = data["truncated"] if "truncated" in data.files else None  # older recordings lack it
+            return Demonstrations(obs, data["actions"], data["starts"], data["rewards"], data["dones"], truncated)
 
 
 def _append(a: Demonstrations, b: Demonstrations) -> Demonstrations:
     """Join two recordings of possibly different lengths: the longer is cut to the shorter's length
-    in chunks laid side by side (each chunk's first step is marked as an episode start)."""
+    in chunks laid side by side (each chunk's first step is marked as an episode start). A last,
+    shorter chunk is padded to that length with an all-zero episode (a failed USV's observation),
+    which :func:`_episodes` leaves out: no recorded step is lost."""
     t = min(a.starts.shape[0], b.starts.shape[0])
+
+    def cut(v: np.ndarray, t0: int, fill: Any = 0) -> np.ndarray:
+        part = v[t0 : t0 + t]
+        if len(part) == t:
+            return part
+        return np.concatenate([part, np.full((t - len(part), *v.shape[1:]), fill, dtype=v.dtype)])
 
     def chunks(d: Demonstrations) -> list[Demonstrations]:
         parts = []
-        for t0 in range(0, d.starts.shape[0] - t + 1, t):
-            sl = slice(t0, t0 + t)
-            starts = d.starts[sl].copy()
+        for t0 in range(0, d.starts.shape[0], t):
+            starts = cut(d.starts, t0, True).copy()
             starts[0] = True
             parts.append(
-                Demonstrations({k: v[sl] for k, v in d.obs.items()}, d.actions[sl], starts, d.rewards[sl], d.dones[sl])
+                Demonstrations(
+                    {k: cut(v, t0) for k, v in d.obs.items()},
+                    cut(d.actions, t0),
+                    starts,
+                    cut(d.rewards, t0),
+                    cut(d.dones, t0, False),
+                    cut(d.truncations(), t0, False),
+                )
             )
         return parts
 

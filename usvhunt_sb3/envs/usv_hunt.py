@@ -57,7 +57,7 @@ Version history:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -77,6 +77,8 @@ __all__ = [
     "GLOBAL_USV_FEATURES",
     "GLOBAL_EVADER_FEATURES",
     "MEMORY_FEATURES",
+    "observed_active",
+    "segment_closest_approach",
 ]
 
 FRIEND_FEATURES = ("d", "x", "y", "dv", "dv_x", "dv_y", "q_ij", "q_ji")
@@ -719,6 +721,27 @@ def _move(
     closest = np.full((len(envs), n, n), np.inf)
     closest[pw, pi, pj] = closest[pw, pj, pi] = closest_pairs
     return moved, closest
+
+
+def observed_active(obs: Mapping[str, np.ndarray], batch_ndim: int = 1) -> np.ndarray:
+    """Which rows of an observation batch belong to an active USV, from the observation alone.
+
+    A failed USV observes all zeros, every key included (docs/environment.md section 9); an active
+    one always has rows in the critic's ``global_usvs`` set, which has no range limit, so its mask
+    decides when it is present. Without it (an actor-only batch) a row counts as active when any of
+    its values is non-zero, which also takes for failed a lone USV at rest that sees nothing and
+    acted 0 (a case without a teacher signal worth learning).
+
+    :param obs: ``{key: (*batch, ...)}`` observation batch (numpy arrays).
+    :param batch_ndim: number of leading batch axes (1: ``(S, ...)``; 2: time-major ``(T, S, ...)``).
+    :return: boolean array of shape ``batch``.
+    """
+    if "global_usvs_mask" in obs:
+        return np.asarray(obs["global_usvs_mask"]).max(axis=-1) > 0.5
+    rows = [(np.asarray(v) != 0).reshape(*np.shape(v)[:batch_ndim], -1).any(axis=-1) for v in obs.values()]
+    if not rows:
+        raise ValueError("observed_active needs a non-empty observation")
+    return np.logical_or.reduce(rows)
 
 
 def segment_closest_approach(rel_start: np.ndarray, rel_end: np.ndarray) -> np.ndarray:

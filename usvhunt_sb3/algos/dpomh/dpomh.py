@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import explained_variance
 
 from usvhunt_sb3.algos.dpomh.policies import DPOMHPolicy
-from usvhunt_sb3.algos.dpomh.teacher import TEACHER_KEY, TeacherRolloutBuffer
+from usvhunt_sb3.algos.dpomh.teacher import TEACHER_ACTIVE_KEY, TEACHER_KEY, TeacherRolloutBuffer
 from usvhunt_sb3.contract import split_keys
 
 __all__ = ["DPOMHPPO", "check_bc_min_friends", "check_bc_sparse_coef", "check_capacity_compatible"]
@@ -388,6 +388,8 @@ class DPOMHPPO(RecurrentPPO):
                 observations = dict(rollout_data.observations)
                 teacher_actions = observations.pop(TEACHER_KEY)
                 mask = rollout_data.mask > 1e-8
+                # the teacher terms skip failed USVs: their action is ignored, their label no signal
+                taught = mask & (observations.pop(TEACHER_ACTIVE_KEY) > 0.5)
                 values, log_prob, entropy = self.policy.evaluate_actions(
                     observations, rollout_data.actions, rollout_data.lstm_states, rollout_data.episode_starts
                 )
@@ -416,17 +418,18 @@ class DPOMHPPO(RecurrentPPO):
                 if self.bc_min_friends > 0:
                     # Only where the USV sees enough friends; the mean over those rows (0 if none).
                     friends = (observations[FRIENDS_MASK_KEY] > 0.5).sum(dim=-1)
-                    rows = (mask & (friends >= self.bc_min_friends)).float()
-                    bc_rows.append(rows.sum().item() / max(mask.sum().item(), 1))
+                    rows = (taught & (friends >= self.bc_min_friends)).float()
+                    bc_rows.append(rows.sum().item() / max(taught.sum().item(), 1))
                     error = bc_error(mean, teacher_actions, self.bc_metric)
                     bc_loss = (error * rows).sum() / rows.sum().clamp(min=1.0)
                     if self.bc_sparse_coef > 0:
-                        sparse = mask.float() - rows  # valid rows below the threshold
+                        sparse = taught.float() - rows  # active rows below the threshold
                         sparse_loss = (error * sparse).sum() / sparse.sum().clamp(min=1.0)
                         bc_sparse_losses.append(sparse_loss.item())
                         sparse_term = self.bc_sparse_coef * sparse_loss
                 else:
-                    bc_loss = th.mean(bc_error(mean, teacher_actions, self.bc_metric)[mask])
+                    error = bc_error(mean, teacher_actions, self.bc_metric)
+                    bc_loss = (error * taught.float()).sum() / taught.float().sum().clamp(min=1.0)
                 bc_losses.append(bc_loss.item())
                 loss = (
                     policy_loss

@@ -17,17 +17,23 @@ from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
 from sb3_contrib.common.recurrent.type_aliases import RecurrentDictRolloutBufferSamples
 
 from usvhunt_sb3.contract import is_critic_key
+from usvhunt_sb3.envs.usv_hunt import observed_active
 from usvhunt_sb3.policies.guard import check_separation, guard_actions
 
-__all__ = ["TEACHER_KEY", "ModelTeacher", "TeacherRolloutBuffer"]
+__all__ = ["TEACHER_ACTIVE_KEY", "TEACHER_KEY", "ModelTeacher", "TeacherRolloutBuffer"]
 
 #: Key under which a minibatch's ``observations`` carry the teacher's actions (no encoder reads it).
 TEACHER_KEY = "__teacher_action__"
+#: Key of the rows whose USV was active (1) or failed (0): a failed USV's action is ignored, so its
+#: teacher label is no signal (the heuristic would still chase its remembered evaders there).
+TEACHER_ACTIVE_KEY = "__teacher_active__"
 
 
 class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
     """sb3-contrib's recurrent Dict rollout buffer plus a ``(n_steps, n_envs, action_dim)`` array of
-    teacher actions, padded like the actions into each minibatch (``observations[TEACHER_KEY]``).
+    teacher actions, padded like the actions into each minibatch (``observations[TEACHER_KEY]``),
+    and whether each row's USV was active (``observations[TEACHER_ACTIVE_KEY]``, from
+    :func:`~usvhunt_sb3.envs.usv_hunt.observed_active`).
 
     Arguments are :class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer`'s.
     """
@@ -36,6 +42,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         """Clear the buffer (and the teacher labels)."""
         super().reset()
         self.teacher_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
+        self.teacher_active = np.ones((self.buffer_size, self.n_envs), dtype=np.float32)
         self.labelled = False
 
     def label(self, teacher: Callable[..., np.ndarray]) -> None:
@@ -47,6 +54,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         for t in range(self.buffer_size):
             obs = {k: self.observations[k][t] for k in keys}
             self.teacher_actions[t] = teacher(obs, episode_start=self.episode_starts[t] > 0.5)
+            self.teacher_active[t] = observed_active({k: v[t] for k, v in self.observations.items()})
         self.labelled = True
 
     def get(self, batch_size: int | None = None) -> Generator[RecurrentDictRolloutBufferSamples, None, None]:
@@ -56,6 +64,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         """
         if not self.generator_ready:
             self.teacher_actions = self.swap_and_flatten(self.teacher_actions)
+            self.teacher_active = self.swap_and_flatten(self.teacher_active)
         yield from super().get(batch_size)
 
     def _get_samples(self, batch_inds: np.ndarray, env_change: np.ndarray, env: Any = None) -> Any:
@@ -63,6 +72,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         if self.labelled:
             padded = self.pad(self.teacher_actions[batch_inds]).reshape(-1, self.action_dim)
             samples.observations[TEACHER_KEY] = padded
+            samples.observations[TEACHER_ACTIVE_KEY] = self.pad_and_flatten(self.teacher_active[batch_inds])
         return samples
 
 
