@@ -34,7 +34,13 @@ from typing import Any
 
 import numpy as np
 
-from usvhunt_sb3.evaluation import PAIRED_FIELDS, format_paired, paired_difference, proportion_interval
+from usvhunt_sb3.evaluation import (
+    PAIRED_FIELDS,
+    check_disjoint_blocks,
+    format_paired,
+    paired_difference,
+    proportion_interval,
+)
 from usvhunt_sb3.provenance import read_records, write_results
 
 
@@ -43,6 +49,7 @@ def _block(rec: Mapping[str, Any]) -> tuple[str, int, tuple[int, ...]]:
 
 
 def _check_episodes(records: Sequence[Mapping[str, Any]]) -> None:
+    check_disjoint_blocks(records)
     for rec in records:
         if "episode_records" not in rec:
             raise ValueError(

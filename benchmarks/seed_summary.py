@@ -36,14 +36,25 @@ import argparse
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from usvhunt_sb3.evaluation import METRICS, confidence_interval, paired_values, samples_to_resolve
+from usvhunt_sb3.evaluation import (
+    METRICS,
+    check_disjoint_blocks,
+    confidence_interval,
+    paired_values,
+    samples_to_resolve,
+)
 from usvhunt_sb3.provenance import read_records
 
 DEFAULT_METRICS = ("success_rate", "completion_time_s", "collisions_per_episode", "reward_per_step")
 
 
 def _per_policy(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, int], dict[str, dict[tuple, Any]]]:
-    """``{(scenario, failures): {method: {eval_seeds: record}}}``; a block written twice counts once."""
+    """``{(scenario, failures): {method: {eval_seeds: record}}}``; a block written twice counts once.
+
+    :raises ValueError: if a policy has two different blocks that share seeds (see
+        :func:`~usvhunt_sb3.evaluation.check_disjoint_blocks`).
+    """
+    check_disjoint_blocks(records)
     blocks: dict[tuple[str, int], dict[str, dict[tuple, Mapping[str, Any]]]] = {}
     for rec in records:
         group = blocks.setdefault((str(rec["scenario"]), int(rec.get("failures", 0))), {})

@@ -136,3 +136,16 @@ def test_rates_pool_each_policys_own_blocks_with_the_wilson_interval(tmp_path, c
     assert "give --baseline (paired differences) or --rates" in capsys.readouterr().err
     with pytest.raises(ValueError, match="no episode_records"):
         MOD["pooled_rates"]([{"method": "rule", "scenario": "12v6"}])
+
+
+def test_overlapping_blocks_of_one_policy_are_refused():
+    # 50 and 100 episodes from one --seed-base: the first 50 would count twice
+    short, long = _rec("a", [True] * 2), _rec("a", [True, False, False, False])
+    base = _rec("b", [True, False, False, False])
+    for fn, args in ((MOD["pooled_rates"], ()), (MOD["paired_rows"], ("b",))):
+        with pytest.raises(ValueError, match=r"'a' \(12v6, failures 0\) has two overlapping blocks of seeds"):
+            fn([short, long, base], *args)
+    same = MOD["pooled_rates"]([long, dict(long), base])  # the same block read twice counts once
+    assert [r["episodes"] for r in same] == [4, 4]
+    # disjoint blocks and other failure counts are fine
+    assert MOD["pooled_rates"]([long, _rec("a", [True] * 4, base=30000), _rec("a", [True], failures=6)])

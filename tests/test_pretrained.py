@@ -50,6 +50,9 @@ def test_export_policy_drops_the_optimiser_state_and_acts_the_same(tmp_path):
     assert out == tmp_path / "shipped.zip" and out.stat().st_size < (tmp_path / "trained.zip").stat().st_size
     shipped = DPOMHPPO.load(out)
     assert not shipped.policy.optimizer.state_dict()["state"]
+    # the fresh optimiser keeps the policy's settings (Adam's eps), not torch's defaults
+    assert model.policy.optimizer_kwargs.get("eps") == 1e-5
+    assert shipped.policy.optimizer.param_groups[0]["eps"] == model.policy.optimizer.param_groups[0]["eps"] == 1e-5
     obs = env.reset()
     start = np.ones(3, dtype=bool)
     np.testing.assert_array_equal(

@@ -189,3 +189,10 @@ def test_pool_pairs_every_pair_s_episodes_into_one_interval(tmp_path, capsys):
     shifted[1]["episode_records"][1]["seed"] = 20000  # not the same episodes
     with pytest.raises(ValueError, match="different episodes"):
         MOD["pooled_gaps"](shifted, [("a0", "b0")], ["completion_time_s"])
+
+
+def test_overlapping_blocks_of_one_policy_are_refused():
+    recs = [_full("a0", 1.0, 200.0, 10000, 100), _full("a0", 0.5, 300.0, 10000, 50)]
+    with pytest.raises(ValueError, match=r"overlapping blocks of seeds, 10000..10049 \(50 episodes\) and 10000..10099"):
+        MOD["summarise_seeds"](recs, ["success_rate"])
+    assert MOD["summarise_seeds"]([recs[0], _full("a0", 0.5, 300.0, 10100, 50)], ["success_rate"])  # disjoint

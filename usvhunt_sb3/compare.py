@@ -46,7 +46,8 @@ Experiments (``--experiment``, ``all`` runs them in this order and reuses traine
 Evaluation is the same for every method: the episode seeds ``eval_seed_base + k`` (k < episodes),
 deterministic actions, full difficulty (d = 1), the same world parameters (``t_max``,
 ``--env-kwargs``). Statistics are over all episodes of all training seeds (mean, sample std and the
-95 % Student-t interval of the mean, :func:`~usvhunt_sb3.evaluation.confidence_interval`); the
+95 % Student-t interval of the mean, :func:`~usvhunt_sb3.evaluation.confidence_interval`; the success
+rate's is Wilson's, :func:`~usvhunt_sb3.evaluation.proportion_interval`); the
 standard deviation of the per-seed means is reported as ``<metric>_seed_std``, and :func:`seed_gaps`
 gives the first trained method's gap over each other method paired by training seed, with its
 95 % interval over seeds (``gaps`` in ``results.json``, a table in ``results.md``). Robustness efficiency
@@ -1488,7 +1489,7 @@ def _report(
         "finished": _dt.datetime.now().isoformat(timespec="seconds") if final else None,
         "wall_time_s": time.time() - started,
         "complete": final,
-        "ci_method": "Student t, 95%, over all episodes of all seeds (sample std, ddof=1); success_rate clipped",
+        "ci_method": "Student t, 95%, over all episodes of all seeds (sample std, ddof=1); success_rate: Wilson score",
         "stats": stats,
         "failed": failed,
         "records": records,
@@ -1624,7 +1625,8 @@ def render_markdown(
         f"Evaluation: {settings.episodes} episodes per model (seeds {settings.eval_seed_base}.."
         f"{settings.eval_seed_base + settings.episodes - 1}, the same for every method), deterministic "
         f"actions, full difficulty, t_max {settings.t_max or HuntConfig().t_max:g} s; training seeds {seeds}. "
-        "Values: mean ± 95 % CI half-width (Student t) over all episodes of all seeds; completion "
+        "Values: mean ± 95 % CI half-width (Student t; success: Wilson, the larger side) over all episodes "
+        "of all seeds; completion "
         "time is t_max when not completed.",
     ]
     if settings.guard is not None:

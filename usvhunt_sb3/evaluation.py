@@ -9,8 +9,9 @@ and a recurrent model keeps its RNN state across the steps of an episode.
 
 Metrics (docs/environment.md section 11), one record per episode, and their mean, sample standard
 deviation (``ddof=1``) and 95 % confidence interval of the mean over episodes, using Student's
-t-distribution with ``n - 1`` degrees of freedom (``mean +- t * std / sqrt(n)``; the interval of
-``success_rate`` is clipped to [0, 1]; with a single episode ``std`` is 0 and the interval NaN):
+t-distribution with ``n - 1`` degrees of freedom (``mean +- t * std / sqrt(n)``; with a single
+episode ``std`` is 0 and the interval NaN), except ``success_rate``, whose interval is Wilson's
+score interval (:func:`proportion_interval`, inside [0, 1]; its half-width is the larger side):
 
 =========================  ====================================================================
 ``success_rate``           fraction of episodes where every evader was captured before T_max
@@ -55,6 +56,7 @@ __all__ = [
     "PAIRED_FIELDS",
     "REWARD_TERM_KEYS",
     "HuntEvalCallback",
+    "check_disjoint_blocks",
     "confidence_interval",
     "proportion_interval",
     "samples_to_resolve",
@@ -218,6 +220,38 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float
         values = [float(r[key]) for r in records]
         out[metric] = proportion_interval(values) if metric == "success_rate" else confidence_interval(values)
     return out
+
+
+def check_disjoint_blocks(records: Sequence[Mapping[str, Any]]) -> None:
+    """Refuse two different blocks of one policy, scenario and failure count that share a seed.
+
+    Records are pooled block by block; the same block read twice counts once, but two overlapping
+    blocks (a 50-episode and a 100-episode run from one ``--seed-base``) would count the shared
+    episodes twice: a biased mean and an interval too narrow.
+
+    :param records: heuristic_oracle records (``method``, ``scenario``, ``failures``, and
+        ``episode_records`` (their seeds) or ``eval_seeds`` (``[first, last]``, inclusive)).
+    :raises ValueError: naming the policy and the two blocks.
+    """
+    seen: dict[tuple[str, str, int], set[frozenset[int]]] = {}
+    for rec in records:
+        episodes = rec.get("episode_records")
+        if episodes:
+            seeds = frozenset(int(e["seed"]) for e in episodes)
+        else:
+            bounds = [int(x) for x in rec.get("eval_seeds") or ()]
+            seeds = frozenset(range(bounds[0], bounds[-1] + 1)) if bounds else frozenset()
+        seen.setdefault((str(rec["method"]), str(rec["scenario"]), int(rec.get("failures", 0))), set()).add(seeds)
+    for (method, scenario, failures), blocks in seen.items():
+        listed = sorted(blocks, key=lambda block: (min(block, default=0), len(block)))
+        for i, first in enumerate(listed):
+            for second in listed[i + 1 :]:
+                if first & second:
+                    raise ValueError(
+                        f"{method!r} ({scenario}, failures {failures}) has two overlapping blocks of seeds, "
+                        f"{min(first)}..{max(first)} ({len(first)} episodes) and {min(second)}..{max(second)} "
+                        f"({len(second)}): their common episodes would count twice; give only one of the files"
+                    )
 
 
 def paired_values(
@@ -508,7 +542,7 @@ def evaluate(
         "records": records,
         "metrics": stats,
         "reward_terms": {key: confidence_interval([float(r[key]) for r in records]) for key in REWARD_TERM_KEYS},
-        "ci_method": "Student t, 95%, sample std (ddof=1); success_rate clipped to [0, 1]",
+        "ci_method": "Student t, 95%, sample std (ddof=1); success_rate: Wilson score, 95%",
     }
     result.update({metric: s["mean"] for metric, s in stats.items()})
     return result

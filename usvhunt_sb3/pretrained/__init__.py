@@ -52,12 +52,16 @@ def pretrained_info(name: str = "dpomh_12v6") -> dict[str, Any]:
 
 
 def fresh_optimiser(model: Any) -> None:
-    """Give ``model.policy`` a new optimiser of its class and learning rate, without moments.
+    """Give ``model.policy`` a new optimiser of its class, learning rate and settings (for
+    DPOMHPPO, Adam's ``eps`` 1e-5 from ``optimizer_kwargs``), without moments.
 
-    :param model: a loaded SB3 model (its ``policy`` has ``optimizer`` and ``optimizer_class``).
+    :param model: a loaded SB3 model (its ``policy`` has ``optimizer``, ``optimizer_class`` and
+        ``optimizer_kwargs``).
     """
     policy = model.policy
-    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=policy.optimizer.param_groups[0]["lr"])
+    kwargs = dict(getattr(policy, "optimizer_kwargs", None) or {})
+    kwargs["lr"] = policy.optimizer.param_groups[0]["lr"]
+    policy.optimizer = policy.optimizer_class(policy.parameters(), **kwargs)
 
 
 def export_policy(source: str | Path, destination: str | Path) -> Path:
