@@ -54,7 +54,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         for t in range(self.buffer_size):
             obs = {k: self.observations[k][t] for k in keys}
             self.teacher_actions[t] = teacher(obs, episode_start=self.episode_starts[t] > 0.5)
-            self.teacher_active[t] = observed_active({k: v[t] for k, v in self.observations.items()})
+        self.teacher_active[:] = observed_active(self.observations, batch_ndim=2)  # (n_steps, n_envs)
         self.labelled = True
 
     def get(self, batch_size: int | None = None) -> Generator[RecurrentDictRolloutBufferSamples, None, None]:
