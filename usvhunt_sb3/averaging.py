@@ -131,13 +131,13 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path, weights: S
     :raises FileNotFoundError: if a checkpoint does not exist.
     """
     from .algos import DPOMHPPO
+    from .evaluation import resolve_checkpoint  # a checkpoint, or "pretrained" for the shipped policy
     from .pretrained import fresh_optimiser
-    from .train import _init_path  # a checkpoint, or "pretrained" for the shipped policy
 
     if not paths:
         raise ValueError("average_checkpoints: paths is empty; give at least one checkpoint")
     mix = normalised_weights(weights, len(paths))  # before loading anything: fail fast
-    zips = [_init_path(p) for p in paths]
+    zips = [resolve_checkpoint(p) for p in paths]
     models = [DPOMHPPO.load(z, device="cpu") for z in zips]
     try:
         averaged = average_state_dicts([m.policy.state_dict() for m in models], mix)

@@ -73,7 +73,7 @@ from . import __version__
 from .algos import DPOMHPPO
 from .callbacks import CurriculumCallback, HuntMetricsCallback
 from .config import HuntConfig
-from .evaluation import HuntEvalCallback
+from .evaluation import HuntEvalCallback, resolve_checkpoint
 from .extractors import HistogramExtractor, MinimapExtractor, RelationalFEBExtractor
 from .vec_env import make_vec_env
 from .zoo import (
@@ -470,7 +470,7 @@ def train(
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; registered: {sorted(ALGOS)}")
-    init_path = None if init_from is None else _init_path(init_from)
+    init_path = None if init_from is None else resolve_checkpoint(init_from)
     spec = ALGOS[algo]
     if num_threads is not None and num_threads > 0:
         th.set_num_threads(int(num_threads))
@@ -500,7 +500,7 @@ def train(
     elif recorded:
         # Stopped before its first checkpoint: start again from the same weights.
         if init_path is None:
-            init_path = _init_path(recorded)
+            init_path = resolve_checkpoint(recorded)
         elif Path(recorded) != init_path:
             raise ValueError(f"--resume: the run started from --init-from {recorded}, not {init_path}")
     hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
@@ -742,7 +742,7 @@ def _bc_teacher_record(hp: Mapping[str, Any]) -> dict[str, Any]:
     import hashlib
 
     # (teacher_handover needs teacher_model, so it is recorded here too)
-    teacher = "heuristic" if hp.get("teacher_model") is None else _init_path(hp["teacher_model"])
+    teacher = "heuristic" if hp.get("teacher_model") is None else resolve_checkpoint(hp["teacher_model"])
     digest = None if teacher == "heuristic" else hashlib.sha256(Path(teacher).read_bytes()).hexdigest()
     record = {"model": str(teacher), "sha256": digest, "guard": hp.get("teacher_guard")}
     if hp.get("teacher_handover") is not None:
@@ -772,7 +772,7 @@ def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:
         from .algos.dpomh.teacher import ModelTeacher
         from .evaluation import load_model
 
-        teacher = ModelTeacher(load_model(_init_path(hp["teacher_model"]), config, device="cpu"), config, guard)
+        teacher = ModelTeacher(load_model(resolve_checkpoint(hp["teacher_model"]), config, device="cpu"), config, guard)
         if hp.get("teacher_handover") is None:
             return teacher
         from .policies.handover import add_hunt_handover
@@ -781,13 +781,6 @@ def make_bc_teacher(hp: Mapping[str, Any], config: HuntConfig) -> Any:
         return add_hunt_handover(teacher, config, hp["teacher_handover"], to)
     teacher = HeuristicPolicy(config, **hp.get("teacher_kwargs", {}))
     return teacher if guard is None else add_separation_guard(teacher, config, guard)
-
-
-def _init_path(init_from: str | Path) -> Path:
-    """The checkpoint ``init_from`` names (``"pretrained"``: the shipped policy)."""
-    from .evaluation import resolve_checkpoint
-
-    return resolve_checkpoint(init_from)  # it takes "pretrained" too
 
 
 def _init_weights(model: BaseAlgorithm, path: Path, verbose: int, warm_start: bool = False) -> None:
