@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch as th
 
+from usvhunt_sb3 import evaluation as evaluation_module
 from usvhunt_sb3.algos import DPOMHPPO
 from usvhunt_sb3.config import HuntConfig
 from usvhunt_sb3.evaluation import (
     EVAL_SEED_BASE,
     METRICS,
     REWARD_TERM_KEYS,
+    VALIDATION_SEED_BASE,
+    HuntEvalCallback,
     confidence_interval,
     evaluate,
     load_model,
@@ -190,3 +194,38 @@ def test_the_result_says_how_failures_were_drawn():
     drawn = evaluate("heuristic", "6v3", episodes=1, t_max=10.0, max_failures=2, failures_uniform=True)
     assert drawn["max_failures"] == 2 and drawn["failures_uniform"] is True
     assert evaluate("heuristic", "6v3", episodes=1, t_max=10.0)["failures_uniform"] is False
+
+
+def test_evaluation_during_training_validates_on_its_own_seeds(monkeypatch):
+    """best_model.zip is chosen on a validation block, not on the test seeds that score it."""
+    played: list[list[int]] = []
+
+    def fake_evaluate(model, config, seeds=None, **kwargs):
+        played.append(list(seeds))
+        return {"success_rate": 0.5, "completion_time_s": 10.0, "reward_per_step": 0.0, "collisions_per_episode": 0}
+
+    monkeypatch.setattr(evaluation_module, "evaluate", fake_evaluate)
+    callback = HuntEvalCallback(HuntConfig.from_scenario("6v3"), eval_freq=10, episodes=3)
+    logged: dict[str, float] = {}
+    model = SimpleNamespace(
+        get_env=lambda: None, logger=SimpleNamespace(record=logged.__setitem__), num_timesteps=10, save=print
+    )
+    callback.init_callback(model)
+    callback.run_evaluation()
+    assert played == [[VALIDATION_SEED_BASE + k for k in range(3)]] and logged["eval/success_rate"] == 0.5
+    assert not set(played[0]) & set(range(EVAL_SEED_BASE, EVAL_SEED_BASE + 10**6))
+    state = callback.state_dict()
+    assert state["seed_base"] == VALIDATION_SEED_BASE
+
+    # A run saved before the validation block kept its best score on the test seeds: a resumed
+    # run goes on comparing there; one with no score yet takes the validation block.
+    legacy = HuntEvalCallback(HuntConfig.from_scenario("6v3"), eval_freq=10)
+    legacy.load_state_dict({"best_score": [0.4, -12.0, 0.0], "last_eval_step": 20})
+    assert legacy.seed_base == EVAL_SEED_BASE and legacy.best_score == (0.4, -12.0, 0.0)
+    fresh = HuntEvalCallback(HuntConfig.from_scenario("6v3"), eval_freq=10, seed_base=7)
+    fresh.load_state_dict({"best_score": None, "last_eval_step": 0})
+    assert fresh.seed_base == 7
+    fresh.load_state_dict(state)
+    assert fresh.seed_base == VALIDATION_SEED_BASE
+    with pytest.raises(ValueError, match="seed_base=-1 must be >= 0"):
+        HuntEvalCallback(HuntConfig.from_scenario("6v3"), eval_freq=10, seed_base=-1)

@@ -15,6 +15,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor
 from torch import nn
 
 from usvhunt_sb3.config import HuntConfig
+from usvhunt_sb3.evaluation import VALIDATION_SEED_BASE
 from usvhunt_sb3.extractors import FEBExtractor
 from usvhunt_sb3.train import (
     ALGOS,
@@ -346,6 +347,7 @@ def test_train_then_resume_continues_the_step_counter(tmp_path):
     zip_path, state = find_last_checkpoint(run_dir)
     assert zip_path.name == "rl_model_288_steps.zip" and state["num_timesteps"] == 288
     assert state["curriculum"]["schedule"] == "linear" and state["evaluation"]["best_score"] is not None
+    assert state["evaluation"]["seed_base"] == VALIDATION_SEED_BASE  # not the test seeds 10000+
     first_wall = state["ppo_wall_s"]
     assert first_wall > 0.0
     config = (run_dir / "config.yml").read_text()
@@ -355,6 +357,8 @@ def test_train_then_resume_continues_the_step_counter(tmp_path):
         train("dpomh", "usv_hunt-6v3", n_timesteps=200, **common)
     with pytest.raises(ValueError, match=r"\['n_steps'\] differ"):
         train("dpomh", "usv_hunt-6v3", resume=True, **{**common, "hyperparams": {**TINY, "n_steps": 8}})
+    with pytest.raises(ValueError, match="eval_seed_base=5: this run's best model was scored on seeds from 500000000"):
+        train("dpomh", "usv_hunt-6v3", resume=True, eval_freq=150, eval_seed_base=5, **common)
 
     recorder = StartRecorder()
     model, _ = train("dpomh", "usv_hunt-6v3", n_timesteps=380, resume=True, callback=recorder, **common)

@@ -53,6 +53,7 @@ from .policies.scripted import SCRIPTED_POLICIES, HeuristicPolicy, RandomPolicy,
 __all__ = [
     "EVAL_SEED_BASE",
     "METRICS",
+    "VALIDATION_SEED_BASE",
     "PAIRED_FIELDS",
     "REWARD_TERM_KEYS",
     "HuntEvalCallback",
@@ -73,6 +74,16 @@ __all__ = [
 
 #: Evaluation episode k is reset with seed ``EVAL_SEED_BASE + k``.
 EVAL_SEED_BASE = 10_000
+#: Episode k of the evaluations during training (:class:`HuntEvalCallback`, which picks
+#: ``best_model.zip``) is reset with seed ``VALIDATION_SEED_BASE + k``: a validation block apart
+#: from the test seeds above (and from docs/results.md's blocks, all under 10**6), so that the
+#: checkpoint chosen on it is not scored on the episodes that chose it. Clear of the training
+#: worlds' seeds too (``seed + k``, PPO's resume seeds ``seed + 2**20 + steps``, the warm start's
+#: from ``2**30``).
+VALIDATION_SEED_BASE = 500_000_000
+#: The validation seeds of runs saved before there was a validation block (their best score was
+#: measured on the test seeds; a resumed run keeps comparing on them).
+_LEGACY_VALIDATION_SEED_BASE = EVAL_SEED_BASE
 
 #: Aggregated metric -> per-episode record key.
 METRICS: dict[str, str] = {
@@ -584,9 +595,14 @@ class HuntEvalCallback(BaseCallback):
     and saves ``best_model.zip`` when the score (success rate, then shorter completion time, then
     reward per step) improves. ``eval_freq`` counts timesteps over all slots, like ``n_timesteps``.
 
+    The episodes are the same every time, on seeds ``seed_base + k``: by default the validation
+    block :data:`VALIDATION_SEED_BASE`, not the test seeds of :func:`evaluate` (``10_000 + k``), so
+    that ``best_model.zip`` is not selected on the episodes it is later scored on.
+
     :param config: the training world's config (its difficulty is replaced by 1).
     :param eval_freq: timesteps between evaluations (> 0).
-    :param episodes: episodes per evaluation (seeds :func:`eval_seeds`, the same every time).
+    :param episodes: episodes per evaluation (> 0).
+    :param seed_base: seed of the first evaluation episode (>= 0).
     :param best_model_path: where to save the best model (None: do not save).
     :param deterministic: use the mean action.
     :param verbose: 1 prints each evaluation.
@@ -600,12 +616,16 @@ class HuntEvalCallback(BaseCallback):
         best_model_path: str | Path | None = None,
         deterministic: bool = True,
         verbose: int = 0,
+        seed_base: int = VALIDATION_SEED_BASE,
     ) -> None:
         super().__init__(verbose)
         if eval_freq <= 0:
             raise ValueError(f"eval_freq={eval_freq} must be > 0 (timesteps between evaluations)")
         if episodes < 1:
             raise ValueError(f"episodes={episodes} must be >= 1")
+        if seed_base < 0:
+            raise ValueError(f"seed_base={seed_base} must be >= 0 (seed of the first evaluation episode)")
+        self.seed_base = int(seed_base)
         self.config = config.replace(difficulty=1.0)
         self.eval_freq = int(eval_freq)
         self.episodes = int(episodes)
@@ -644,7 +664,9 @@ class HuntEvalCallback(BaseCallback):
 
         :return: the :func:`evaluate` result.
         """
-        result = evaluate(self.model, self.config, episodes=self.episodes, deterministic=self.deterministic)
+        result = evaluate(
+            self.model, self.config, seeds=eval_seeds(self.episodes, self.seed_base), deterministic=self.deterministic
+        )
         self.last_eval_step = self.num_timesteps
         self.last_result = result
         for metric in ("success_rate", "completion_time_s", "reward_per_step", "collisions_per_episode"):
@@ -662,10 +684,11 @@ class HuntEvalCallback(BaseCallback):
         return result
 
     def state_dict(self) -> dict[str, Any]:
-        """Serialisable state for checkpoints (best score and cadence)."""
+        """Serialisable state for checkpoints (best score, cadence and the seeds it was scored on)."""
         return {
             "best_score": None if self.best_score is None else list(self.best_score),
             "last_eval_step": self.last_eval_step,
+            "seed_base": self.seed_base,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -676,3 +699,9 @@ class HuntEvalCallback(BaseCallback):
         best = state.get("best_score")
         self.best_score = None if best is None else tuple(float(v) for v in best)  # type: ignore[assignment]
         self.last_eval_step = int(state.get("last_eval_step", 0))
+        if "seed_base" in state:
+            self.seed_base = int(state["seed_base"])
+        elif best is not None:
+            # Saved before the validation block: its best score is on the test seeds, and a new
+            # score is only comparable to it on the same episodes.
+            self.seed_base = _LEGACY_VALIDATION_SEED_BASE

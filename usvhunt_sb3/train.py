@@ -4,7 +4,7 @@ Command line::
 
     python -m usvhunt_sb3.train --algo dpomh --env usv_hunt-12v6 \\
         [--conf zoo_configs/dpomh.yml] [--n-timesteps N] [--seed S] [--log-folder logs] \\
-        [--tensorboard-log DIR] [--eval-freq N] [--eval-episodes K] [--save-freq N] \\
+        [--tensorboard-log DIR] [--eval-freq N] [--eval-episodes K] [--eval-seed-base S] [--save-freq N] \\
         [--keep-checkpoints K] [--resume] [--init-from PATH] [--progress | --no-progress] [--num-threads 1] \\
         [--device cpu] [--verbose 1] [--env-kwargs t_max=200 max_failures=2] \\
         [--hyperparams n_steps=64 learning_rate=lin_1e-3 policy_kwargs.lstm_hidden_size=64]
@@ -19,7 +19,8 @@ Run directory ``<log-folder>/<algo>/<env_id>_<seed>/``:
                                       it (``teacher_params``)
 ``checkpoints/rl_model_<n>_steps.*``  ``.zip`` (the model) + ``.json`` (step counter, PPO wall-clock,
                                       curriculum and best-evaluation state); the last few are kept
-``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``)
+``best_model.zip``                    best full-difficulty evaluation (with ``--eval-freq``; on
+                                      validation seeds 500000000 + k, not the test seeds 10000 + k)
 ``pretrained.zip``, ``pretrain.json``  the warm-started model and its report (``pretrain`` section:
                                       behaviour cloning of the heuristic, before PPO)
 ``pretrain_state/``                   the warm start's progress while it runs (recordings, policy
@@ -73,7 +74,7 @@ from . import __version__
 from .algos import DPOMHPPO
 from .callbacks import CurriculumCallback, HuntMetricsCallback
 from .config import HuntConfig
-from .evaluation import HuntEvalCallback, resolve_checkpoint
+from .evaluation import VALIDATION_SEED_BASE, HuntEvalCallback, resolve_checkpoint
 from .extractors import HistogramExtractor, MinimapExtractor, RelationalFEBExtractor
 from .vec_env import make_vec_env
 from .zoo import (
@@ -416,6 +417,7 @@ def train(
     tensorboard_log: str | Path | None = None,
     eval_freq: int = 0,
     eval_episodes: int = 5,
+    eval_seed_base: int | None = None,
     save_freq: int | None = None,
     keep_checkpoints: int = 3,
     resume: bool = False,
@@ -441,7 +443,10 @@ def train(
     :param tensorboard_log: TensorBoard folder; None: ``<run_dir>/tb``; ``""``: no TensorBoard.
     :param eval_freq: timesteps between full-difficulty evaluations (``eval/*`` scalars,
         ``best_model.zip``); 0 disables them.
-    :param eval_episodes: episodes per evaluation (seeds ``10_000 + k``).
+    :param eval_episodes: episodes per evaluation.
+    :param eval_seed_base: seed of the first of them; None: the validation block
+        :data:`~usvhunt_sb3.evaluation.VALIDATION_SEED_BASE`, apart from the test seeds
+        ``10_000 + k`` of :func:`~usvhunt_sb3.evaluation.evaluate`. A resumed run keeps its own.
     :param save_freq: timesteps between checkpoints; None: a tenth of ``n_timesteps`` (at least one
         rollout); <= 0: only at the end and on Ctrl-C.
     :param keep_checkpoints: checkpoints kept.
@@ -573,10 +578,20 @@ def train(
     evaluation = None
     if eval_freq and eval_freq > 0:
         evaluation = HuntEvalCallback(
-            hunt_config, eval_freq, episodes=eval_episodes, best_model_path=run_dir / "best_model.zip", verbose=verbose
+            hunt_config,
+            eval_freq,
+            episodes=eval_episodes,
+            best_model_path=run_dir / "best_model.zip",
+            verbose=verbose,
+            seed_base=VALIDATION_SEED_BASE if eval_seed_base is None else eval_seed_base,
         )
         if state.get("evaluation"):
             evaluation.load_state_dict(state["evaluation"])
+            if eval_seed_base is not None and eval_seed_base != evaluation.seed_base:
+                raise ValueError(
+                    f"eval_seed_base={eval_seed_base}: this run's best model was scored on seeds from "
+                    f"{evaluation.seed_base}; resume without it (or with that value), or start a new run"
+                )
     rollout = model.n_steps * venv.num_envs
     if save_freq is None:
         save_freq = max(rollout, n_timesteps_total // 10)
@@ -861,6 +876,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("-tb", "--tensorboard-log", default=None, help="TensorBoard folder (default: <run_dir>/tb)")
     p.add_argument("--eval-freq", type=int, default=0, help="timesteps between evaluations (default: 0, off)")
     p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (default: 5)")
+    p.add_argument(
+        "--eval-seed-base",
+        type=int,
+        default=None,
+        help=f"seed of the first evaluation episode (default: {VALIDATION_SEED_BASE}, a validation block "
+        "apart from the test seeds 10000+ that evaluate() and compare.py score on)",
+    )
     p.add_argument("--save-freq", type=int, default=None, help="timesteps between checkpoints (default: 10%%)")
     p.add_argument("--keep-checkpoints", type=int, default=3, help="checkpoints kept (default: 3)")
     p.add_argument("--resume", action="store_true", help="continue from the run directory's last checkpoint")
@@ -904,6 +926,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("--seed", args.seed, 0),
         ("--eval-freq", args.eval_freq, 0),
         ("--eval-episodes", args.eval_episodes, 1),
+        ("--eval-seed-base", args.eval_seed_base, 0),
         ("--save-freq", args.save_freq, 1),
         ("--keep-checkpoints", args.keep_checkpoints, 1),
     ):
@@ -935,6 +958,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             tensorboard_log=args.tensorboard_log,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,
+            eval_seed_base=args.eval_seed_base,
             save_freq=args.save_freq,
             keep_checkpoints=args.keep_checkpoints,
             resume=args.resume,
