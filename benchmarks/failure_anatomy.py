@@ -97,7 +97,7 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
         start_centre = env.usv.xy.mean(axis=0).copy()
-        actor.reset()
+        actor.reset(seed)
         start = np.ones(len(agents), dtype=bool)
         in_view, hunters = [], []
         while True:

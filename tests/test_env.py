@@ -740,6 +740,37 @@ def test_set_difficulty():
     assert env.difficulty == 0.5
 
 
+def test_set_difficulty_mid_episode_waits_for_the_reset():
+    """A pending difficulty changes nothing in the running episode: not what it reports, not the
+    memory's speed cap for lost evaders (memory_speed < 1)."""
+    runs = []
+    for pending in (None, 1.0):
+        env = make(6, 3, difficulty=0.0, evader_memory=True, memory_speed=0.5, t_max=120.0)
+        obs, _ = env.reset(seed=3)
+        if pending is not None:
+            env.set_difficulty(pending)
+        steps, lost = [(obs, {})], 0
+        for _ in range(100):
+            obs, rew, _, _, infos = env.step(zero_actions(env))
+            steps.append((obs, rew, {a: info["difficulty"] for a, info in infos.items()}))
+            lost += sum(int(o["evader_memory_mask"].sum()) for o in obs.values())
+        assert lost > 100  # lost evaders are dead-reckoned: the cap is exercised
+        runs.append((steps, env.episode_difficulty, env.difficulty))
+    (plain, d_plain, _), (changed, d_running, d_next) = runs
+    assert d_plain == d_running == 0.0 and d_next == 1.0
+    for a, b in zip(plain, changed, strict=True):
+        assert_trees_equal(a, b)
+
+
+def test_no_failure_on_the_step_that_ends_the_hunt():
+    env = make(3, 1, max_failures=2, failure_interval=1.0)
+    env.reset(seed=0, options={"usv_xy": ring([0, 120, 240], 100.0), "evader_xy": np.zeros((1, 2))})
+    _, _, terms, _, infos = env.step(zero_actions(env))
+    assert all(terms.values())  # captured on the first step, a failure step
+    assert not any(info["failed_now"] for info in infos.values()) and env.usv_active.all()
+    assert {info["failures"] for info in infos.values()} == {0}
+
+
 def test_evader_strategy_by_name_or_callable():
     with pytest.raises(ValueError, match="evader_strategy"):
         make(3, 1, evader_strategy="teleport")

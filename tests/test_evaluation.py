@@ -229,3 +229,26 @@ def test_evaluation_during_training_validates_on_its_own_seeds(monkeypatch):
     assert fresh.seed_base == VALIDATION_SEED_BASE
     with pytest.raises(ValueError, match="seed_base=-1 must be >= 0"):
         HuntEvalCallback(HuntConfig.from_scenario("6v3"), eval_freq=10, seed_base=-1)
+
+
+def test_a_random_actor_record_depends_on_its_seed_alone():
+    """Each episode restarts the random actor's generator: a record is that of its seed, whatever
+    was played before it (paired comparisons and re-runs of a subset rely on it)."""
+    kw = dict(t_max=30.0)
+    alone = evaluate("random", "6v3", seeds=[10001], **kw)["records"][0]
+    after = evaluate("random", "6v3", seeds=[10000, 10001], **kw)["records"][1]
+    assert alone == after
+    policy = RandomPolicy(0)
+    first = policy({"self": np.zeros((3, 4))})
+    policy.seed(0)
+    assert np.array_equal(policy({"self": np.zeros((3, 4))}), first)
+
+
+def test_a_sampling_model_is_seeded_per_episode_and_leaves_torch_rng_alone(tiny_model_path):
+    kw = dict(deterministic=False, t_max=20.0)
+    th.manual_seed(123)
+    before = th.random.get_rng_state()
+    alone = evaluate(str(tiny_model_path), "6v3", seeds=[10001], **kw)["records"][0]
+    assert th.equal(th.random.get_rng_state(), before)  # a training run's stream goes on untouched
+    after = evaluate(str(tiny_model_path), "6v3", seeds=[10000, 10001], **kw)["records"][1]
+    assert alone == after

@@ -333,11 +333,15 @@ class CurriculumCallback(BaseCallback):
             self.total_timesteps = int(self.model._total_timesteps)
         if self.schedule == "linear":
             self.difficulty = self.linear_difficulty(self.model.num_timesteps)
-        # The episodes in progress were reset at the env's previous difficulty.
-        try:
-            previous = np.asarray(self.training_env.get_attr("difficulty", indices=list(self._slots)), dtype=float)
-        except AttributeError:
-            previous = np.full(len(self._slots), np.nan)
+        # The episodes in progress run at the difficulty of their reset (``episode_difficulty``; an env
+        # without it: its ``difficulty``, which a set_difficulty since the reset may have changed).
+        previous = np.full(len(self._slots), np.nan)
+        for name in ("episode_difficulty", "difficulty"):
+            try:
+                previous = np.asarray(self.training_env.get_attr(name, indices=list(self._slots)), dtype=float)
+                break
+            except AttributeError:
+                continue
         self._apply()
         stale = previous != self.difficulty
         if stale.any() and self.model.num_timesteps == 0:

@@ -32,6 +32,7 @@ the set capacities), which plain ``DPOMHPPO.load`` refuses because the observati
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import zipfile
@@ -40,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -459,10 +461,18 @@ class _Actor:
                 "load it with usvhunt_sb3.evaluation.load_model(path, config) to run it on this world"
             )
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode; with ``seed``, a random actor's draws are those of that seed alone, so
+        that an episode's record does not depend on the episodes played before it."""
         self.state = None
         if not self.is_model and hasattr(self.policy, "reset"):
             self.policy.reset()
+        if seed is None:
+            return
+        if not self.is_model and callable(getattr(self.policy, "seed", None)):
+            self.policy.seed(seed)
+        elif self.is_model and not self.deterministic:
+            th.manual_seed(seed)  # the sampled actions
 
     def act(self, obs: dict[str, np.ndarray], episode_start: np.ndarray) -> np.ndarray:
         if self.is_model:
@@ -519,23 +529,11 @@ def evaluate(
     seed_list = [int(s) for s in (eval_seeds(int(episodes)) if seeds is None else seeds)]
     if not seed_list:
         raise ValueError("evaluate needs at least one episode (episodes >= 1 or a non-empty seeds list)")
-    actor = _Actor(policy, cfg, deterministic, seed=seed_list[0])
-    cfg = actor.world_config(cfg)
-    env = USVHuntEnv(cfg)
-    actor.check_space(env)
-    agents = list(env.possible_agents)
-    iterator: Any = seed_list
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(seed_list, desc=f"evaluate {cfg.scenario}", unit="episode")
-    start = time.perf_counter()
-    records = []
-    try:
-        for seed in iterator:
-            records.append(_run_episode(env, actor, agents, seed))
-    finally:
-        env.close()
+    # Loading a checkpoint builds a network, and a sampling model's episodes reseed torch's
+    # generator (per-episode records): the caller's stream (e.g. a training run evaluating between
+    # rollouts) is restored afterwards.
+    with th.random.fork_rng():
+        records, cfg, elapsed = _play(policy, cfg, deterministic, seed_list, progress)
     stats = summarise(records)
     result: dict[str, Any] = {
         "scenario": cfg.scenario,
@@ -549,7 +547,7 @@ def evaluate(
         "failure_interval": cfg.failure_interval,
         "t_max": cfg.t_max,
         "evader_memory": cfg.evader_memory,
-        "wall_time_s": time.perf_counter() - start,
+        "wall_time_s": elapsed,
         "records": records,
         "metrics": stats,
         "reward_terms": {key: confidence_interval([float(r[key]) for r in records]) for key in REWARD_TERM_KEYS},
@@ -559,9 +557,31 @@ def evaluate(
     return result
 
 
+def _play(
+    policy: Policy, cfg: HuntConfig, deterministic: bool, seed_list: list[int], progress: bool
+) -> tuple[list[dict[str, Any]], HuntConfig, float]:
+    """The episodes of :func:`evaluate`: their records, the world's config and the wall-clock."""
+    actor = _Actor(policy, cfg, deterministic, seed=seed_list[0])
+    cfg = actor.world_config(cfg)
+    env = USVHuntEnv(cfg)
+    actor.check_space(env)
+    agents = list(env.possible_agents)
+    iterator: Any = seed_list
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(seed_list, desc=f"evaluate {cfg.scenario}", unit="episode")
+    start = time.perf_counter()
+    records = []
+    with contextlib.closing(env):
+        for seed in iterator:
+            records.append(_run_episode(env, actor, agents, seed))
+    return records, cfg, time.perf_counter() - start
+
+
 def _run_episode(env: USVHuntEnv, actor: _Actor, agents: list[str], seed: int) -> dict[str, Any]:
     observations, _ = env.reset(seed=seed)
-    actor.reset()
+    actor.reset(seed)
     episode_start = np.ones(len(agents), dtype=bool)
     while True:
         obs = stack_observations(observations, agents)

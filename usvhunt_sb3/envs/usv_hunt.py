@@ -164,6 +164,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self._rng = np.random.default_rng()
         self._renderer: Any = None
         self.difficulty = config.difficulty
+        self._episode_difficulty = config.difficulty
         self._t = 0
         self.trajectory: list[dict[str, np.ndarray]] = []
         #: ``(observations, batch)`` of the latest reset/step: ``batch[key]`` stacks every agent's
@@ -197,6 +198,12 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         self.difficulty = float(difficulty)
 
     @property
+    def episode_difficulty(self) -> float:
+        """The difficulty the current episode runs at (fixed at its reset; :attr:`difficulty` is the
+        one the next episode will run at, which :meth:`set_difficulty` changes at once)."""
+        return self._episode_difficulty
+
+    @property
     def time(self) -> float:
         """Simulated seconds since the last reset."""
         return self._t * self.config.dt
@@ -224,6 +231,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             self.set_difficulty(options.pop("difficulty"))
         cfg = self.config
         n, m = cfg.n_usvs, cfg.n_evaders
+        self._episode_difficulty = self.difficulty
         self._d_cap = cfg.effective_d_cap(self.difficulty)
         self._evader_limits = Limits(
             cfg.effective_evader_v_max(self.difficulty),
@@ -396,7 +404,8 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         # Node failure happens after the step so that its effect shows in the next observation;
         # infos report who was active during this step (whose reward is real).
         active_this_step = self.usv_active.copy()
-        if self._failures < self._failure_cap:
+        # No failure once the last evader is caught: the episode is over, and it would be counted.
+        if self._failures < self._failure_cap and not self.captured.all():
             period = max(1, int(round(cfg.failure_interval / cfg.dt)))
             if self._t % period == 0 and self.usv_active.any():
                 victim = self._rng.choice(np.flatnonzero(self.usv_active))
@@ -417,7 +426,7 @@ class USVHuntEnv(ParallelEnv, EzPickle):
             "new_captures": int(newly.sum()),
             "collisions": collisions,
             "fleet_reward": float(terms["fleet"]),
-            "difficulty": self.difficulty,
+            "difficulty": self._episode_difficulty,
             "TimeLimit.truncated": truncated,
         }
         if done or truncated:
@@ -1020,7 +1029,7 @@ def _remember(
         if cfg.memory_speed < 1.0:
             # An evader out of everyone's threat radius keeps its heading at half speed: a lost one
             # is dead-reckoned no faster than memory_speed * evader_v_max (a current sighting exactly).
-            cap = cfg.memory_speed * cfg.effective_evader_v_max(env.difficulty)
+            cap = cfg.memory_speed * env._ev_v_max  # the episode's, not a pending set_difficulty
             norm = np.maximum(np.hypot(vel[..., 0], vel[..., 1]), 1e-9)
             vel = np.where((age > 0)[..., None], vel * np.minimum(1.0, cap / norm)[..., None], vel)
         rel = env._mem_xy + vel * age[..., None] - env.usv.xy[:, None, :]

@@ -101,6 +101,13 @@ class RandomPolicy:
     def __init__(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
 
+    def seed(self, seed: int | None) -> None:
+        """Restart the generator (``evaluate`` does this with each episode's seed).
+
+        :param seed: new seed.
+        """
+        self.rng = np.random.default_rng(seed)
+
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """Actions for a batch of observations.
 
