@@ -863,6 +863,81 @@ def test_ppo_teacher_terms_skip_failed_usvs():
         assert th.equal(a, b)
 
 
+class _FailedRowsPerturbed(DPOMHPPO):
+    """Before each update, the failed USVs' advantages are made large (their returns kept)."""
+
+    def train(self) -> None:
+        buffer = self.rollout_buffer
+        failed = ~observed_active(buffer.observations, batch_ndim=2)
+        self.failed_share = float(failed.mean())
+        buffer.advantages[failed] = 50.0
+        super().train()
+
+
+def _ppo_on_a_broken_world(cls: type[DPOMHPPO], **kwargs) -> DPOMHPPO:
+    world = HuntConfig(**SMALL, max_failures=2, failure_interval=3.0)
+    model = cls(
+        env=make_vec_env(world, n_envs=2, seed=0),
+        n_steps=16,
+        batch_size=48,
+        n_epochs=2,
+        seed=0,
+        policy_kwargs=dict(lstm_hidden_size=8, pre_rnn_arch=[8], features_extractor_kwargs=dict(embed_dim=8)),
+        **kwargs,
+    )
+    model.learn(16 * 2 * 3)  # one rollout
+    return model
+
+
+def test_ppo_policy_terms_skip_failed_usvs():
+    """A failed USV's action is ignored by the world: with ppo_skip_failed (the default) its rows'
+    advantages do not move the policy; with it off, they do. The value loss keeps the rows."""
+    plain = _ppo_on_a_broken_world(DPOMHPPO)
+    perturbed = _ppo_on_a_broken_world(_FailedRowsPerturbed)
+    assert 0.05 < perturbed.failed_share < 0.95  # both kinds of rows were in the rollout
+    for a, b in zip(plain.policy.parameters(), perturbed.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    plain_off = _ppo_on_a_broken_world(DPOMHPPO, ppo_skip_failed=False)
+    perturbed_off = _ppo_on_a_broken_world(_FailedRowsPerturbed, ppo_skip_failed=False)
+    assert not all(
+        th.equal(a, b) for a, b in zip(plain_off.policy.parameters(), perturbed_off.policy.parameters(), strict=True)
+    )
+    with pytest.raises(ValueError, match="ppo_skip_failed=1 must be a bool"):
+        DPOMHPPO(env=make_vec_env(HuntConfig(**SMALL), n_envs=1), ppo_skip_failed=1)
+    with pytest.raises(ValueError, match="ppo_dropout must be true or false"):
+        validate_hyperparams({"ppo_dropout": "no"})
+
+
+def test_ppo_dropout_off_keeps_the_first_ratio_at_one():
+    """The rollout's log-probabilities are taken without dropout; with ppo_dropout=False so is the
+    update's, so before any step the ratio is 1 (nothing clipped); with dropout on it is not."""
+    clipped = {}
+    for flag in (True, False):
+        model = DPOMHPPO(
+            env=make_vec_env(HuntConfig(**SMALL), n_envs=2, seed=0),
+            n_steps=16,
+            batch_size=96,
+            n_epochs=1,
+            learning_rate=0.0,
+            clip_range=0.05,
+            seed=0,
+            ppo_dropout=flag,
+            # a narrow policy, so that the dropout's shift of the mean shows in the ratio; no
+            # standardiser (its statistics move in train mode too)
+            policy_kwargs=dict(
+                log_std_init=-4.0,
+                lstm_hidden_size=8,
+                pre_rnn_arch=[8],
+                features_extractor_kwargs=dict(embed_dim=8, dropout=0.5, standardize=False),
+            ),
+        )
+        model.learn(16 * 2 * 3)
+        clipped[flag] = model.logger.name_to_value["train/clip_fraction"]
+        layers = [m for m in model.policy.modules() if isinstance(m, th.nn.Dropout)]
+        assert layers and all(m.p == 0.5 for m in layers)  # restored after the update
+    assert clipped[False] == 0.0 and clipped[True] > 0.2
+
+
 def test_warm_start_skips_failed_usvs_and_append_keeps_every_step():
     world = HuntConfig(**SMALL, max_failures=2, failure_interval=3.0)
     demo = collect(make_vec_env(world, n_envs=1, seed=0), HeuristicPolicy(world), steps=12)

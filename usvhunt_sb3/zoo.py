@@ -48,6 +48,9 @@ Keys (all optional in a section; the merged result is validated):
                         this many friends (0, default: every row)
 ``bc_sparse_coef``      >= 0, only with ``bc_min_friends`` > 0: weight of a second teacher term on
                         the rows of USVs that see fewer friends (0, default: none)
+``ppo_skip_failed``     bool (default true): PPO's policy terms skip the rows of failed USVs
+``ppo_dropout``         bool (default true): dropout stays on in PPO's update (false: off there,
+                        only the warm start's fits drop)
 ``teacher_kwargs``      keyword arguments of the teacher of ``bc_coef`` and ``pretrain``,
                         :class:`~usvhunt_sb3.policies.scripted.HeuristicPolicy` (numbers;
                         ``{}``: its defaults)
@@ -151,6 +154,8 @@ HYPERPARAM_KEYS: tuple[str, ...] = (
     "bc_metric",
     "bc_min_friends",
     "bc_sparse_coef",
+    "ppo_skip_failed",
+    "ppo_dropout",
     "teacher_kwargs",
     "teacher_model",
     "teacher_guard",
@@ -408,8 +413,9 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
             parse_schedule(key, out[key])
     if out.get("clip_range_vf") is not None:
         parse_schedule("clip_range_vf", out["clip_range_vf"])
-    if "normalize_advantage" in out and not isinstance(out["normalize_advantage"], bool):
-        raise ValueError(f"normalize_advantage must be true or false, got {out['normalize_advantage']!r}")
+    for key in ("normalize_advantage", "ppo_skip_failed", "ppo_dropout"):
+        if key in out and not isinstance(out[key], bool):
+            raise ValueError(f"{key} must be true or false, got {out[key]!r}")
     if "policy" in out:
         _check_policy(out["policy"])
     for key in _MAPPING_KEYS:

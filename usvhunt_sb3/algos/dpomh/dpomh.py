@@ -7,6 +7,7 @@ loss) with :class:`~usvhunt_sb3.algos.dpomh.policies.DPOMHPolicy` as default pol
 
 from __future__ import annotations
 
+import contextlib
 import io
 import pathlib
 from collections.abc import Callable
@@ -153,6 +154,26 @@ def check_bc_sparse_coef(value: Any, bc_min_friends: int) -> float:
     return value
 
 
+@contextlib.contextmanager
+def _dropout_off(module: th.nn.Module) -> Any:
+    """Run every dropout layer of ``module`` as an identity (p = 0) inside the block."""
+    layers = [m for m in module.modules() if isinstance(m, th.nn.modules.dropout._DropoutNd)]
+    saved = [m.p for m in layers]
+    for m in layers:
+        m.p = 0.0
+    try:
+        yield
+    finally:
+        for m, p in zip(layers, saved, strict=True):
+            m.p = p
+
+
+def _rows_mean(values: th.Tensor, rows: th.Tensor) -> th.Tensor:
+    """The mean over the selected rows (as ``th.mean(values[rows])``); 0 where none is selected (a
+    minibatch of failed USVs only: no policy signal)."""
+    return th.mean(values[rows]) if bool(rows.any()) else values.sum() * 0.0
+
+
 def _check_bc_coef(value: Any, name: str) -> float:
     if isinstance(value, bool) or not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
         raise ValueError(f"{name}={value!r} is out of range: must be a finite number >= 0")
@@ -211,6 +232,18 @@ class DPOMHPPO(RecurrentPPO):
         fleet is thin (TensorBoard: ``train/bc_sparse_loss``). Refused without ``bc_min_friends``.
         Measured with K = 8 and W = 3 (docs/results.md section 49): +0.05 with a broken fleet, as
         the plain term, and 15-17 s slower on whole fleets.
+    :param ppo_skip_failed: PPO's policy and entropy terms, its clip and KL statistics and the
+        advantage normalisation skip the rows of failed USVs (True, default): a failed USV's action
+        is ignored by the world, so its rows (about 40 % of a rollout with 6 of 12 failing) only
+        add noise to the gradient. The value loss keeps them (their return, 0, is what the critic
+        should predict at the bootstrap of a USV's failing step). Rollouts without failed rows
+        train exactly as RecurrentPPO. False: every row, as before 2026-12-25.
+    :param ppo_dropout: keep dropout on in PPO's update (True, default, as every recorded run was
+        trained). The rollout's log-probabilities are computed without dropout, so with dropout in
+        the update the ratio differs from 1 before any step: with the shipped policy's dropout 0.1
+        about 0.16 of the rows are clipped by the dropout noise alone (docs/results.md section 55).
+        False: the update runs the dropout layers as identities (the standardisers still learn);
+        dropout then acts only in the warm start's fits.
     :param _init_setup_model: build the networks now.
     """
 
@@ -248,8 +281,15 @@ class DPOMHPPO(RecurrentPPO):
         bc_metric: str = "mse",
         bc_min_friends: int = 0,
         bc_sparse_coef: float = 0.0,
+        ppo_skip_failed: bool = True,
+        ppo_dropout: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
+        for name, flag in (("ppo_skip_failed", ppo_skip_failed), ("ppo_dropout", ppo_dropout)):
+            if not isinstance(flag, bool | np.bool_):
+                raise ValueError(f"{name}={flag!r} must be a bool (true or false)")
+        self.ppo_skip_failed = bool(ppo_skip_failed)
+        self.ppo_dropout = bool(ppo_dropout)
         self.bc_metric = check_bc_metric(bc_metric)
         self.bc_min_friends = check_bc_min_friends(bc_min_friends)
         self.bc_sparse_coef = check_bc_sparse_coef(bc_sparse_coef, self.bc_min_friends)
@@ -338,7 +378,7 @@ class DPOMHPPO(RecurrentPPO):
         return self.bc_coef
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "teacher"]
+        return [*super()._excluded_save_params(), "teacher", "_rollout_has_failed"]
 
     def collect_rollouts(self, env: Any, callback: Any, rollout_buffer: Any, n_rollout_steps: int) -> bool:
         """RecurrentPPO's rollout collection; then the teacher labels the rollout when ``bc_coef``
@@ -351,6 +391,8 @@ class DPOMHPPO(RecurrentPPO):
         :return: False if a callback asked to stop.
         """
         result = super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        if isinstance(rollout_buffer, TeacherRolloutBuffer):
+            self._rollout_has_failed = self.ppo_skip_failed and rollout_buffer.mark_active()
         # Label when the update that follows will weigh the term: learn() advances the progress
         # between the rollout and train(), so read the schedule where train() will.
         after = 1.0 - float(self.num_timesteps) / float(max(self._total_timesteps, 1))
@@ -363,15 +405,24 @@ class DPOMHPPO(RecurrentPPO):
         return result
 
     def train(self) -> None:
-        """RecurrentPPO's update, plus ``bc_coef * ||mean - teacher||^2`` when the rollout is labelled.
+        """RecurrentPPO's update, plus ``bc_coef * ||mean - teacher||^2`` when the rollout is labelled,
+        without the failed USVs' rows in the policy terms (``ppo_skip_failed``), and with dropout
+        off if ``ppo_dropout`` is False.
 
-        Without labels (``bc_coef`` 0 or no teacher) this is exactly :meth:`RecurrentPPO.train`.
+        Without labels (``bc_coef`` 0 or no teacher) and without failed rows this is exactly
+        :meth:`RecurrentPPO.train`.
         """
+        with contextlib.nullcontext() if self.ppo_dropout else _dropout_off(self.policy):
+            buffer = self.rollout_buffer
+            labelled = isinstance(buffer, TeacherRolloutBuffer) and buffer.labelled
+            if not labelled and not getattr(self, "_rollout_has_failed", False):
+                super().train()
+            else:
+                self._train(labelled)
+
+    def _train(self, labelled: bool) -> None:
         buffer = self.rollout_buffer
-        if not (isinstance(buffer, TeacherRolloutBuffer) and buffer.labelled):
-            super().train()
-            return
-        bc_coef = self.current_bc_coef()
+        bc_coef = self.current_bc_coef() if labelled else 0.0
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)
@@ -386,24 +437,27 @@ class DPOMHPPO(RecurrentPPO):
             approx_kl_divs = []
             for rollout_data in buffer.get(self.batch_size):
                 observations = dict(rollout_data.observations)
-                teacher_actions = observations.pop(TEACHER_KEY)
+                teacher_actions = observations.pop(TEACHER_KEY, None)
                 mask = rollout_data.mask > 1e-8
                 # the teacher terms skip failed USVs: their action is ignored, their label no signal
-                taught = mask & (observations.pop(TEACHER_ACTIVE_KEY) > 0.5)
+                active = observations.pop(TEACHER_ACTIVE_KEY, None)
+                taught = mask if active is None else mask & (active > 0.5)
+                # and so do the policy terms, with ppo_skip_failed (the value loss keeps every row)
+                ppo_rows = taught if self.ppo_skip_failed else mask
                 values, log_prob, entropy = self.policy.evaluate_actions(
                     observations, rollout_data.actions, rollout_data.lstm_states, rollout_data.episode_starts
                 )
                 mean = self.policy.last_distribution.distribution.mean
                 values = values.flatten()
                 advantages = rollout_data.advantages
-                if self.normalize_advantage:
-                    advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
+                if self.normalize_advantage and ppo_rows.any():
+                    advantages = (advantages - advantages[ppo_rows].mean()) / (advantages[ppo_rows].std() + 1e-8)
                 ratio = th.exp(log_prob - rollout_data.old_log_prob)
                 policy_loss_1 = advantages * ratio
                 policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
-                policy_loss = -th.mean(th.min(policy_loss_1, policy_loss_2)[mask])
+                policy_loss = -_rows_mean(th.min(policy_loss_1, policy_loss_2), ppo_rows)
                 pg_losses.append(policy_loss.item())
-                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()[mask]).item())
+                clip_fractions.append(_rows_mean((th.abs(ratio - 1) > clip_range).float(), ppo_rows).item())
                 if clip_range_vf is None:
                     values_pred = values
                 else:
@@ -412,10 +466,13 @@ class DPOMHPPO(RecurrentPPO):
                     )
                 value_loss = th.mean(((rollout_data.returns - values_pred) ** 2)[mask])
                 value_losses.append(value_loss.item())
-                entropy_loss = -th.mean(-log_prob[mask]) if entropy is None else -th.mean(entropy[mask])
+                entropy_loss = -_rows_mean(-log_prob if entropy is None else entropy, ppo_rows)
                 entropy_losses.append(entropy_loss.item())
                 sparse_term = th.zeros(())
-                if self.bc_min_friends > 0:
+                bc_loss = th.zeros(())
+                if teacher_actions is None:
+                    pass
+                elif self.bc_min_friends > 0:
                     # Only where the USV sees enough friends; the mean over those rows (0 if none).
                     friends = (observations[FRIENDS_MASK_KEY] > 0.5).sum(dim=-1)
                     rows = (taught & (friends >= self.bc_min_friends)).float()
@@ -430,7 +487,8 @@ class DPOMHPPO(RecurrentPPO):
                 else:
                     error = bc_error(mean, teacher_actions, self.bc_metric)
                     bc_loss = (error * taught.float()).sum() / taught.float().sum().clamp(min=1.0)
-                bc_losses.append(bc_loss.item())
+                if teacher_actions is not None:
+                    bc_losses.append(bc_loss.item())
                 loss = (
                     policy_loss
                     + self.ent_coef * entropy_loss
@@ -440,7 +498,7 @@ class DPOMHPPO(RecurrentPPO):
                 )
                 with th.no_grad():
                     log_ratio = log_prob - rollout_data.old_log_prob
-                    approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).cpu().numpy()
+                    approx_kl_div = _rows_mean((th.exp(log_ratio) - 1) - log_ratio, ppo_rows).cpu().numpy()
                     approx_kl_divs.append(float(approx_kl_div))
                 if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
                     continue_training = False
@@ -458,8 +516,9 @@ class DPOMHPPO(RecurrentPPO):
         self.logger.record("train/entropy_loss", np.mean(entropy_losses))
         self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
         self.logger.record("train/value_loss", np.mean(value_losses))
-        self.logger.record("train/bc_loss", np.mean(bc_losses))
-        self.logger.record("train/bc_coef", bc_coef)
+        if labelled:
+            self.logger.record("train/bc_loss", np.mean(bc_losses))
+            self.logger.record("train/bc_coef", bc_coef)
         if bc_rows:
             self.logger.record("train/bc_rows", np.mean(bc_rows))
         if bc_sparse_losses:

@@ -33,7 +33,8 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
     """sb3-contrib's recurrent Dict rollout buffer plus a ``(n_steps, n_envs, action_dim)`` array of
     teacher actions, padded like the actions into each minibatch (``observations[TEACHER_KEY]``),
     and whether each row's USV was active (``observations[TEACHER_ACTIVE_KEY]``, from
-    :func:`~usvhunt_sb3.envs.usv_hunt.observed_active`).
+    :func:`~usvhunt_sb3.envs.usv_hunt.observed_active`; after :meth:`mark_active` or :meth:`label`, when
+    some row is of a failed USV).
 
     Arguments are :class:`~sb3_contrib.common.recurrent.buffers.RecurrentDictRolloutBuffer`'s.
     """
@@ -44,6 +45,19 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         self.teacher_actions = np.zeros((self.buffer_size, self.n_envs, self.action_dim), dtype=np.float32)
         self.teacher_active = np.ones((self.buffer_size, self.n_envs), dtype=np.float32)
         self.labelled = False
+        #: :meth:`mark_active` (or :meth:`label`) found failed USVs' rows in this rollout; the
+        #: minibatches then carry ``TEACHER_ACTIVE_KEY``.
+        self.active_known = False
+
+    def mark_active(self) -> bool:
+        """Fill whether each row's USV was active (without labels), for losses that skip failed USVs.
+
+        :return: whether some row is of a failed USV.
+        """
+        self.teacher_active[:] = observed_active(self.observations, batch_ndim=2)  # (n_steps, n_envs)
+        # Only then do minibatches carry the flags: without a failed row they would change nothing.
+        self.active_known = bool((self.teacher_active < 0.5).any())
+        return self.active_known
 
     def label(self, teacher: Callable[..., np.ndarray]) -> None:
         """Fill the teacher actions, stepping through the stored observations in time order.
@@ -54,7 +68,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         for t in range(self.buffer_size):
             obs = {k: self.observations[k][t] for k in keys}
             self.teacher_actions[t] = teacher(obs, episode_start=self.episode_starts[t] > 0.5)
-        self.teacher_active[:] = observed_active(self.observations, batch_ndim=2)  # (n_steps, n_envs)
+        self.mark_active()
         self.labelled = True
 
     def get(self, batch_size: int | None = None) -> Generator[RecurrentDictRolloutBufferSamples, None, None]:
@@ -72,6 +86,7 @@ class TeacherRolloutBuffer(RecurrentDictRolloutBuffer):
         if self.labelled:
             padded = self.pad(self.teacher_actions[batch_inds]).reshape(-1, self.action_dim)
             samples.observations[TEACHER_KEY] = padded
+        if self.active_known:
             samples.observations[TEACHER_ACTIVE_KEY] = self.pad_and_flatten(self.teacher_active[batch_inds])
         return samples
 
