@@ -128,6 +128,43 @@ def test_success_schedule_window_threshold_and_skip():
     assert callback.difficulty == 1.0 and callback.n_changes == 2
 
 
+def test_success_schedule_counts_an_episode_at_the_d_it_ran_at():
+    """Worlds that end on the step of a change have begun their next episode at the old d (the
+    VecEnv resets inside step()): each episode's own d decides whether it counts."""
+
+    class Env:
+        num_envs = 3
+
+        def __init__(self) -> None:
+            self.d = 0.0
+
+        def env_method(self, name, d, indices=None):
+            self.d = d
+
+        def get_attr(self, name, indices=None):
+            return [self.d] * 3
+
+    env = Env()
+    callback = CurriculumCallback("success", start=0.0, step=0.1, threshold=0.0, window=1, agents_per_world=1)
+    callback.model = SimpleNamespace(num_timesteps=0, _total_timesteps=1000, get_env=lambda: env)
+    callback._init_callback()
+    callback._on_training_start()
+    running = [env.d] * 3  # the d of each world's episode in progress
+    raised_at = []
+    for step in range(4):  # every world ends on each of these steps (all truncated together)
+        ended, running = running, [env.d] * 3  # auto-reset inside step(), at the d in force then
+        callback.locals = {
+            "dones": np.ones(3, bool),
+            "infos": [{"is_success": True, "difficulty": ended[w]} for w in range(3)],
+        }
+        changes = callback.n_changes
+        callback._on_step()
+        raised_at += [step] * (callback.n_changes - changes)
+    # step 0: world 0's episode (d 0) raises d to 0.1; the others ran at 0 and no longer count, nor
+    # do the episodes at 0 that began on that step (step 1); step 2's first episode at 0.1 raises.
+    assert raised_at == [0, 2] and callback.difficulty == pytest.approx(0.2)
+
+
 def test_state_round_trip_and_errors():
     callback = CurriculumCallback("success", start=0.3, window=5)
     callback.successes.extend([1.0, 0.0])

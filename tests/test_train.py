@@ -377,7 +377,8 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path):
     with pytest.raises(TrainingInterrupted) as stop:
         train("il", "6v3", n_timesteps=250, callback=StartRecorder(interrupt_at=120), **common)
     assert isinstance(stop.value, KeyboardInterrupt)
-    assert stop.value.checkpoint.is_file() and stop.value.num_timesteps >= 120
+    # interrupted in the second rollout: saved at the first update's count (96), the weights of it
+    assert stop.value.checkpoint.is_file() and stop.value.num_timesteps == 96
     assert not (stop.value.run_dir / "model.zip").exists()
     state = json.loads(stop.value.checkpoint.with_suffix(".json").read_text())
     assert state["num_timesteps"] == stop.value.num_timesteps

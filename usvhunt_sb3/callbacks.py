@@ -168,8 +168,8 @@ class CurriculumCallback(BaseCallback):
 
     ``schedule="success"``: d starts at ``start`` and rises by ``step`` (capped at 1) whenever the
     success rate over the last ``window`` world episodes reaches ``threshold``. Only episodes that
-    *started* at the current d count: after every change the episode each world is in is ignored
-    (d takes effect at a world's next reset), and the window is emptied.
+    ran at the current d count (d takes effect at a world's next reset; each episode's info says
+    its d), and the window is emptied at every change.
 
     d is sent to the training env with ``env_method("set_difficulty", d)`` (any VecEnv chain whose
     envs have ``set_difficulty``) and logged as ``hunt/difficulty`` at every rollout end. On a fresh
@@ -242,14 +242,22 @@ class CurriculumCallback(BaseCallback):
         progress = min(1.0, num_timesteps / (self.ramp_fraction * self.total_timesteps))
         return self.start + (1.0 - self.start) * progress
 
-    def record_episode(self, world: int, is_success: bool) -> bool:
+    def record_episode(self, world: int, is_success: bool, difficulty: float | None = None) -> bool:
         """Count a finished world episode (success schedule) and raise d if the window is good enough.
 
         :param world: index of the world copy.
         :param is_success: whether every evader was captured.
+        :param difficulty: the d the episode ran at (the env's ``infos[i]["difficulty"]``): it counts
+            only if that is the current d. None: skip the first episode of each world after a change
+            (the one in progress then; right unless a world ends on the step of the change, when its
+            next episode has begun at the old d too).
         :return: True if d was raised.
         """
-        if world < len(self._skip) and self._skip[world]:
+        if difficulty is not None:
+            self._skip[world] = False  # the episode's own d decides
+            if float(difficulty) != self.difficulty:
+                return False  # it ran at an earlier d
+        elif world < len(self._skip) and self._skip[world]:
             self._skip[world] = False  # this episode started before the last change of d
             return False
         self.successes.append(float(is_success))
@@ -370,7 +378,7 @@ class CurriculumCallback(BaseCallback):
             for world in finished:
                 info = infos[self._slots[world]]
                 if "is_success" in info:
-                    self.record_episode(int(world), bool(info["is_success"]))
+                    self.record_episode(int(world), bool(info["is_success"]), info.get("difficulty"))
         return True
 
     def _on_rollout_end(self) -> None:

@@ -36,7 +36,10 @@ slots, as SB3's ``num_timesteps`` does: one world step of ``n_envs`` worlds of N
 ``--resume`` continues from the last checkpoint of the run directory (after a crash, or Ctrl-C,
 which saves a checkpoint first): the step counter (``reset_num_timesteps=False``), the TensorBoard
 run, the curriculum and the best evaluation score continue. The saved ``config.yml`` is
-authoritative; options given again must agree with it, except ``--n-timesteps``, which may grow.
+authoritative; options given again must agree with it, except ``--n-timesteps``, which may grow
+(the learning-rate and ``bc_coef`` schedules then follow the new total from the current step; a
+linear curriculum keeps the ramp it started with). ``hunt/episodes`` counts from 0 again in each
+session of a resumed run.
 An interrupted warm start resumes too, after its last epoch (``pretrain_state/``). Without a
 checkpoint or a warm start, ``--resume`` starts a fresh run.
 
@@ -209,7 +212,10 @@ class CheckpointCallback(BaseCallback):
     """Save ``rl_model_<n>_steps.zip`` + ``.json`` every ``save_freq`` timesteps, keep the last few.
 
     Saves between rollouts (after the update, so the step counter matches the data trained on) and
-    at the end of training. The JSON side file holds the step counter, the PPO wall-clock so far
+    at the end of training. After Ctrl-C (:meth:`save_interrupted`) in the middle of a rollout, the
+    checkpoint has the weights of the last update and its step count: the transitions collected
+    since were not trained on, and a resumed run collects them afresh. An interrupt during the
+    update itself saves the partly updated weights, counted with that rollout. The JSON side file holds the step counter, the PPO wall-clock so far
     (``ppo_wall_s``, summed over resumed sessions, without the warm start) and the state of the
     curriculum and of the evaluation callback, and is written after the zip: a checkpoint counts
     only when both exist.
@@ -243,6 +249,8 @@ class CheckpointCallback(BaseCallback):
         #: PPO wall-clock of earlier sessions of this run (set from the checkpoint resumed from).
         self.wall_offset = 0.0
         self._start = time.perf_counter()
+        #: step counter at the start of the rollout being collected (None between rollouts)
+        self._rollout_start_steps: int | None = None
 
     def _on_training_start(self) -> None:
         self.last_save_step = max(self.last_save_step, self.num_timesteps)
@@ -251,6 +259,20 @@ class CheckpointCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         if self.save_freq > 0 and self.num_timesteps - self.last_save_step >= self.save_freq:
             self.save()
+        self._rollout_start_steps = int(self.num_timesteps)
+
+    def _on_rollout_end(self) -> None:
+        self._rollout_start_steps = None
+
+    def save_interrupted(self) -> Path:
+        """Write the checkpoint of an interrupted run: in the middle of a rollout, at the step count
+        of the last update (the weights are that update's).
+
+        :return: the zip path.
+        """
+        if self._rollout_start_steps is not None:
+            self.model.num_timesteps = self._rollout_start_steps
+        return self.save()
 
     def _on_step(self) -> bool:
         return True
@@ -637,7 +659,7 @@ def train(
     except KeyboardInterrupt:
         if bar is not None and getattr(bar, "pbar", None) is not None:
             bar.pbar.close()
-        path = checkpoint.save()
+        path = checkpoint.save_interrupted()
         _close_logger(model)
         raise TrainingInterrupted(run_dir, path, int(model.num_timesteps)) from None
     model.save(run_dir / "model.zip")
