@@ -215,10 +215,11 @@ class CheckpointCallback(BaseCallback):
     at the end of training. After Ctrl-C (:meth:`save_interrupted`) in the middle of a rollout, the
     checkpoint has the weights of the last update and its step count: the transitions collected
     since were not trained on, and a resumed run collects them afresh. An interrupt during the
-    update itself saves the partly updated weights, counted with that rollout. The JSON side file holds the step counter, the PPO wall-clock so far
-    (``ppo_wall_s``, summed over resumed sessions, without the warm start) and the state of the
-    curriculum and of the evaluation callback, and is written after the zip: a checkpoint counts
-    only when both exist.
+    update itself saves the partly updated weights, counted with that rollout.
+
+    The JSON side file holds the step counter, the PPO wall-clock so far (``ppo_wall_s``, summed
+    over resumed sessions, without the warm start) and the state of the curriculum and of the
+    evaluation callback, and is written after the zip: a checkpoint counts only when both exist.
 
     :param save_path: checkpoint folder.
     :param save_freq: timesteps between checkpoints; <= 0 saves only at the end (and on Ctrl-C).
