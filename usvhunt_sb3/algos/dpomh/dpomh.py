@@ -241,7 +241,9 @@ class DPOMHPPO(RecurrentPPO):
     :param ppo_dropout: keep dropout on in PPO's update (True, default, as every recorded run was
         trained). The rollout's log-probabilities are computed without dropout, so with dropout in
         the update the ratio differs from 1 before any step: with the shipped policy's dropout 0.1
-        about 0.16 of the rows are clipped by the dropout noise alone (docs/results.md section 55).
+        and clip 0.1, 0.33 of a rollout's rows are beyond the clip and 0.16 lose their policy
+        gradient to it by the dropout's noise alone (``benchmarks/ppo_ratio_noise.py``,
+        docs/results.md section 54).
         False: the update runs the dropout layers as identities (the standardisers still learn);
         dropout then acts only in the warm start's fits.
     :param _init_setup_model: build the networks now.
