@@ -40,6 +40,7 @@ def ratio_noise(model: Any, clip_range: float, seed: int = 0) -> dict[str, Any]:
 
     from usvhunt_sb3.algos.dpomh.dpomh import _dropout_off
     from usvhunt_sb3.algos.dpomh.teacher import TEACHER_ACTIVE_KEY, TEACHER_KEY
+    from usvhunt_sb3.envs.usv_hunt import observed_active
 
     n_steps = model.n_steps
     model._setup_learn(n_steps * model.env.num_envs, None)
@@ -58,7 +59,7 @@ def ratio_noise(model: Any, clip_range: float, seed: int = 0) -> dict[str, Any]:
             batch = next(iter(buffer.get(None)))
             obs = dict(batch.observations)
             obs.pop(TEACHER_KEY, None)
-            active = obs.pop(TEACHER_ACTIVE_KEY, None)
+            obs.pop(TEACHER_ACTIVE_KEY, None)
             _, log_prob, _ = model.policy.evaluate_actions(obs, batch.actions, batch.lstm_states, batch.episode_starts)
         mask = batch.mask > 1e-8
         log_ratio = (log_prob - batch.old_log_prob)[mask]
@@ -72,7 +73,10 @@ def ratio_noise(model: Any, clip_range: float, seed: int = 0) -> dict[str, Any]:
             "approx_kl": float(((ratio - 1) - log_ratio).mean()),
         }
         out["rows"] = int(mask.sum())
-        out["failed_share"] = 0.0 if active is None else float((active[mask] < 0.5).float().mean())
+        # from the observations, whatever the model's ppo_skip_failed (which decides whether the
+        # minibatches carry the flags)
+        active = observed_active({k: v.cpu().numpy() for k, v in obs.items()})
+        out["failed_share"] = float((~active[mask.cpu().numpy()]).mean())
     model.policy.load_state_dict(saved)
     model.policy.set_training_mode(False)
     return out

@@ -163,6 +163,9 @@ def test_success_schedule_counts_an_episode_at_the_d_it_ran_at():
     # step 0: world 0's episode (d 0) raises d to 0.1; the others ran at 0 and no longer count, nor
     # do the episodes at 0 that began on that step (step 1); step 2's first episode at 0.1 raises.
     assert raised_at == [0, 2] and callback.difficulty == pytest.approx(0.2)
+    # before the callback is attached (no worlds known yet) an episode's d still decides
+    detached = CurriculumCallback("success", start=0.0, step=0.5, threshold=0.0, window=1)
+    assert not detached.record_episode(0, True, difficulty=0.5) and detached.record_episode(0, True, difficulty=0.0)
 
 
 def test_state_round_trip_and_errors():

@@ -908,6 +908,21 @@ def test_ppo_policy_terms_skip_failed_usvs():
         validate_hyperparams({"ppo_dropout": "no"})
 
 
+def test_a_model_saved_before_ppo_skip_failed_loads_with_the_old_update(tmp_path):
+    """A model saved before the option trained on every row: loading it (e.g. --resume) keeps that."""
+    from usvhunt_sb3.pretrained import pretrained_path
+
+    assert DPOMHPPO.load(pretrained_path()).ppo_skip_failed is False  # saved on 2026-12-15
+    assert DPOMHPPO.load(pretrained_path(), ppo_skip_failed=True).ppo_skip_failed is True
+    model = DPOMHPPO(env=make_vec_env(HuntConfig(**SMALL), n_envs=1), n_steps=8, batch_size=24)
+    assert model.ppo_skip_failed is True and model.ppo_dropout is True
+    model.save(tmp_path / "new.zip")
+    assert DPOMHPPO.load(tmp_path / "new.zip").ppo_skip_failed is True
+    assert DPOMHPPO.load(tmp_path / "new").ppo_skip_failed is True  # SB3 adds the suffix
+    with open(tmp_path / "new.zip", "rb") as file:
+        assert DPOMHPPO.load(file).ppo_skip_failed is True
+
+
 def test_ppo_dropout_off_keeps_the_first_ratio_at_one():
     """The rollout's log-probabilities are taken without dropout; with ppo_dropout=False so is the
     update's, so before any step the ratio is 1 (nothing clipped); with dropout on it is not."""

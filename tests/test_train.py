@@ -390,6 +390,25 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path):
     assert model.policy.centralised_critic is False
 
 
+class StopAt(BaseCallback):
+    """Stops training (returns False) once the step counter reaches ``at``."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.at
+
+
+def test_a_callback_that_stops_a_rollout_checkpoints_the_last_update(tmp_path):
+    common = dict(log_folder=tmp_path, env_kwargs=SHORT, hyperparams=TINY, save_freq=0, verbose=0)
+    model, run_dir = train("il", "6v3", n_timesteps=250, callback=StopAt(120), **common)
+    zip_path, state = find_last_checkpoint(run_dir)
+    # stopped in the second rollout: its transitions were never trained on
+    assert state["num_timesteps"] == 96 == model.num_timesteps and zip_path.name == "rl_model_96_steps.zip"
+
+
 class WeightsAtStart(BaseCallback):
     """Copies the policy's tensors when training starts."""
 

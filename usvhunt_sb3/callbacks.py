@@ -254,7 +254,8 @@ class CurriculumCallback(BaseCallback):
         :return: True if d was raised.
         """
         if difficulty is not None:
-            self._skip[world] = False  # the episode's own d decides
+            if world < len(self._skip):
+                self._skip[world] = False  # the episode's own d decides
             if float(difficulty) != self.difficulty:
                 return False  # it ran at an earlier d
         elif world < len(self._skip) and self._skip[world]:

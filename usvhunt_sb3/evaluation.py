@@ -86,6 +86,8 @@ VALIDATION_SEED_BASE = 500_000_000
 #: The validation seeds of runs saved before there was a validation block (their best score was
 #: measured on the test seeds; a resumed run keeps comparing on them).
 _LEGACY_VALIDATION_SEED_BASE = EVAL_SEED_BASE
+#: Second word of a scripted actor's per-episode seed ``[seed, _ACTOR_STREAM]``.
+_ACTOR_STREAM = 1
 
 #: Aggregated metric -> per-episode record key.
 METRICS: dict[str, str] = {
@@ -470,7 +472,8 @@ class _Actor:
         if seed is None:
             return
         if not self.is_model and callable(getattr(self.policy, "seed", None)):
-            self.policy.seed(seed)
+            # a stream of its own: the world's reset draws from default_rng(seed) itself
+            self.policy.seed([seed, _ACTOR_STREAM])
         elif self.is_model and not self.deterministic:
             th.manual_seed(seed)  # the sampled actions
 
@@ -532,7 +535,8 @@ def evaluate(
     # Loading a checkpoint builds a network, and a sampling model's episodes reseed torch's
     # generator (per-episode records): the caller's stream (e.g. a training run evaluating between
     # rollouts) is restored afterwards.
-    with th.random.fork_rng():
+    # (the CUDA generators only where CUDA is in use: forking them would start it)
+    with th.random.fork_rng(devices=range(th.cuda.device_count()) if th.cuda.is_initialized() else []):
         records, cfg, elapsed = _play(policy, cfg, deterministic, seed_list, progress)
     stats = summarise(records)
     result: dict[str, Any] = {

@@ -215,7 +215,7 @@ class CheckpointCallback(BaseCallback):
     at the end of training. After Ctrl-C (:meth:`save_interrupted`) in the middle of a rollout, the
     checkpoint has the weights of the last update and its step count: the transitions collected
     since were not trained on, and a resumed run collects them afresh. An interrupt during the
-    update itself saves the partly updated weights, counted with that rollout.
+    update itself saves partly updated weights.
 
     The JSON side file holds the step counter, the PPO wall-clock so far (``ppo_wall_s``, summed
     over resumed sessions, without the warm start) and the state of the curriculum and of the
@@ -250,8 +250,8 @@ class CheckpointCallback(BaseCallback):
         #: PPO wall-clock of earlier sessions of this run (set from the checkpoint resumed from).
         self.wall_offset = 0.0
         self._start = time.perf_counter()
-        #: step counter at the start of the rollout being collected (None between rollouts)
-        self._rollout_start_steps: int | None = None
+        #: step counter and update counter at the start of the latest rollout
+        self._rollout_start: tuple[int, int] | None = None
 
     def _on_training_start(self) -> None:
         self.last_save_step = max(self.last_save_step, self.num_timesteps)
@@ -260,26 +260,26 @@ class CheckpointCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         if self.save_freq > 0 and self.num_timesteps - self.last_save_step >= self.save_freq:
             self.save()
-        self._rollout_start_steps = int(self.num_timesteps)
+        self._rollout_start = (int(self.num_timesteps), int(getattr(self.model, "_n_updates", 0)))
 
-    def _on_rollout_end(self) -> None:
-        self._rollout_start_steps = None
+    def _on_training_end(self) -> None:
+        self.save_interrupted()  # a callback may have stopped training in the middle of a rollout
 
     def save_interrupted(self) -> Path:
-        """Write the checkpoint of an interrupted run: in the middle of a rollout, at the step count
-        of the last update (the weights are that update's).
+        """Write the checkpoint of a run that stops: if no update has begun since the latest rollout
+        started (interrupted while collecting or labelling it), at that rollout's step count, for the
+        weights are those of the update before it.
 
         :return: the zip path.
         """
-        if self._rollout_start_steps is not None:
-            self.model.num_timesteps = self._rollout_start_steps
+        if self._rollout_start is not None:
+            steps, updates = self._rollout_start
+            if int(getattr(self.model, "_n_updates", 0)) == updates:
+                self.model.num_timesteps = steps
         return self.save()
 
     def _on_step(self) -> bool:
         return True
-
-    def _on_training_end(self) -> None:
-        self.save()
 
     def save(self) -> Path:
         """Write a checkpoint now.

@@ -7,7 +7,7 @@ over agents: ``policy(obs) -> actions`` with ``obs[key]`` of shape ``(B, ...)`` 
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -101,10 +101,10 @@ class RandomPolicy:
     def __init__(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
 
-    def seed(self, seed: int | None) -> None:
-        """Restart the generator (``evaluate`` does this with each episode's seed).
+    def seed(self, seed: int | Sequence[int] | None) -> None:
+        """Restart the generator (``evaluate`` does this at each episode, from its seed).
 
-        :param seed: new seed.
+        :param seed: new seed (as :func:`numpy.random.default_rng` takes it).
         """
         self.rng = np.random.default_rng(seed)
 

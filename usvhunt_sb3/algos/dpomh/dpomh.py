@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import pathlib
+import zipfile
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
@@ -168,6 +170,24 @@ def _dropout_off(module: th.nn.Module) -> Any:
             m.p = p
 
 
+def _saved_data_keys(path: str | pathlib.Path | io.BufferedIOBase) -> set[str]:
+    """The attribute names in a saved model's ``data`` (empty if the file cannot be read so)."""
+    from stable_baselines3.common.save_util import open_path
+
+    try:
+        if isinstance(path, io.BufferedIOBase):  # read it, and leave it open where it was
+            start = path.tell()
+            try:
+                with zipfile.ZipFile(path) as archive:
+                    return set(json.loads(archive.read("data")))
+            finally:
+                path.seek(start)
+        with open_path(path, "r", verbose=0, suffix="zip") as file, zipfile.ZipFile(file) as archive:
+            return set(json.loads(archive.read("data")))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return set()
+
+
 def _rows_mean(values: th.Tensor, rows: th.Tensor) -> th.Tensor:
     """The mean over the selected rows (as ``th.mean(values[rows])``); 0 where none is selected (a
     minibatch of failed USVs only: no policy signal)."""
@@ -237,7 +257,9 @@ class DPOMHPPO(RecurrentPPO):
         is ignored by the world, so its rows (about 40 % of a rollout with 6 of 12 failing) only
         add noise to the gradient. The value loss keeps them (their return, 0, is what the critic
         should predict at the bootstrap of a USV's failing step). Rollouts without failed rows
-        train exactly as RecurrentPPO. False: every row, as before 2026-12-25.
+        train exactly as RecurrentPPO. False: every row, as before 2026-12-25, and what
+        :meth:`load` gives a model saved before then (unless told otherwise), so that a resumed
+        run keeps its update.
     :param ppo_dropout: keep dropout on in PPO's update (True, default, as every recorded run was
         trained). The rollout's log-probabilities are computed without dropout, so with dropout in
         the update the ratio differs from 1 before any step: with the shipped policy's dropout 0.1
@@ -452,7 +474,7 @@ class DPOMHPPO(RecurrentPPO):
                 mean = self.policy.last_distribution.distribution.mean
                 values = values.flatten()
                 advantages = rollout_data.advantages
-                if self.normalize_advantage and ppo_rows.any():
+                if self.normalize_advantage and int(ppo_rows.sum()) > 1:
                     advantages = (advantages - advantages[ppo_rows].mean()) / (advantages[ppo_rows].std() + 1e-8)
                 ratio = th.exp(log_prob - rollout_data.old_log_prob)
                 policy_loss_1 = advantages * ratio
@@ -621,6 +643,9 @@ class DPOMHPPO(RecurrentPPO):
                     )
                 check_capacity_compatible(saved_space, target_space)
                 custom_objects = {**(custom_objects or {}), "observation_space": target_space}
+        if "ppo_skip_failed" not in kwargs and "ppo_skip_failed" not in _saved_data_keys(path):
+            # Saved before the option: it trained on every row, and a resumed run goes on so.
+            kwargs["ppo_skip_failed"] = False
         try:
             return super().load(
                 path,
