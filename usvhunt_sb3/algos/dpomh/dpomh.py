@@ -267,8 +267,9 @@ class DPOMHPPO(RecurrentPPO):
         gradient to it by the dropout's noise alone (``benchmarks/ppo_ratio_noise.py``,
         docs/results.md section 54).
         False: the update runs the dropout layers as identities (the standardisers still learn);
-        dropout then acts only in the warm start's fits. Measured once, a 1 M-step continuation of
-        the shipped policy with it False was 15 s slower than with it True (one seed, section 54).
+        dropout then acts only in the warm start's fits. Measured on a 1 M-step continuation of the
+        shipped policy, False was 15 s slower than True with one seed and level with another
+        (section 54).
     :param _init_setup_model: build the networks now.
     """
 
