@@ -825,18 +825,22 @@ def test_resumed_run_keeps_the_teacher_it_recorded_when_a_default_changed(tmp_pa
     assert model.num_timesteps == 72 and model.teacher.join_weight == 150.0
 
 
-def _broken_world_model(teacher_of, seed: int = 0) -> DPOMHPPO:
+def _broken_world_model(teacher_of=None, seed: int = 0, cls: type[DPOMHPPO] = DPOMHPPO, **kwargs) -> DPOMHPPO:
+    """Three rollouts (PPO updates) in a world where USVs fail; with ``teacher_of``, a teacher term
+    (``bc_coef`` 10) towards ``teacher_of(world)``."""
     world = HuntConfig(**SMALL, max_failures=2, failure_interval=3.0)
-    model = DPOMHPPO(
+    model = cls(
         env=make_vec_env(world, n_envs=2, seed=seed),
         n_steps=16,
         batch_size=48,
         n_epochs=2,
-        bc_coef=10.0,
         seed=seed,
         policy_kwargs=dict(lstm_hidden_size=8, pre_rnn_arch=[8], features_extractor_kwargs=dict(embed_dim=8)),
+        **({"bc_coef": 10.0} if teacher_of is not None else {}),
+        **kwargs,
     )
-    model.set_teacher(teacher_of(world))
+    if teacher_of is not None:
+        model.set_teacher(teacher_of(world))
     model.learn(16 * 2 * 3)
     return model
 
@@ -874,31 +878,16 @@ class _FailedRowsPerturbed(DPOMHPPO):
         super().train()
 
 
-def _ppo_on_a_broken_world(cls: type[DPOMHPPO], **kwargs) -> DPOMHPPO:
-    world = HuntConfig(**SMALL, max_failures=2, failure_interval=3.0)
-    model = cls(
-        env=make_vec_env(world, n_envs=2, seed=0),
-        n_steps=16,
-        batch_size=48,
-        n_epochs=2,
-        seed=0,
-        policy_kwargs=dict(lstm_hidden_size=8, pre_rnn_arch=[8], features_extractor_kwargs=dict(embed_dim=8)),
-        **kwargs,
-    )
-    model.learn(16 * 2 * 3)  # one rollout
-    return model
-
-
 def test_ppo_policy_terms_skip_failed_usvs():
     """A failed USV's action is ignored by the world: with ppo_skip_failed (the default) its rows'
     advantages do not move the policy; with it off, they do. The value loss keeps the rows."""
-    plain = _ppo_on_a_broken_world(DPOMHPPO)
-    perturbed = _ppo_on_a_broken_world(_FailedRowsPerturbed)
+    plain = _broken_world_model()
+    perturbed = _broken_world_model(cls=_FailedRowsPerturbed)
     assert 0.05 < perturbed.failed_share < 0.95  # both kinds of rows were in the rollout
     for a, b in zip(plain.policy.parameters(), perturbed.policy.parameters(), strict=True):
         assert th.equal(a, b)
-    plain_off = _ppo_on_a_broken_world(DPOMHPPO, ppo_skip_failed=False)
-    perturbed_off = _ppo_on_a_broken_world(_FailedRowsPerturbed, ppo_skip_failed=False)
+    plain_off = _broken_world_model(ppo_skip_failed=False)
+    perturbed_off = _broken_world_model(cls=_FailedRowsPerturbed, ppo_skip_failed=False)
     assert not all(
         th.equal(a, b) for a, b in zip(plain_off.policy.parameters(), perturbed_off.policy.parameters(), strict=True)
     )

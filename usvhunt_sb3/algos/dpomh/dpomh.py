@@ -417,17 +417,16 @@ class DPOMHPPO(RecurrentPPO):
         :return: False if a callback asked to stop.
         """
         result = super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        if isinstance(rollout_buffer, TeacherRolloutBuffer):
-            self._rollout_has_failed = self.ppo_skip_failed and rollout_buffer.mark_active()
+        if not isinstance(rollout_buffer, TeacherRolloutBuffer):
+            return result
         # Label when the update that follows will weigh the term: learn() advances the progress
         # between the rollout and train(), so read the schedule where train() will.
         after = 1.0 - float(self.num_timesteps) / float(max(self._total_timesteps, 1))
-        if (
-            (self.current_bc_coef(after) > 0 or self.bc_sparse_coef > 0)
-            and self.teacher is not None
-            and isinstance(rollout_buffer, TeacherRolloutBuffer)
-        ):
-            rollout_buffer.label(self.teacher)
+        if (self.current_bc_coef(after) > 0 or self.bc_sparse_coef > 0) and self.teacher is not None:
+            rollout_buffer.label(self.teacher)  # finds the failed rows too
+        elif self.ppo_skip_failed:
+            rollout_buffer.mark_active()
+        self._rollout_has_failed = self.ppo_skip_failed and rollout_buffer.active_known
         return result
 
     def train(self) -> None:
