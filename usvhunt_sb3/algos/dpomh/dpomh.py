@@ -629,10 +629,12 @@ class DPOMHPPO(RecurrentPPO):
         :raises ValueError: if the target space differs from the saved one beyond set capacities.
         """
         target_space = env.observation_space if env is not None else observation_space
+        saved_keys: set[str] | None = None  # the saved data's attribute names, once read
         # SB3 checks an env's spaces itself; check here when the space must be replaced, or when only
         # ``observation_space`` was given (SB3 would not look at it).
         if target_space is not None and (allow_capacity_change or env is None):
             data, _, _ = load_from_zip_file(path, device=device, custom_objects=custom_objects, load_data=True)
+            saved_keys = set(data or ())
             if isinstance(path, io.BufferedIOBase):
                 path.seek(0)
             saved_space = None if data is None else data.get("observation_space")
@@ -644,7 +646,9 @@ class DPOMHPPO(RecurrentPPO):
                     )
                 check_capacity_compatible(saved_space, target_space)
                 custom_objects = {**(custom_objects or {}), "observation_space": target_space}
-        if "ppo_skip_failed" not in kwargs and "ppo_skip_failed" not in _saved_data_keys(path):
+        if saved_keys is None:
+            saved_keys = _saved_data_keys(path)
+        if "ppo_skip_failed" not in kwargs and "ppo_skip_failed" not in saved_keys:
             # Saved before the option: it trained on every row, and a resumed run goes on so.
             kwargs["ppo_skip_failed"] = False
         try:
