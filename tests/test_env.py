@@ -771,6 +771,28 @@ def test_no_failure_on_the_step_that_ends_the_hunt():
     assert {info["failures"] for info in infos.values()} == {0}
 
 
+def test_no_failure_on_the_step_that_truncates():
+    # t_max a multiple of the failure interval, the cap not reached: the last step would fail a USV.
+    env = make(4, 2, max_failures=2, failure_interval=15.0, t_max=30.0)
+    env.reset(seed=0, options={"usv_xy": ring([0, 90, 180, 270], 100.0), "evader_xy": [[5e4, 0.0], [-5e4, 0.0]]})
+    while env.agents:
+        _, _, _, truncs, infos = env.step(zero_actions(env))
+    assert all(truncs.values()) and env.time == 30.0
+    assert {info["failures"] for info in infos.values()} == {1}  # the one at 15 s, not at 30 s
+    assert int(env.usv_active.sum()) == 3
+
+
+def test_failed_completion_time_is_the_episodes_length():
+    # dt does not divide t_max: the episode runs whole steps past it, and a failure counts them all.
+    env = make(3, 1, dt=3.0, t_max=10.0)
+    env.reset(seed=0, options={"usv_xy": ring([0, 90, 180], 100.0), "evader_xy": [[5e4, 0.0]]})
+    while env.agents:
+        env.step(zero_actions(env))
+    metrics = env.episode_metrics()
+    assert not metrics["is_success"] and env.config.n_steps == 4
+    assert metrics["completion_time"] == 12.0 == env.time
+
+
 def test_evader_strategy_by_name_or_callable():
     with pytest.raises(ValueError, match="evader_strategy"):
         make(3, 1, evader_strategy="teleport")

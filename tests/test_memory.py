@@ -317,6 +317,21 @@ def test_capture_news_spreads_one_hop_per_step(share):
         ]
 
 
+def test_a_capture_watched_from_the_edge_of_view_leaves_the_memory():
+    """Without the news, a USV that had the evader in view at its capture forgets it too."""
+    env = _news_world(share=False)
+    assert _observe(env)["evader_memory_mask"][:, 0].tolist() == [0.0, 1.0, 0.0, 0.0]
+    env._t = 2
+    _observe(env)  # USV 0 sees it at 380 m: beyond the forgetting distance, so it stays in its memory
+    assert env._mem_ok[0, 0]
+    env.captured[0], env.capture_time[0], env._t = True, 3.0, 3  # captured in USV 0's view
+    mask = _observe(env)["evader_memory_mask"][:, 0]
+    assert mask.tolist() == [0.0, 1.0, 0.0, 0.0]  # the witness forgets it; USV 1, 700 m away, does not
+    assert not env._mem_ok[0, 0] and env._mem_ok[1, 0]
+    env._t = 4
+    assert _observe(env)["evader_memory_mask"][:, 0].tolist() == [0.0, 1.0, 0.0, 0.0]
+
+
 def test_capture_news_skips_failed_usvs():
     env = _news_world(share=True)
     _observe(env)

@@ -109,8 +109,9 @@ class HuntConfig:
     ``evader_memory`` (see ``usvhunt_sb3.envs.usv_hunt``). It uses nothing a USV has not seen itself
     (a tracker that keeps evader identities while they are in view, and its own position); a
     memory is forgotten when its dead-reckoned spot comes within 0.9 d_obs of the USV without the
-    evader in view (so an evader captured out of my view stays remembered, moving on, until I pass
-    its spot: I cannot see a capture I do not watch; the age feature lets a policy discount it).
+    evader in view, or when I watch its capture (it is within d_obs then); an evader captured out of
+    my view stays remembered, moving on, until I pass its spot: I cannot see a capture I do not
+    watch; the age feature lets a policy discount it.
     Why: the trained policies lost evaders that left their view (docs/results.md, section 15),
     while the heuristic, which dead-reckons the same memory, drops from 0.95 to 0.60 success when
     its memory is cut to 60 s (section 13). With it, the tuned recipe's success at 12v6 rose from

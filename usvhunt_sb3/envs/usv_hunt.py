@@ -404,8 +404,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         # Node failure happens after the step so that its effect shows in the next observation;
         # infos report who was active during this step (whose reward is real).
         active_this_step = self.usv_active.copy()
-        # No failure once the last evader is caught: the episode is over, and it would be counted.
-        if self._failures < self._failure_cap and not self.captured.all():
+        # No failure once the episode is over (the last evader caught, or t_max reached): it would
+        # be counted but could change nothing.
+        if self._failures < self._failure_cap and not self.captured.all() and self._t < cfg.n_steps:
             period = max(1, int(round(cfg.failure_interval / cfg.dt)))
             if self._t % period == 0 and self.usv_active.any():
                 victim = self._rng.choice(np.flatnonzero(self.usv_active))
@@ -488,8 +489,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
     def episode_metrics(self) -> dict[str, Any]:
         """Metrics of the episode so far (docs/environment.md section 11).
 
-        :return: ``is_success`` (all captured), ``completion_time`` (s; t_max when not
-            completed), ``captures``, ``collisions_total``, ``reward_per_step`` (fleet mean),
+        :return: ``is_success`` (all captured), ``completion_time`` (s; when not completed, the
+            episode's length ``n_steps * dt``: t_max, rounded up to a whole step), ``captures``,
+            ``collisions_total``, ``reward_per_step`` (fleet mean),
             ``failures``, ``episode_steps``, and ``reward_terms_per_step``: the fleet mean per step of each
             weighted term (:data:`REWARD_TERMS`; they sum to ``reward_per_step``), which says where a
             policy's reward per step comes from.
@@ -498,7 +500,9 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         steps = max(self._stats["active_steps"], 1)
         return {
             "is_success": success,
-            "completion_time": float(self._t * self.config.dt if success else self.config.t_max),
+            # A failure counts the whole episode: n_steps * dt, which is t_max unless dt does not
+            # divide it (then the last step ends after t_max, and a success there would be later).
+            "completion_time": float((self._t if success else self.config.n_steps) * self.config.dt),
             "captures": int(self.captured.sum()),
             "collisions_total": int(self._stats["collisions"]),
             "reward_per_step": float(self._stats["reward_sum"] / steps),
@@ -999,7 +1003,8 @@ def _remember(
 
     A sighting overwrites the memory of that evader; an evader out of sight stays at its last seen
     spot moved on with its last seen velocity, and is forgotten once that spot is within
-    :data:`MEMORY_FORGET_FRACTION` d_obs (I would see it there). The update depends only on the
+    :data:`MEMORY_FORGET_FRACTION` d_obs (I would see it there) or when I watch its capture (within
+    d_obs at that step). The update depends only on the
     current time and state, so observing twice at one step gives the same memory.
 
     :param envs: worlds of one configuration.
@@ -1038,6 +1043,10 @@ def _remember(
         env._mem_ok &= known | (d > MEMORY_FORGET_FRACTION * cfg.d_obs)
         if cfg.share_captures:
             env._mem_ok &= ~_spread_news(env, links[w])
+        else:
+            # A capture I watch (the evader within d_obs at that step) I see: it leaves my memory
+            # too, not only my view (the same witnesses as the news of share_captures).
+            env._mem_ok &= ~((env.capture_time == t)[None, :] & (env._ue_dist < cfg.d_obs))
         shown[w] = env._mem_ok & ~seen & env.usv_active[:, None]
         dist[w] = d
         feats[w, ..., 0] = d / cfg.d_comm
