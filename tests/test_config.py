@@ -126,3 +126,25 @@ def test_refuse_owned_overrides_names_the_key_and_its_owner():
     refuse_owned_overrides({"t_max": 30.0}, owners)  # keys nobody else owns pass
     with pytest.raises(ValueError, match="^--env-kwargs max_failures: set it with --failures$"):
         refuse_owned_overrides({"n_usvs": 4, "max_failures": 2}, owners, label="--env-kwargs")  # first by name
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("reward_weights", 1),
+        ("reward_weights", [1, 1, "x", 1]),
+        ("reward_weights", "1111"),
+        ("evader_speed_range", 0.5),
+        ("d_cap_range", [2.0, None]),
+    ],
+)
+def test_list_fields_of_the_wrong_type_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f"^{field} must be a"):
+        HuntConfig(**{field: value})
+
+
+def test_failure_interval_is_a_whole_number_of_steps():
+    with pytest.raises(ValueError, match=r"failure_interval=2.5 must be a whole number of steps, a multiple of dt=1.0"):
+        HuntConfig(failure_interval=2.5)
+    assert HuntConfig(failure_interval=2.5, dt=0.5).failure_interval == 2.5
+    assert HuntConfig(failure_interval=0.3, dt=0.1).failure_interval == 0.3  # float division: 2.9999...

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -194,9 +195,19 @@ class HuntConfig:
     _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self.reward_weights = tuple(float(w) for w in self.reward_weights)  # type: ignore[assignment]
-        self.evader_speed_range = tuple(float(w) for w in self.evader_speed_range)  # type: ignore[assignment]
-        self.d_cap_range = tuple(float(w) for w in self.d_cap_range)  # type: ignore[assignment]
+        for name, what in (
+            ("reward_weights", "a list of 4 numbers (w1..w4)"),
+            ("evader_speed_range", "a pair of numbers (value at d=0, value at d=1)"),
+            ("d_cap_range", "a pair of numbers (value at d=0, value at d=1)"),
+        ):
+            value = getattr(self, name)
+            try:
+                items = [] if isinstance(value, str) else list(value)
+            except TypeError:
+                items = []
+            if not items or any(isinstance(w, bool) or not isinstance(w, numbers.Real) for w in items):
+                raise ValueError(f"{name} must be {what}, got {value!r}")
+            setattr(self, name, tuple(float(w) for w in items))
         self.validate()
 
     # ------------------------------------------------------------------ validation
@@ -223,6 +234,13 @@ class HuntConfig:
         _check_float("spawn_inner", self.spawn_inner, low=0.0, high=1.0, high_open=True)
         _check_float("alpha_cap", self.alpha_cap, low=0.0, high=2 * math.pi, low_open=True)
         _check_float("difficulty", self.difficulty, low=0.0, high=1.0)
+        steps = self.failure_interval / self.dt
+        if abs(steps - round(steps)) > 1e-6:
+            # Failures happen between decisions: any other value would be rounded to whole steps.
+            raise ValueError(
+                f"failure_interval={self.failure_interval} must be a whole number of steps, a multiple of "
+                f"dt={self.dt} (e.g. {max(1, round(steps)) * self.dt:g})"
+            )
         if len(self.reward_weights) != 4:
             raise ValueError(f"reward_weights must have 4 entries (w1..w4), got {len(self.reward_weights)}")
         for i, w in enumerate(self.reward_weights):
