@@ -676,9 +676,17 @@ def test_bc_error_heading_speed_does_not_pay_for_shrinking():
     m, t = th.tensor([[0.3, -0.4], [0.0, 0.9]]), th.tensor([[0.5, 0.0], [0.9, 0.0]])
     assert th.allclose(bc_error(m, t, "heading_speed"), bc_error(m, t, "mse"), atol=1e-6)  # |m| = |t| <= 1
     assert float(bc_error(t, t, "heading_speed").abs().max()) < 1e-6
-    zero = th.zeros(1, 2, requires_grad=True)
-    bc_error(zero, th.tensor([[1.0, 0.0]]), "heading_speed").sum().backward()
-    assert th.isfinite(zero.grad).all()
+    # Near a zero mean the gradient stays bounded (2 s^2 / HEADING_EPS), pointing along the teacher.
+    from usvhunt_sb3.algos.dpomh.dpomh import HEADING_EPS
+
+    for norm in (0.0, 1e-4, 0.01):
+        small = th.tensor([[0.0, norm]], requires_grad=True)  # at right angles to the teacher
+        bc_error(small, th.tensor([[1.0, 0.0]]), "heading_speed").sum().backward()
+        assert small.grad[0, 0] < 0 and float(small.grad.norm()) <= 2.0 / HEADING_EPS + 2.0 + 1e-4
+    # Above HEADING_EPS it is the cosine's: the value is the formula's.
+    m = th.tensor([[0.06, 0.08]])  # |m| = 0.1
+    t = th.tensor([[1.0, 0.0]])
+    assert abs(float(bc_error(m, t, "heading_speed")) - ((0.1 - 1.0) ** 2 + 2.0 * (1.0 - 0.6))) < 1e-6
     with pytest.raises(ValueError, match=r"bc_metric='l1' is invalid: allowed \['mse', 'heading_speed'\]"):
         bc_error(m, t, "l1")
     with pytest.raises(ValueError, match=r"bc_metric='l1' is invalid"):

@@ -54,3 +54,26 @@ def test_guarded_model_teacher_changes_only_the_rows_with_close_friends():
         ModelTeacher(None, cfg, guard=0.0)
     with pytest.raises(KeyError, match=r"the teacher model observes '\w+', which the observations lack"):
         ModelTeacher(load_model(pretrained_path(), cfg), cfg)({"self": actor_only["self"]})
+
+
+def test_model_teacher_ignores_keys_its_model_does_not_observe():
+    # A teacher trained without the evader memory teaching a student that observes it.
+    from usvhunt_sb3 import DPOMHPPO, make_vec_env
+
+    small = dict(n_usvs=3, n_evaders=1, t_max=20.0)
+    plain, with_memory = HuntConfig(**small), HuntConfig(**small, evader_memory=True)
+    model = DPOMHPPO(
+        env=make_vec_env(plain, n_envs=1, seed=0),
+        n_steps=8,
+        batch_size=24,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(lstm_hidden_size=16, pre_rnn_arch=[16], features_extractor_kwargs=dict(embed_dim=8)),
+    )
+    env = USVHuntEnv(with_memory)
+    obs, _ = env.reset(seed=1)
+    batch = {k: v for k, v in stack_observations(obs, env.agents).items() if not is_critic_key(k)}
+    assert "evader_memory" in batch and "evader_memory" not in model.observation_space.spaces
+    got = ModelTeacher(model, with_memory)(batch, episode_start=np.ones(3, bool))
+    without = {k: v for k, v in batch.items() if not k.startswith("evader_memory")}
+    np.testing.assert_array_equal(got, ModelTeacher(model, plain)(without, episode_start=np.ones(3, bool)))

@@ -96,6 +96,10 @@ def check_bc_metric(metric: Any) -> str:
     return metric
 
 
+#: Mean-action norm below which ``bc_error(..., "heading_speed")`` stops dividing by ``|m|`` (5 % of full speed).
+HEADING_EPS = 0.05
+
+
 def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tensor:
     """Per-sample error of mean actions against teacher actions, both ``(..., 2)``.
 
@@ -104,7 +108,10 @@ def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tens
     ``v_max * min(1, |a|)``) slows the USV down. ``"heading_speed"``: ``(|m| - s)^2 + 2 s^2 (1 - cos)``
     with ``s = min(1, |t|)`` the teacher's commanded speed: the same as ``"mse"`` where ``|m| = |t| <= 1``,
     but the heading term no longer pays the student to shrink (its best norm is the teacher's speed,
-    whatever the heading's spread).
+    whatever the heading's spread). Its cosine divides by ``max(|m|, HEADING_EPS)``: below
+    :data:`HEADING_EPS` the heading term is linear in ``m`` (``2 s^2 (1 - m.t_hat / eps)``), so its
+    gradient stays bounded (``2 s^2 / eps``) where the cosine's would grow as ``1 / |m|`` (at a
+    fresh network's means of about 0.003, a few rows would carry most of the gradient).
 
     :param mean: the policy's mean actions.
     :param target: the teacher's actions.
@@ -117,8 +124,8 @@ def bc_error(mean: th.Tensor, target: th.Tensor, metric: str = "mse") -> th.Tens
     norm = th.linalg.vector_norm(mean, dim=-1)
     target_norm = th.linalg.vector_norm(target, dim=-1)
     speed = target_norm.clamp(max=1.0)
-    # A zero vector has no heading: its cosine term is 0 (the speed term still pulls it out).
-    cos = (mean * target).sum(dim=-1) / (norm * target_norm).clamp(min=1e-6)
+    # Near a zero mean the heading is undefined: a linear pull along the teacher's heading instead.
+    cos = (mean * target).sum(dim=-1) / (norm.clamp(min=HEADING_EPS) * target_norm).clamp(min=1e-6)
     return (norm - speed) ** 2 + 2.0 * speed**2 * (1.0 - cos)
 
 

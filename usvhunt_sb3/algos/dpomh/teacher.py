@@ -121,12 +121,15 @@ class ModelTeacher:
         :return: (B, action_dim) float32 actions.
         """
         b = len(next(iter(obs.values())))
-        full = dict(obs)
+        # Only the keys the model observes: a student's world may have more (e.g. the evader memory).
+        full: dict[str, np.ndarray] = {}
         for key, space in self.model.observation_space.spaces.items():
-            if key not in full:
-                if not is_critic_key(key):
-                    raise KeyError(f"the teacher model observes {key!r}, which the observations lack")
+            if key in obs:
+                full[key] = obs[key]
+            elif is_critic_key(key):
                 full[key] = np.zeros((b, *space.shape), dtype=space.dtype)
+            else:
+                raise KeyError(f"the teacher model observes {key!r}, which the observations lack")
         starts = np.zeros(b, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
         if self._state is None:
             starts = np.ones(b, dtype=bool)
