@@ -361,3 +361,35 @@ def test_dpomh_learns_with_minimap() -> None:
     assert isinstance(actor, MinimapExtractor) and isinstance(critic, MinimapExtractor)
     assert actor.global_extractor is None and actor.critic_keys == []
     assert critic.critic_keys == ["global_x"] and critic.global_extractor is not None
+
+
+@pytest.mark.parametrize("algo", ["hist", "minimap", "dpomh_relational"])
+def test_trained_grid_encoders_place_rows_with_the_worlds_ranges(algo):
+    from usvhunt_sb3.envs.usv_hunt import USVHuntEnv
+    from usvhunt_sb3.train import resolve_hyperparams
+    from usvhunt_sb3.zoo import algo_kwargs
+
+    assert "sets" not in resolve_hyperparams(algo, "6v3")["policy_kwargs"].get("features_extractor_kwargs", {})
+    hp = resolve_hyperparams(algo, "6v3", env_kwargs={"d_obs": 600.0, "evader_memory": True})
+    assert hp["policy_kwargs"]["features_extractor_kwargs"]["sets"] == {
+        "friends": [1, 2, 1200.0],
+        "evaders": [1, 2, 600.0],
+        "evader_memory": [1, 2, 1200.0],
+    }
+    if algo == "dpomh_relational":
+        return
+    # An evader 300 m east, in view at d_obs 600, lands 300 m east on the grid.
+    config = HuntConfig(n_usvs=2, n_evaders=1, d_obs=600.0, evader_memory=True)
+    env = USVHuntEnv(config)
+    obs, _ = env.reset(seed=0, options={"usv_xy": [[0.0, 0.0], [0.0, 5000.0]], "evader_xy": [[300.0, 0.0]]})
+    batch = {k: torch.as_tensor(v[None]) for k, v in obs["usv_0"].items()}
+    kwargs = algo_kwargs(hp)["policy_kwargs"]
+    encoder = kwargs["features_extractor_class"](
+        env.observation_space("usv_0"), **kwargs["features_extractor_kwargs"], exclude_critic_keys=True
+    )
+    if algo == "hist":
+        grid = encoder.histogram(batch)[0, encoder.channels.index("evaders")]
+        assert torch.nonzero(grid)[0, 0].item() == 15  # the 300-320 m range bin (20 m bins)
+    else:
+        grid = encoder.minimap(batch)[0, encoder.channels.index("evaders")]
+        assert torch.nonzero(grid)[0, 1].item() == 10 + round(300 / 40)  # the pixel 7.5 -> 8 east of the centre

@@ -435,16 +435,89 @@ def test_results_of_an_older_version_are_reused_when_only_new_defaults_differ() 
     assert compare._same_eval_key(dict(scripted), scripted) and not compare._same_eval_key(key, scripted)
 
 
+def test_a_rerun_reports_the_records_of_an_older_version_it_reuses(smoke_out: Path, tmp_path: Path) -> None:
+    # A folder written before teacher_kwargs existed: its stored keys lack it (today's default is {}).
+    out = copy_of(smoke_out, tmp_path)
+    for path in [*(out / "records").rglob("*.json"), *(out / "runs").rglob("compare_train.json")]:
+        data = json.loads(path.read_text())
+        hp = (data["key"] if "key" in data else data)["hyperparams"]
+        if hp is not None:
+            del hp["teacher_kwargs"]
+        path.write_text(json.dumps(data))
+    assert main(smoke_args(out)) == 0
+    doc = results(out)
+    assert doc["stats"] == {"trained": 0, "train_skipped": 4, "evaluated": 0, "eval_skipped": 6, "failed": 0}
+    # Skipped as matching, so reported: before, they were neither redone nor in the tables.
+    assert sorted(r["method"] for r in doc["records"]) == sorted(ALL_METHODS.split(","))
+    assert len(doc["summary"]) == 6
+
+
+def test_train_time_adds_up_over_an_interrupted_session(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 100:
+                raise KeyboardInterrupt
+            return True
+
+    real_train = compare.train
+    settings = build_settings("smoke", methods="dpomh", out=tmp_path / "out", experiments="training")
+    run_dir = tmp_path / "out" / "runs" / "dpomh" / "usv_hunt-3v1_0"
+    monkeypatch.setattr(compare, "train", lambda **kw: real_train(callback=Interrupt(), **kw))
+    with pytest.raises(KeyboardInterrupt):
+        compare.run_comparison(settings)
+    spent = json.loads((run_dir / "compare_train_spent.json").read_text())["train_time_s"]
+    assert spent > 0.0 and not (run_dir / "compare_train.json").exists()
+    monkeypatch.setattr(compare, "train", real_train)
+    compare.run_comparison(settings)
+    info = json.loads((run_dir / "compare_train.json").read_text())
+    assert info["earlier_train_time_s"] == spent and info["train_time_s"] > spent  # both sessions count
+    assert not (run_dir / "compare_train_spent.json").exists()
+
+
 def test_env_kwargs_that_other_settings_own_are_refused() -> None:
     for key, value, owner in (
         ("n_evaders", 2, "the scenarios"),
         ("max_failures", 2, "--max-failures"),  # it would also reach the 0-failure evaluations
         ("failure_interval", 5.0, "--failure-interval"),
+        ("failures_uniform", True, "--max-failures"),  # a drawn cap would mislabel the robustness tables
         ("t_max", 50.0, "--t-max"),  # the smoke preset sets t_max
     ):
         with pytest.raises(ValueError, match=f"env_kwargs {key}: set it with {owner}"):
             build_settings("smoke", out="unused", env_kwargs={key: value})
     assert build_settings("mid", out="unused", env_kwargs={"t_max": 300.0}).world_kwargs()["t_max"] == 300.0
+
+
+def test_markdown_states_the_worlds_t_max() -> None:
+    from usvhunt_sb3.compare import render_markdown
+
+    def header(settings) -> str:
+        return render_markdown(settings, [], [], {"versions": {}})
+
+    assert "t_max 200 s" in header(build_settings("quick", out="unused", env_kwargs={"t_max": 200.0}))
+    assert "t_max 30 s" in header(build_settings("smoke", out="unused"))
+    assert "t_max 400 s" in header(build_settings("quick", out="unused"))
+
+
+@pytest.mark.parametrize(
+    ("methods", "hyperparams", "message"),
+    [
+        # what only the constructors check, caught before the first method trains
+        ("dpomh,hist", {"policy_kwargs": {"lstm_hidden_size": 0}}, "dpomh on 3v1: .*lstm_hidden_size must be"),
+        ("dpomh,hist", {"policy_kwargs": {"features_extractor_kwargs": {"dropout": 0.1}}}, "hist on 3v1: .*'dropout'"),
+        # an override for every method that would turn il into dpomh
+        ("dpomh,il", {"policy_kwargs": {"centralised_critic": True}}, "il on 3v1: .*il is defined by"),
+    ],
+)
+def test_settings_that_would_fail_or_change_a_method_fail_before_training(methods, hyperparams, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        build_settings("smoke", methods=methods, out="unused", hyperparams=hyperparams)
+
+
+def test_a_failure_interval_of_part_steps_fails_before_training() -> None:
+    with pytest.raises(ValueError, match=r"robustness worlds \(3v1\): failure_interval=2.5 must be a whole number"):
+        build_settings("smoke", methods="heuristic", out="unused", experiments="robustness", failure_interval=2.5)
 
 
 def test_efficiency_divides_by_the_no_failure_value_of_the_same_seeds():

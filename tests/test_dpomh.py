@@ -455,3 +455,31 @@ def test_bad_arguments() -> None:
         DPOMHPPO("DPOMHPolicy", DummyVecEnv([BoxEnv]), n_steps=8, device="cpu")
     with pytest.raises(TypeError, match="Dict observation space"):
         DPOMHPolicy(BoxEnv.observation_space, BoxEnv.action_space, lambda _: 3e-4)
+
+
+@pytest.mark.parametrize(
+    ("policy_kwargs", "message"),
+    [
+        ({"centralised_critic": "no"}, "centralised_critic must be a bool, got 'no'"),  # a truthy string
+        ({"features_extractor_kwargs": {"exclude_critic_keys": True}}, "hide the global_\\* keys"),
+        ({"lstm_hidden_size": 0}, "lstm_hidden_size must be an integer >= 1, got 0"),
+        ({"pre_rnn_arch": 128}, "pre_rnn_arch must be a list of layer widths"),
+        ({"pre_rnn_arch": {"pi": [0]}}, r"pre_rnn_arch\['pi'\] must be a list"),
+    ],
+)
+def test_bad_policy_values_name_the_field(policy_kwargs, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        make_model(make_venv(), policy_kwargs={**SMALL_POLICY, **policy_kwargs})
+
+
+def test_a_local_critic_may_exclude_the_critic_keys() -> None:
+    # Without the centralised critic nothing reads the global_* keys: the flag changes nothing there.
+    model = make_model(
+        make_venv(),
+        policy_kwargs={
+            **SMALL_POLICY,
+            "centralised_critic": False,
+            "features_extractor_kwargs": {"embed_dim": 8, "exclude_critic_keys": True},
+        },
+    )
+    assert not any(is_critic_key(k) for k in model.policy.vf_features_extractor.keys)

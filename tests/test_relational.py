@@ -111,3 +111,22 @@ def test_trains_saves_and_runs_on_other_fleet_sizes(tmp_path):
     obs = big.reset()
     actions, _ = loaded.predict(obs, episode_start=np.ones(12, dtype=bool), deterministic=True)
     assert actions.shape == (12, 2) and np.isfinite(actions).all()
+
+
+def test_exclude_keys_may_name_a_critic_key_as_with_the_feb():
+    env = make_vec_env("3v1", n_envs=1, seed=0)
+    model = DPOMHPPO(
+        "DPOMHPolicy",
+        env,
+        n_steps=8,
+        batch_size=24,
+        device="cpu",
+        policy_kwargs={
+            "features_extractor_class": RelationalFEBExtractor,
+            "features_extractor_kwargs": {"embed_dim": 8, "exclude_keys": ["global_evaders"]},
+        },
+    )
+    critic = model.policy.vf_features_extractor.extractor
+    assert "global_usvs" in critic.set_keys and "global_evaders" not in critic.set_keys
+    actor = model.policy.pi_features_extractor.extractor
+    assert not any(k.startswith("global_") for k in actor.set_keys)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import textwrap
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -388,6 +389,18 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path):
     assert recorder.start_steps == stop.value.num_timesteps
     assert model.num_timesteps >= 250 and (run_dir / "model.zip").is_file()
     assert model.policy.centralised_critic is False
+
+
+def test_a_rerun_of_a_shorter_budget_saves_the_model_it_returns(tmp_path):
+    # 96 steps, then a longer run interrupted at 192, then the 96-step command again: the model it
+    # returns (the 192-step checkpoint) is the model.zip that callers evaluate.
+    common = dict(log_folder=tmp_path, env_kwargs=SHORT, hyperparams=TINY, save_freq=96, verbose=0)
+    _, run_dir = train("il", "6v3", n_timesteps=96, **common)
+    with pytest.raises(TrainingInterrupted):
+        train("il", "6v3", n_timesteps=400, resume=True, callback=StartRecorder(interrupt_at=200), **common)
+    model, _ = train("il", "6v3", n_timesteps=96, resume=True, **common)
+    assert model.num_timesteps == 192
+    assert json.loads(zipfile.ZipFile(run_dir / "model.zip").read("data"))["num_timesteps"] == 192
 
 
 class StopAt(BaseCallback):

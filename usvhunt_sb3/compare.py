@@ -129,7 +129,7 @@ from .policies.guard import (
 )
 from .provenance import run_metadata
 from .train import _interrupt as _raise_interrupt  # the training CLI's SIGTERM handler
-from .train import recorded_teacher, resolve_hyperparams, run_dir_for, train
+from .train import check_model_builds, recorded_teacher, resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
 
 __all__ = [
@@ -561,6 +561,8 @@ def _check_worlds(settings: Settings) -> None:
     # What another setting owns: a max_failures here would also break the 0-failure evaluations.
     owners = {"n_usvs": "the scenarios", "n_evaders": "the scenarios"}
     owners |= {"max_failures": "--max-failures (robustness)", "failure_interval": "--failure-interval"}
+    # A drawn cap (0..k per episode) would leave the robustness tables' "k fail." wrong.
+    owners["failures_uniform"] = "--max-failures (the robustness worlds fail exactly that many USVs)"
     if settings.t_max is not None:
         owners["t_max"] = "--t-max"
     refuse_owned_overrides(settings.env_kwargs, owners)
@@ -571,14 +573,6 @@ def _check_worlds(settings: Settings) -> None:
             HuntConfig.from_scenario(scenario, **world)
         except (TypeError, ValueError) as err:
             raise ValueError(f"env_kwargs / t_max ({scenario}): {err}") from None
-    grid_methods = sorted({"hist", "minimap"} & set(settings.methods))
-    if grid_methods and {"d_comm", "d_obs"} & set(world):
-        # The grid encoders place set rows with the default HuntConfig ranges unless told otherwise.
-        log.warning(
-            "env_kwargs change d_comm/d_obs: %s rasterise with the default ranges unless "
-            "policy_kwargs.features_extractor_kwargs.sets is given",
-            ", ".join(grid_methods),
-        )
     if "robustness" in settings.experiments:
         n_usvs = parse_scenario(settings.base_scenario)[0]
         if settings.max_failures > n_usvs:
@@ -586,11 +580,25 @@ def _check_worlds(settings: Settings) -> None:
                 f"max_failures: {settings.max_failures} exceeds the {n_usvs} USVs of base_scenario "
                 f"{settings.base_scenario}"
             )
+        try:  # the robustness worlds' own fields (a failure_interval of whole steps)
+            HuntConfig.from_scenario(
+                settings.base_scenario,
+                **world,
+                max_failures=settings.max_failures,
+                failure_interval=settings.failure_interval,
+            )
+        except ValueError as err:
+            raise ValueError(f"robustness worlds ({settings.base_scenario}): {err}") from None
+    built: set[tuple[str, str]] = set()
     for job in plan_jobs(settings):
         method = METHODS[job.method]
         if method.trained and job.train_scenario is not None:
             try:
-                _target_hyperparams(settings, method.algo, job.train_scenario)
+                hp = _target_hyperparams(settings, method.algo, job.train_scenario)
+                key = (method.algo, job.train_scenario)
+                if key not in built:  # the constructors check what validation does not
+                    built.add(key)
+                    check_model_builds(method.algo, job.train_scenario, hp)
             except ValueError as err:
                 raise ValueError(f"{job.method} on {job.train_scenario}: {err}") from None
 
@@ -961,6 +969,13 @@ def _ensure_trained(
         and int(info.get("timesteps") or 0) <= int(hp["n_timesteps"])
     ):
         earlier = float(info.get("train_time_s") or 0.0)
+    # The time of interrupted sessions (and of the run they continue) survives the interrupt here:
+    # the marker is removed while the run is unfinished.
+    spent_path = run_dir / "compare_train_spent.json"
+    spent = _read_json(spent_path)
+    if isinstance(spent, Mapping) and info is None:
+        earlier = float(spent.get("train_time_s") or 0.0)
+    _write_json(spent_path, {"train_time_s": earlier})
     marker.unlink(missing_ok=True)
     start = time.perf_counter()
     # resume=True continues an interrupted (or shorter) run from its last checkpoint, and starts a
@@ -981,8 +996,9 @@ def _ensure_trained(
             num_threads=settings.num_threads,
             command=settings.command,
         )
-    except ValueError as err:
-        if "--resume" in str(err):
+    except BaseException as err:
+        _write_json(spent_path, {"train_time_s": earlier + time.perf_counter() - start})
+        if isinstance(err, ValueError) and "--resume" in str(err):
             raise ValueError(f"{err} (compare: use another --out for other hyperparameters)") from err
         raise
     elapsed = time.perf_counter() - start + earlier
@@ -995,6 +1011,7 @@ def _ensure_trained(
         "timesteps_per_s": int(model.num_timesteps) / elapsed if elapsed > 0 else None,
     }
     _write_json(marker, info)
+    spent_path.unlink(missing_ok=True)
     log.info(
         "%s %s seed %d: trained %d timesteps in %.0f s",
         job.method,
@@ -1263,7 +1280,8 @@ def _load_records(settings: Settings) -> tuple[list[dict[str, Any]], dict[tuple,
             for spec in job.evals:
                 data = _read_json(_record_path(settings, job, spec))
                 # A record left by an earlier invocation with other settings is not a result of this one.
-                if data is None or data.get("key") != _eval_key(settings, job, spec, hp):
+                # The same test as the one that skipped it (_run_job): a record reused there is reported.
+                if data is None or not _same_eval_key(data.get("key"), _eval_key(settings, job, spec, hp)):
                     continue
                 record = dict(data["record"], experiment=experiment)
                 records.append(record)
@@ -1624,7 +1642,8 @@ def render_markdown(
         f"sb3-contrib {versions.get('sb3-contrib')}  ",
         f"Evaluation: {settings.episodes} episodes per model (seeds {settings.eval_seed_base}.."
         f"{settings.eval_seed_base + settings.episodes - 1}, the same for every method), deterministic "
-        f"actions, full difficulty, t_max {settings.t_max or HuntConfig().t_max:g} s; training seeds {seeds}. "
+        f"actions, full difficulty, t_max {settings.world_kwargs().get('t_max', HuntConfig().t_max):g} s; "
+        f"training seeds {seeds}. "
         "Values: mean ± 95 % CI half-width (Student t; success: Wilson, the larger side) over all episodes "
         "of all seeds; completion "
         "time is t_max when not completed.",

@@ -63,6 +63,7 @@ import shutil
 import signal
 import sys
 import time
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,15 +80,18 @@ from .callbacks import CurriculumCallback, HuntMetricsCallback
 from .config import HuntConfig
 from .evaluation import VALIDATION_SEED_BASE, HuntEvalCallback, resolve_checkpoint
 from .extractors import HistogramExtractor, MinimapExtractor, RelationalFEBExtractor
+from .extractors.histogram import HUNT_SET_GEOMETRY, SetGridExtractor, hunt_set_geometry
 from .vec_env import make_vec_env
 from .zoo import (
     CONF_DIR,
+    _same_object,
     algo_kwargs,
     canonical_env_id,
     default_conf_path,
     load_hyperparams,
     merge_hyperparams,
     parse_overrides,
+    resolve_name,
     to_plain,
     uses_teacher,
     validate_hyperparams,
@@ -98,6 +102,7 @@ __all__ = [
     "AlgoSpec",
     "CheckpointCallback",
     "TrainingInterrupted",
+    "check_model_builds",
     "find_last_checkpoint",
     "list_checkpoints",
     "main",
@@ -386,7 +391,10 @@ def _resolve_hyperparams(
     if saved is None:
         if conf is None:  # an algo's own file, else its spec's (the variants share dpomh.yml)
             conf = default_conf_path(algo) if (CONF_DIR / f"{algo}.yml").is_file() else default_conf_path(spec.conf)
-        return load_hyperparams(conf, env_id, algo=algo, overrides=layers)
+        hp = load_hyperparams(conf, env_id, algo=algo, overrides=layers)
+        _check_defining_keys(spec, algo, hp)
+        _place_grid_sets(hp, env_id)
+        return hp
     hp = validate_hyperparams(merge_hyperparams(saved, layers), env_id)
     # Normalise the saved copy too, so that a key this version added (with its default) is no change.
     saved = validate_hyperparams(saved, env_id)
@@ -397,6 +405,45 @@ def _resolve_hyperparams(
             "(only n_timesteps may change). Start a new run (another --seed or --log-folder) instead."
         )
     return hp
+
+
+def _place_grid_sets(hp: dict[str, Any], env_id: str) -> None:
+    """Give an encoder that places set rows in metres (hist, minimap, relational) the world's ranges.
+
+    The rows are positions divided by the world's ``d_comm`` / ``d_obs``; without ``sets`` these
+    encoders multiply by the defaults', so another range would misplace every row. Worlds at the
+    default ranges are left as they were (their configs do not change).
+    """
+    policy_kwargs = hp.get("policy_kwargs") or {}
+    name = policy_kwargs.get("features_extractor_class")
+    cls = resolve_name(name) if isinstance(name, str) else name
+    if not (isinstance(cls, type) and issubclass(cls, (SetGridExtractor, RelationalFEBExtractor))):
+        return
+    config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
+    world = hunt_set_geometry(config)
+    if world == HUNT_SET_GEOMETRY:
+        return
+    extractor_kwargs = policy_kwargs.setdefault("features_extractor_kwargs", {})
+    sets = dict(extractor_kwargs.get("sets") or {})
+    for key in ("friends", "evaders", *(("evader_memory",) if config.evader_memory else ())):
+        sets.setdefault(key, list(world[key]))  # what the caller gave wins
+    extractor_kwargs["sets"] = sets
+
+
+#: ``policy_kwargs`` keys whose algo-spec value is what the method is: ``il`` with a centralised
+#: critic would be ``dpomh`` under another name (a ``--hyperparams`` meant for all methods of a sweep).
+DEFINING_KEYS: tuple[str, ...] = ("centralised_critic", "features_extractor_class")
+
+
+def _check_defining_keys(spec: AlgoSpec, algo: str, hp: Mapping[str, Any]) -> None:
+    given = hp.get("policy_kwargs") or {}
+    for key in DEFINING_KEYS:
+        if key in spec.policy_kwargs and not _same_object(given.get(key), spec.policy_kwargs[key]):
+            defined = to_plain(spec.policy_kwargs[key])
+            raise ValueError(
+                f"policy_kwargs.{key}={given.get(key)!r}: {algo} is defined by {key}={defined!r}; "
+                "leave it out of the overrides (or register another algo)"
+            )
 
 
 def resolve_hyperparams(
@@ -646,7 +693,8 @@ def train(
     if remaining <= 0:
         if verbose >= 1:
             print(f"{run_dir}: already trained for {model.num_timesteps} >= {n_timesteps_total} timesteps")
-        if not (run_dir / "model.zip").exists():
+        # model.zip is the model returned: a longer run interrupted since left a later checkpoint.
+        if not (run_dir / "model.zip").exists() or _saved_timesteps(run_dir / "model.zip") != model.num_timesteps:
             model.save(run_dir / "model.zip")
         return model, run_dir
     try:
@@ -666,6 +714,41 @@ def train(
     model.save(run_dir / "model.zip")
     _close_logger(model)
     return model, run_dir
+
+
+def check_model_builds(algo: str, env_id: str, hp: Mapping[str, Any]) -> None:
+    """Build, and drop, the model that ``hp`` describes on one world of ``env_id``: the values that
+    only the constructors check (a layer width of 0, an extractor's keyword) fail here, not after
+    other runs of a sweep have trained.
+
+    :param algo: registry name.
+    :param env_id: ``usv_hunt-NvM``.
+    :param hp: resolved hyperparameters (:func:`resolve_hyperparams`).
+    :raises ValueError: with the constructor's message and the ``policy_kwargs`` given.
+    """
+    spec = ALGOS[algo]
+    config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
+    venv = make_vec_env(config, n_envs=1, seed=0, monitor=False)
+    try:
+        kwargs = algo_kwargs(hp)
+        try:
+            spec.cls(env=venv, seed=0, verbose=0, device="cpu", **kwargs)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(
+                f"{algo} does not build with these hyperparameters ({type(err).__name__}: {err}); "
+                f"policy_kwargs: {hp.get('policy_kwargs', {})}"
+            ) from None
+    finally:
+        venv.close()
+
+
+def _saved_timesteps(path: Path) -> int | None:
+    """The ``num_timesteps`` a saved model records (None when unreadable)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return int(json.loads(archive.read("data"))["num_timesteps"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
 
 
 def _pretrain(

@@ -48,6 +48,7 @@ __all__ = [
     "HistogramExtractor",
     "SetGeometry",
     "SetGridExtractor",
+    "hunt_set_geometry",
 ]
 
 
@@ -64,13 +65,23 @@ class SetGeometry(NamedTuple):
     scale: float
 
 
+def hunt_set_geometry(config: HuntConfig) -> dict[str, SetGeometry]:
+    """The geometry of a hunting world's local sets: rows ``[d, x, y, ...] / range`` with its ranges.
+
+    :param config: the world (its ``d_comm`` and ``d_obs`` scale the rows).
+    :return: ``{"friends", "evaders", "evader_memory"}`` entries (the memory's also without the memory).
+    """
+    return {
+        "friends": SetGeometry(1, 2, float(config.d_comm)),
+        "evaders": SetGeometry(1, 2, float(config.d_obs)),
+        "evader_memory": SetGeometry(1, 2, float(config.d_comm)),  # with HuntConfig.evader_memory
+    }
+
+
 _HUNT = HuntConfig()
-#: Default geometry of the hunting env's local sets (rows ``[d, x, y, ...] / range``).
-HUNT_SET_GEOMETRY: dict[str, SetGeometry] = {
-    "friends": SetGeometry(1, 2, float(_HUNT.d_comm)),
-    "evaders": SetGeometry(1, 2, float(_HUNT.d_obs)),
-    "evader_memory": SetGeometry(1, 2, float(_HUNT.d_comm)),  # with HuntConfig.evader_memory
-}
+#: Default geometry of the hunting env's local sets (the default ranges; :func:`hunt_set_geometry`
+#: for another world's, which :func:`usvhunt_sb3.train.train` passes to grid encoders itself).
+HUNT_SET_GEOMETRY: dict[str, SetGeometry] = hunt_set_geometry(_HUNT)
 #: Column of the demand kappa in the hunting env's ``evaders`` rows (for ``cell_mean_columns``).
 HUNT_KAPPA_COLUMN = 8
 

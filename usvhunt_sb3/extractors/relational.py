@@ -53,8 +53,9 @@ class RelationalFEBExtractor(FEBExtractor):
     :param radii: radii (m) of the source counts, each > 0 (may be empty).
     :param sets: positions of the two sets, ``{key: SetGeometry or (x_column, y_column, scale)}``
         (default: the hunting env's layout at the default ranges).
+    :param exclude_critic_keys: skip the ``global_*`` critic keys (as the FEB's).
     :param feb_kwargs: :class:`~usvhunt_sb3.extractors.feb.FEBExtractor` arguments (``embed_dim``,
-        ``dropout``, ``exclude_critic_keys``, ...).
+        ``dropout``, ``exclude_keys``, ...).
     :raises ValueError: if ``target`` or ``source`` is not a kept set key, or on a bad radius or geometry.
     """
 
@@ -65,8 +66,11 @@ class RelationalFEBExtractor(FEBExtractor):
         source: str = "friends",
         radii: Sequence[float] = DEFAULT_RADII,
         sets: Mapping[str, SetGeometry | Sequence[float]] | None = None,
+        exclude_critic_keys: bool = False,
         **feb_kwargs: Any,
     ) -> None:
+        # Named, not in **feb_kwargs: DPOMHPolicy's encoders pass it only to classes that name it.
+        feb_kwargs["exclude_critic_keys"] = exclude_critic_keys
         if not isinstance(observation_space, gymnasium.spaces.Dict):
             raise TypeError(
                 f"RelationalFEBExtractor needs a Dict observation space, got {type(observation_space).__name__}"

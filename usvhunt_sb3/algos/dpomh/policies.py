@@ -52,6 +52,16 @@ def _accepts_kwarg(cls: type, name: str) -> bool:
     )
 
 
+def _widths(name: str, value: Any) -> list[int]:
+    """Layer widths: a list of integers >= 1 (e.g. ``[128, 128]``; ``[]``: no layer)."""
+    ok = isinstance(value, (list, tuple)) and all(
+        isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in value
+    )
+    if not ok:
+        raise ValueError(f"{name} must be a list of layer widths, integers >= 1 (e.g. [128, 128]), got {value!r}")
+    return [int(w) for w in value]
+
+
 class PreRNNEncoder(BaseFeaturesExtractor):
     """A features extractor restricted to some observation keys, followed by the pre-RNN MLP.
 
@@ -209,6 +219,16 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
                 "usvhunt_sb3.contract (sets NAME + NAME_mask, flat keys, global_* critic keys), "
                 f"got {type(observation_space).__name__}"
             )
+        if not isinstance(centralised_critic, bool):
+            raise ValueError(f"centralised_critic must be a bool, got {centralised_critic!r}")
+        if centralised_critic and (features_extractor_kwargs or {}).get("exclude_critic_keys"):
+            raise ValueError(
+                "features_extractor_kwargs.exclude_critic_keys=True would hide the global_* keys from the "
+                "centralised critic; the actor never reads them anyway. For a critic on local keys set "
+                "centralised_critic=False (the il baseline)."
+            )
+        if isinstance(lstm_hidden_size, bool) or not isinstance(lstm_hidden_size, int) or lstm_hidden_size < 1:
+            raise ValueError(f"lstm_hidden_size must be an integer >= 1, got {lstm_hidden_size!r}")
         if not isinstance(rnn_type, str) or rnn_type.lower() not in RNN_TYPES:
             raise ValueError(f"unknown rnn_type {rnn_type!r}; allowed values: {list(RNN_TYPES)}")
         if share_features_extractor:
@@ -221,9 +241,9 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
             unknown = set(pre_rnn_arch) - {"pi", "vf"}
             if unknown:
                 raise ValueError(f"pre_rnn_arch dict keys must be 'pi' and/or 'vf', got {sorted(unknown)}")
-            arch = {role: [int(w) for w in pre_rnn_arch.get(role, [])] for role in ("pi", "vf")}
+            arch = {role: _widths(f"pre_rnn_arch[{role!r}]", pre_rnn_arch.get(role, [])) for role in ("pi", "vf")}
         else:
-            arch = {role: [int(w) for w in pre_rnn_arch] for role in ("pi", "vf")}
+            arch = {role: _widths("pre_rnn_arch", pre_rnn_arch) for role in ("pi", "vf")}
 
         self.rnn_type = rnn_type.lower()
         self.centralised_critic = centralised_critic
