@@ -58,8 +58,29 @@ def _per_policy(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, int], d
     blocks: dict[tuple[str, int], dict[str, dict[tuple, Mapping[str, Any]]]] = {}
     for rec in records:
         group = blocks.setdefault((str(rec["scenario"]), int(rec.get("failures", 0))), {})
-        group.setdefault(rec["method"], {})[tuple(rec.get("eval_seeds") or ())] = rec
+        group.setdefault(rec["method"], {})[_block_key(rec)] = rec
     return blocks
+
+
+def _block_key(rec: Mapping[str, Any]) -> tuple:
+    """A record's block: its ``eval_seeds`` (first, last), else its episodes' first and last seed
+    (older records lack the former; keyed by an empty tuple, a policy's blocks collapsed into one)."""
+    seeds = list(rec.get("eval_seeds") or ())
+    if not seeds:
+        played = [e.get("seed") for e in rec.get("episode_records") or ()]
+        seeds = [played[0], played[-1]] if played else []
+    if not seeds or any(s is None for s in seeds):
+        raise ValueError(
+            f"record of {rec['method']!r} ({rec.get('scenario')}, {rec.get('failures', 0)} failing) names no "
+            "evaluation seeds (eval_seeds or the episodes' seed): its block cannot be told from another"
+        )
+    return tuple(int(s) for s in seeds)
+
+
+def _is_excluded(method: str, exclude: Sequence[str]) -> bool:
+    """``method`` is an excluded name or a variant of one (``heuristic:k=v``, ``heuristic@...``,
+    ``heuristic+guard...``)."""
+    return any(method == name or method.startswith((f"{name}:", f"{name}@", f"{name}+")) for name in exclude)
 
 
 def summarise_seeds(
@@ -75,7 +96,7 @@ def summarise_seeds(
         and per metric ``{"per_seed": [...], **confidence_interval(...)}``.
     :raises ValueError: if a record lacks a metric or no policy is left.
     """
-    kept = [rec for rec in records if rec["method"] not in exclude]
+    kept = [rec for rec in records if not _is_excluded(rec["method"], exclude)]
     for rec in kept:
         for metric in metrics:
             if metric not in rec:
@@ -118,6 +139,10 @@ def seed_gaps(
     """
     if not pairs:
         raise ValueError("seed_gaps needs at least one (reference, other) pair")
+    repeated = sorted({f"{a}={b}" for a, b in pairs if list(pairs).count((a, b)) > 1})
+    if repeated:
+        # The same pair twice would count as a second training seed (and its episodes twice).
+        raise ValueError(f"--gap pairs given more than once: {repeated}")
     blocks = _per_policy(records)
     known = {method for group in blocks.values() for method in group}
     for name in {p for pair in pairs for p in pair}:

@@ -196,3 +196,30 @@ def test_overlapping_blocks_of_one_policy_are_refused():
     with pytest.raises(ValueError, match=r"overlapping blocks of seeds, 10000..10049 \(50 episodes\) and 10000..10099"):
         MOD["summarise_seeds"](recs, ["success_rate"])
     assert MOD["summarise_seeds"]([recs[0], _full("a0", 0.5, 300.0, 10100, 50)], ["success_rate"])  # disjoint
+
+
+def test_a_pair_given_twice_is_refused():
+    records = [_full("a", 0.5, 100.0, 10000), _full("b", 0.4, 110.0, 10000)]
+    with pytest.raises(ValueError, match=r"--gap pairs given more than once: \['a=b'\]"):
+        MOD["seed_gaps"](records, [("a", "b"), ("a", "b")], ("success_rate",))
+
+
+def test_blocks_without_eval_seeds_are_told_apart_by_their_episodes():
+    def old(method: str, success: float, base: int) -> dict:
+        rec = {**_rec(method, success, base), "episode_records": [{"seed": base + k} for k in range(100)]}
+        del rec["eval_seeds"]
+        return rec
+
+    rows = MOD["summarise_seeds"]([old("s0", 0.2, 10000), old("s0", 0.6, 20000)], ("success_rate",))
+    assert rows[0]["episodes"] == [200] and rows[0]["success_rate"]["mean"] == pytest.approx(0.4)
+    nameless = _rec("s0", 0.2, 10000)
+    del nameless["eval_seeds"]
+    with pytest.raises(ValueError, match="names no evaluation seeds"):
+        MOD["summarise_seeds"]([nameless], ("success_rate",))
+
+
+def test_variants_of_an_excluded_policy_are_excluded():
+    records = [_rec(name, 0.9, 10000) for name in ("heuristic:group_radius=2.5", "heuristic+guard150", "s0")]
+    records.append(_rec("heuristics_student", 0.5, 10000))  # another name that starts alike is kept
+    rows = MOD["summarise_seeds"](records, ("success_rate",), exclude=("heuristic", "random"))
+    assert rows[0]["policies"] == ["s0", "heuristics_student"]
