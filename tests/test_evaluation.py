@@ -252,3 +252,33 @@ def test_a_sampling_model_is_seeded_per_episode_and_leaves_torch_rng_alone(tiny_
     assert th.equal(th.random.get_rng_state(), before)  # a training run's stream goes on untouched
     after = evaluate(str(tiny_model_path), "6v3", seeds=[10000, 10001], **kw)["records"][1]
     assert alone == after
+
+
+def test_a_grid_encoder_in_a_world_of_other_ranges_is_warned_about(tmp_path, tiny_model_path):
+    import warnings
+
+    from usvhunt_sb3.extractors import HistogramExtractor
+    from usvhunt_sb3.vec_env import make_vec_env
+
+    venv = make_vec_env("3v1", n_envs=1, seed=0)
+    hist = DPOMHPPO(
+        env=venv,
+        n_steps=8,
+        batch_size=24,
+        device="cpu",
+        policy_kwargs={
+            "lstm_hidden_size": 8,
+            "pre_rnn_arch": [16],
+            "features_extractor_class": HistogramExtractor,
+            "features_extractor_kwargs": {"n_range": 4, "n_azimuth": 4, "range_cell": 100.0, "conv_channels": ()},
+        },
+    )
+    hist.save(tmp_path / "hist.zip")
+    with pytest.warns(
+        UserWarning, match=r"\['evaders'\] with its training world's ranges \(evaders: 400 m, the world's 600 m"
+    ):
+        load_model(tmp_path / "hist.zip", "3v1", d_obs=600.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_model(tmp_path / "hist.zip", "3v1")  # its own ranges
+        load_model(tiny_model_path, "3v1", d_obs=600.0)  # the FEB reads the scaled rows as they are

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+import warnings
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -402,8 +403,32 @@ def load_model(
     space = env.observation_space(env.possible_agents[0])
     env.close()
     if issubclass(algo_class, DPOMHPPO):
-        return algo_class.load(zip_path, env=None, device=device, allow_capacity_change=True, observation_space=space)
-    return algo_class.load(zip_path, env=None, device=device)
+        model = algo_class.load(zip_path, env=None, device=device, allow_capacity_change=True, observation_space=space)
+    else:
+        model = algo_class.load(zip_path, env=None, device=device)
+    _warn_on_other_ranges(model, cfg, zip_path)
+    return model
+
+
+def _warn_on_other_ranges(model: BaseAlgorithm, cfg: HuntConfig, path: Path) -> None:
+    """A grid encoder (hist, minimap, relational) places set rows in metres with the ranges of its
+    training world: in a world with other ``d_comm`` / ``d_obs`` it misplaces every row."""
+    from .extractors.histogram import hunt_set_geometry
+
+    encoder = getattr(getattr(getattr(model, "policy", None), "pi_features_extractor", None), "extractor", None)
+    geometry = dict(getattr(encoder, "geometry", None) or {})
+    for role in ("target", "source"):  # RelationalFEBExtractor keeps its two sets apart
+        if getattr(encoder, f"{role}_geometry", None) is not None:
+            geometry[getattr(encoder, role)] = getattr(encoder, f"{role}_geometry")
+    world = hunt_set_geometry(cfg)
+    differ = sorted(k for k, g in geometry.items() if k in world and float(g[2]) != world[k].scale)
+    if differ:
+        scales = ", ".join(f"{k}: {float(geometry[k][2]):g} m, the world's {world[k].scale:g} m" for k in differ)
+        warnings.warn(
+            f"{path}: its encoder places the rows of {differ} with its training world's ranges ({scales}); "
+            "in this world they land at the wrong distances",
+            stacklevel=3,
+        )
 
 
 def _resolve_config(config: HuntConfig | str | None, overrides: Mapping[str, Any]) -> HuntConfig:
