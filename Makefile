@@ -5,7 +5,9 @@ BIN    := $(VENV)/bin
 
 .PHONY: install compare test test-slow lint format clean
 
-# torch first, pinned to the CPU build: a bare `torch` requirement would pull a multi-GB CUDA build.
+# torch first, pinned: a bare `torch` requirement would pull a multi-GB CUDA build. The pin is the
+# CPU build where pip's index or find-links serves one (the development and CI machines); elsewhere
+# add --index-url https://download.pytorch.org/whl/cpu (README, "Install by hand").
 $(BIN)/.installed: setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip

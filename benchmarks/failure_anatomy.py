@@ -62,12 +62,13 @@ from usvhunt_sb3.provenance import write_results
 WINDOW_S = 100.0
 
 
-def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]:
+def anatomy(policy: Any, config: HuntConfig, seeds: list[int], progress: str | None = None) -> dict[str, Any]:
     """Play one episode per seed and dissect the failures.
 
     :param policy: what :func:`usvhunt_sb3.evaluation.evaluate` accepts (a heuristic, a model, a path).
     :param config: the world's :class:`~usvhunt_sb3.config.HuntConfig`.
     :param seeds: episode seeds.
+    :param progress: with a label, a tqdm bar over the episodes; None: none.
     :return: ``success_rate``, ``failures``, ``free_per_failure``, ``lost_share``, ``seen_share``,
         ``last_seen_s`` (mean over lost evaders), ``hunters_in_view`` and ``ring_possible_share``
         (over evaders in view), ``blind_speed``, ``sighted_speed``, ``blind_share`` (of active
@@ -94,7 +95,12 @@ def anatomy(policy: Any, config: HuntConfig, seeds: list[int]) -> dict[str, Any]
     memory = config.evader_memory
     ghosts, blind_empty, empty_speed = [], [], []  # per active USV-step; per blind one; speeds when empty
     episodes, free, away = [], [], []
-    for seed in seeds:
+    iterator: Any = seeds
+    if progress is not None:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(seeds, desc=progress, unit="episode")
+    for seed in iterator:
         obs, _ = env.reset(seed=seed)
         start_centre = env.usv.xy.mean(axis=0).copy()
         actor.reset(seed)
@@ -212,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
     add_handover_arguments(parser)
     parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: %(default)s)")
     parser.add_argument("--out", default="results/failure_anatomy.json", help="JSON output")
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=True, help="a bar per policy (default: on)"
+    )
     args = parser.parse_args(argv)
     for name in ("episodes", "torch_threads"):
         if getattr(args, name) < 1:
@@ -267,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     for name, policy in players.items():
-        result = anatomy(policy, config, seeds)
+        result = anatomy(policy, config, seeds, progress=name if args.progress else None)
         record = {"policy": name, **result}
         if hasattr(policy, "handover"):
             record["handover_share"] = policy.handover.share

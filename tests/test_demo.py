@@ -91,3 +91,46 @@ def test_demo_cli_with_the_handover(tmp_path, capsys):
     assert "--handover=0 is out of range" in capsys.readouterr().err
     with pytest.raises(ValueError, match="handover applies to a learned policy"):
         run_demo("heuristic", "3v1", out=tmp_path, max_steps=2, handover=2)
+
+
+def test_demo_cli_reports_seconds_not_steps(tmp_path, capsys):
+    args = ["--model", "heuristic", "--scenario", "3v1", "--max-steps", "6", "--out", str(tmp_path), "--size", "120"]
+    assert main([*args, "--env-kwargs", "dt=0.5", "--no-progress"]) == 0
+    assert "captured in 3 s;" in capsys.readouterr().out  # 6 steps of 0.5 s
+
+
+def test_demo_refuses_an_evader_memory_the_model_contradicts(tmp_path):
+    # The shipped policy observes the memory: it would play with it, under a "-False" file name.
+    with pytest.raises(ValueError, match="evader_memory=False: this model observes the evader memory"):
+        run_demo("pretrained", "3v1", out=tmp_path, max_steps=2, env_kwargs={"evader_memory": False})
+    assert not list(tmp_path.glob("*"))
+
+
+def test_demo_names_a_runs_model_by_its_run_folder(tmp_path):
+    import shutil
+
+    from usvhunt_sb3.pretrained import pretrained_path
+
+    for run in ("usv_hunt-12v6_0", "usv_hunt-12v6_1"):
+        (tmp_path / run).mkdir()
+        shutil.copy(pretrained_path(), tmp_path / run / "model.zip")
+        run_demo(str(tmp_path / run / "model.zip"), "3v1", out=tmp_path / "out", max_steps=1, size=120)
+    names = sorted(p.name for p in (tmp_path / "out").glob("*.png"))
+    assert names == ["usv_hunt-12v6_0_model_3v1_seed0.png", "usv_hunt-12v6_1_model_3v1_seed0.png"]
+
+
+def test_demo_cli_names_the_flag_of_more_bad_values(tmp_path, capsys):
+    cases = [
+        (["--scenario", "3v1", "--failures", "5"], "--failures must be in [0, 3] (the USVs of 3v1), got 5"),
+        (["--frame-every", "0"], "--frame-every must be an integer >= 1, got 0"),
+        (["--size", "10"], "--size must be an integer >= 64, got 10"),
+        (["--model", "heuristic", "--guard", "150"], "--guard applies to a learned model, not to --model heuristic"),
+    ]
+    for args, message in cases:
+        with pytest.raises(SystemExit) as exc:
+            main([*args, "--out", str(tmp_path)])
+        assert exc.value.code == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(ValueError, match="guard applies to a learned policy"):
+        run_demo("heuristic", "3v1", out=tmp_path, max_steps=2, guard=150.0)
+    assert not list(tmp_path.glob("*.png"))

@@ -744,3 +744,12 @@ def test_relational_extension_swaps_only_the_extractor():
         env=make_vec_env(HuntConfig.from_scenario("3v1"), n_envs=1), **algo_kwargs(hp)
     )
     assert isinstance(model.policy.pi_features_extractor.extractor, RelationalFEBExtractor)
+
+
+def test_help_shows_the_run_directory_layout(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    for name in ("config.yml", "checkpoints/rl_model_<n>_steps.*", "best_model.zip", "pretrain_state/", "tb/"):
+        assert f"  {name}" in out, name
+    assert "``" not in out and "=====" not in out

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .cli import add_guard_arguments, add_handover_arguments, add_world_arguments, parse_handover, parse_world_and_guard
-from .config import HuntConfig, refuse_owned_overrides
+from .config import HuntConfig, parse_scenario, refuse_owned_overrides
 from .envs.rendering import record_episode
 from .envs.usv_hunt import USVHuntEnv
 from .evaluation import _Actor
@@ -68,8 +68,12 @@ def run_demo(
     env_kwargs: Mapping[str, Any] | None = None,
     handover: int | None = None,
     handover_heuristic: Mapping[str, float] | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
+
+    ``<name>`` is the checkpoint's file stem; a run's ``model.zip``, ``best_model.zip`` or
+    checkpoint is named by its run folder too (``usv_hunt-12v6_0_model``).
 
     :param policy: ``"pretrained"`` (the shipped 12v6 policy), ``"heuristic"``, ``"random"``, a
         model checkpoint path, or an SB3 model.
@@ -94,8 +98,10 @@ def run_demo(
         friends takes the heuristic's action (:mod:`usvhunt_sb3.policies.handover`; files
         ``*_handoverK``), after the guard; None: the policy alone.
     :param handover_heuristic: the parameters of the heuristic handed over to (default: its defaults).
-    :return: the episode metrics plus the written paths.
-    :raises ValueError: on a handover for a scripted policy, or one out of range.
+    :param progress: a progress bar while the video's frames are drawn.
+    :return: the episode metrics plus the written paths and ``time_s``, the episode's length in seconds.
+    :raises ValueError: on a guard or handover for a scripted policy, one out of range, or an
+        ``evader_memory`` override that the model's observation contradicts.
     """
     if video not in ("gif", "mp4"):
         raise ValueError(f"video={video!r} must be 'gif' or 'mp4'")
@@ -114,8 +120,18 @@ def run_demo(
 
         policy = pretrained_path("dpomh_12v6")
     episode_policy = _EpisodePolicy(policy, config, seed)
-    config = episode_policy.actor.world_config(config)  # the evader memory, if the model observes it
-    name = Path(str(policy)).stem if isinstance(policy, str | Path) else type(policy).__name__
+    played = episode_policy.actor.world_config(config)  # the evader memory, if the model observes it
+    if "evader_memory" in env_kwargs and bool(env_kwargs["evader_memory"]) != played.evader_memory:
+        # The world would be the model's, the file name the override's: refuse rather than mislabel.
+        raise ValueError(
+            f"evader_memory={env_kwargs['evader_memory']}: this model "
+            f"{'observes' if played.evader_memory else 'does not observe'} the evader memory and plays "
+            f"with evader_memory={played.evader_memory}; drop the override"
+        )
+    config = played
+    name = _model_name(policy)
+    if guard is not None and not episode_policy.actor.is_model:
+        raise ValueError("guard applies to a learned policy, not to a scripted one")
     if guard is not None:
         from .policies.guard import add_separation_guard, guard_label
 
@@ -140,7 +156,7 @@ def run_demo(
         + (f"_f{failures}" if failures else "")
         + "".join(f"_{key}-{value}" for key, value in sorted(env_kwargs.items()))
     )
-    return record_episode(
+    result = record_episode(
         env,
         episode_policy,
         seed=seed,
@@ -150,7 +166,22 @@ def run_demo(
         max_steps=max_steps,
         frame_every=frame_every,
         size=size,
+        progress=progress,
     )
+    result["time_s"] = float(result["episode_steps"] * config.dt)
+    return result
+
+
+def _model_name(policy: Any) -> str:
+    """The file-name stem of a policy: a run's ``model.zip``, ``best_model.zip`` or checkpoint is
+    named by its run folder too, so that two runs' demos do not overwrite each other."""
+    if not isinstance(policy, str | Path):
+        return type(policy).__name__
+    path = Path(str(policy))
+    if path.stem in ("model", "best_model") or path.stem.startswith("rl_model_"):
+        run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        return f"{run.name}_{path.stem}" if run.name else path.stem
+    return path.stem
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -173,6 +204,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     p.add_argument("--frame-every", type=int, default=1, help="one video frame per this many steps (default: 1)")
     p.add_argument("--size", type=int, default=600, help="frame size in pixels (default: 600)")
+    p.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar while rendering"
+    )
     add_guard_arguments(p, whom="the learned policy")
     add_handover_arguments(p, whom="a USV of the learned policy")
     add_world_arguments(p)
@@ -181,9 +215,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     owners = {"n_usvs": "--scenario", "n_evaders": "--scenario", "max_failures": "--failures"}
     env_kwargs = parse_world_and_guard(p, args, owners)
     handover_heuristic = parse_handover(p, args, learned=args.model not in ("heuristic", "random"))
-    for flag, value, low in (("--seed", args.seed, 0), ("--max-steps", args.max_steps, 1)):
+    for flag, value, low in (
+        ("--seed", args.seed, 0),
+        ("--max-steps", args.max_steps, 1),
+        ("--frame-every", args.frame_every, 1),
+        ("--size", args.size, 64),
+    ):
         if value is not None and value < low:
             p.error(f"{flag} must be an integer >= {low}, got {value}")
+    try:
+        n_usvs = parse_scenario(args.scenario)[0]
+    except ValueError as err:
+        p.error(f"--scenario: {err}")
+    if not 0 <= args.failures <= n_usvs:
+        p.error(f"--failures must be in [0, {n_usvs}] (the USVs of {args.scenario}), got {args.failures}")
+    if args.guard is not None and args.model in ("heuristic", "random"):
+        p.error(f"--guard applies to a learned model, not to --model {args.model}")
     if args.video == "mp4":  # before the episode is played, not after
         from .envs.rendering import _require_ffmpeg
 
@@ -211,11 +258,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             env_kwargs=env_kwargs,
             handover=args.handover,
             handover_heuristic=handover_heuristic,
+            progress=args.progress,
         )
     except (ValueError, TypeError, FileNotFoundError) as err:
         p.error(str(err))
     status = "all captured" if result["is_success"] else f"{result['captures']} captured"
-    print(f"{status} in {result['episode_steps']} s; wrote {result['path_video']} and {result['path_png']}")
+    print(f"{status} in {result['time_s']:g} s; wrote {result['path_video']} and {result['path_png']}")
     return 0
 
 

@@ -968,10 +968,29 @@ def _close_logger(model: BaseAlgorithm) -> None:
 
 
 # ---------------------------------------------------------------------------------- CLI
+def _run_dir_layout() -> str:
+    """The module docstring's run-directory table, for ``--help`` (the README points there)."""
+    doc = __doc__ or ""
+    start = doc.find("Run directory")
+    end = doc.find("Step counts", start)
+    if start < 0 or end < 0:
+        return ""
+    lines = []
+    for line in doc[start:end].rstrip().splitlines():
+        if set(line.strip()) == {"=", " "}:
+            continue  # the reST table's rules
+        width = 38  # the first column of the table, rules included
+        name, text = line[:width].replace("``", "").strip(), line[width:].replace("``", "").strip()
+        lines.append(f"  {name:<34}{text}" if text else line.replace("``", ""))
+    return "\n".join(lines) + "\n"
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m usvhunt_sb3.train",
         description="Train DPOMH-PPO (or a registered variant) on a USV hunting scenario.",
+        epilog=_run_dir_layout(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--algo", default="dpomh", choices=sorted(ALGOS), help="algorithm (default: dpomh)")
     p.add_argument("--env", default="usv_hunt-12v6", help="env id usv_hunt-NvM (default: usv_hunt-12v6)")

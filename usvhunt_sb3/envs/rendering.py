@@ -475,6 +475,7 @@ def render_frames(
     config: HuntConfig | None = None,
     frame_every: int = 1,
     size: int | tuple[int, int] = 600,
+    progress: bool = False,
 ) -> list[np.ndarray]:
     """Render frames of a recorded trajectory offscreen, one per ``frame_every`` steps.
 
@@ -483,6 +484,7 @@ def render_frames(
     :param frame_every: draw snapshots ``0, frame_every, 2 frame_every, ...``; the last
         snapshot is always drawn.
     :param size: frame size (see :class:`Renderer`).
+    :param progress: a tqdm bar over the frames (a 12v6 episode takes half a minute).
     :return: ``(H, W, 3)`` uint8 frames.
     """
     if frame_every < 1:
@@ -491,6 +493,10 @@ def render_frames(
     if indices and indices[-1] != len(trajectory) - 1:
         indices.append(len(trajectory) - 1)
     renderer = Renderer(config, "rgb_array", size=size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        indices = tqdm(indices, desc="render", unit="frame")
     try:
         frames = [renderer.render(trajectory[: k + 1]) for k in indices]
     finally:
@@ -561,6 +567,7 @@ def record_episode(
     max_steps: int | None = None,
     frame_every: int = 1,
     size: int | tuple[int, int] = 600,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Run one episode with a batched policy, then write its video and trajectory plot.
 
@@ -578,6 +585,7 @@ def record_episode(
     :param max_steps: stop after this many steps (``None``: run until the episode ends).
     :param frame_every: one video frame per this many steps (the last step is always drawn).
     :param size: frame size in pixels (see :class:`Renderer`).
+    :param progress: a progress bar over the video's frames.
     :return: ``env.episode_metrics()`` plus ``frames`` (video frame count, 0 without a video),
         ``path_video`` and ``path_png`` (strings or ``None``).
     :raises ValueError: on a bad extension, ``frame_every`` or action shape.
@@ -609,7 +617,7 @@ def record_episode(
     trajectory = list(env.trajectory)
     n_frames = 0
     if path_video is not None:
-        frames = render_frames(trajectory, env.config, frame_every=int(frame_every), size=size)
+        frames = render_frames(trajectory, env.config, frame_every=int(frame_every), size=size, progress=progress)
         save_frames(frames, path_video, fps)
         n_frames = len(frames)
     if path_png is not None:
