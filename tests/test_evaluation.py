@@ -244,6 +244,24 @@ def test_a_random_actor_record_depends_on_its_seed_alone():
     assert np.array_equal(policy({"self": np.zeros((3, 4))}), first)
 
 
+@pytest.mark.parametrize("rule", ["guard", "handover"])
+def test_a_random_actor_under_a_rule_is_seeded_per_episode_too(rule):
+    from usvhunt_sb3.config import HuntConfig
+    from usvhunt_sb3.policies.guard import add_separation_guard
+    from usvhunt_sb3.policies.handover import add_hunt_handover
+
+    config = HuntConfig.from_scenario("3v1", t_max=20.0)
+
+    def player():
+        if rule == "guard":
+            return add_separation_guard(RandomPolicy(0), config, 150.0)
+        return add_hunt_handover(RandomPolicy(0), config, 2)
+
+    alone = evaluate(player(), config, seeds=[10002])["records"][0]
+    after = evaluate(player(), config, seeds=[10000, 10001, 10002])["records"][2]
+    assert alone == after
+
+
 def test_a_sampling_model_is_seeded_per_episode_and_leaves_torch_rng_alone(tiny_model_path):
     kw = dict(deterministic=False, t_max=20.0)
     th.manual_seed(123)

@@ -753,3 +753,37 @@ def test_help_shows_the_run_directory_layout(capsys):
     for name in ("config.yml", "checkpoints/rl_model_<n>_steps.*", "best_model.zip", "pretrain_state/", "tb/"):
         assert f"  {name}" in out, name
     assert "``" not in out and "=====" not in out
+
+
+def test_evaluations_during_training_play_the_runs_guard(tmp_path, monkeypatch):
+    import copy
+
+    import usvhunt_sb3.evaluation as evaluation
+    from usvhunt_sb3.policies.guard import add_separation_guard
+
+    played = []
+    real = evaluation.evaluate
+
+    def spy(policy, config=None, **kw):
+        result = real(policy, config, **kw)
+        played.append((policy, config, kw["seeds"], result))
+        return result
+
+    monkeypatch.setattr(evaluation, "evaluate", spy)
+    hp = {**TINY, "curriculum": None, "action_guard": {"separation": 600.0}}
+    model, _ = train(
+        "dpomh",
+        "6v3",
+        n_timesteps=96,
+        log_folder=tmp_path,
+        eval_freq=96,
+        eval_episodes=2,
+        env_kwargs=SHORT,
+        hyperparams=hp,
+        verbose=0,
+    )
+    policy, config, seeds, result = played[-1]
+    assert policy is not model and type(model).predict is model.predict.__func__  # the trained model is bare
+    records = lambda r: [(e["reward_per_step"], e["captures"], e["collisions"]) for e in r["records"]]  # noqa: E731
+    guarded = real(add_separation_guard(copy.copy(model), config, 600.0), config, seeds=seeds)
+    assert records(result) == records(guarded)

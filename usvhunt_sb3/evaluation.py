@@ -33,6 +33,7 @@ the set capacities), which plain ``DPOMHPPO.load`` refuses because the observati
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import time
 import warnings
@@ -655,6 +656,10 @@ class HuntEvalCallback(BaseCallback):
     :param best_model_path: where to save the best model (None: do not save).
     :param deterministic: use the mean action.
     :param verbose: 1 prints each evaluation.
+    :param wrap: ``wrap(model, config)`` returns the policy to play, e.g. the model with the rules
+        it is trained under (:func:`usvhunt_sb3.train.train` passes the ``action_guard`` and
+        ``action_handover`` of the run, so that ``eval/*`` and ``best_model.zip`` are of the fleet it
+        trains); it gets a shallow copy of the model, whose ``predict`` it may wrap. None: the model.
     """
 
     def __init__(
@@ -666,6 +671,7 @@ class HuntEvalCallback(BaseCallback):
         deterministic: bool = True,
         verbose: int = 0,
         seed_base: int = VALIDATION_SEED_BASE,
+        wrap: Callable[[BaseAlgorithm, HuntConfig], Any] | None = None,
     ) -> None:
         super().__init__(verbose)
         if eval_freq <= 0:
@@ -683,6 +689,7 @@ class HuntEvalCallback(BaseCallback):
         self.best_score: tuple[float, float, float] | None = None
         self.last_eval_step = 0
         self.last_result: dict[str, Any] | None = None
+        self.wrap = wrap
 
     @staticmethod
     def score(result: Mapping[str, Any]) -> tuple[float, float, float]:
@@ -713,8 +720,10 @@ class HuntEvalCallback(BaseCallback):
 
         :return: the :func:`evaluate` result.
         """
+        # A shallow copy shares the weights; a wrapper's predict goes on it, not on the trained model.
+        player = self.model if self.wrap is None else self.wrap(copy.copy(self.model), self.config)
         result = evaluate(
-            self.model, self.config, seeds=eval_seeds(self.episodes, self.seed_base), deterministic=self.deterministic
+            player, self.config, seeds=eval_seeds(self.episodes, self.seed_base), deterministic=self.deterministic
         )
         self.last_eval_step = self.num_timesteps
         self.last_result = result

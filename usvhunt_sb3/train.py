@@ -64,7 +64,7 @@ import signal
 import sys
 import time
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -654,6 +654,7 @@ def train(
             best_model_path=run_dir / "best_model.zip",
             verbose=verbose,
             seed_base=VALIDATION_SEED_BASE if eval_seed_base is None else eval_seed_base,
+            wrap=_rules_of(hp),
         )
         if state.get("evaluation"):
             evaluation.load_state_dict(state["evaluation"])
@@ -816,6 +817,29 @@ def _guarded(venv: Any, config: HuntConfig, hp: Mapping[str, Any]) -> Any:
     from .policies.guard import ActionGuardVecEnv
 
     return ActionGuardVecEnv(venv, config, guard["separation"], guard["horizon"], guard["sparse"])
+
+
+def _rules_of(hp: Mapping[str, Any]) -> Callable[[BaseAlgorithm, HuntConfig], Any] | None:
+    """The ``action_guard`` and ``action_handover`` of a run as a wrapper of a model, for the
+    evaluations during training: they play the fleet that steps in the training worlds
+    (:func:`_guarded`: the guard on the policy's actions, then the handover), not the bare policy."""
+    guard, handover = hp.get("action_guard"), hp.get("action_handover")
+    if guard is None and handover is None:
+        return None
+
+    def wrap(model: BaseAlgorithm, config: HuntConfig) -> Any:
+        player: Any = model
+        if guard is not None:
+            from .policies.guard import add_separation_guard
+
+            player = add_separation_guard(player, config, guard["separation"], guard["horizon"], guard["sparse"])
+        if handover is not None:
+            from .policies.handover import add_hunt_handover
+
+            player = add_hunt_handover(player, config, handover)
+        return player
+
+    return wrap
 
 
 def recorded_teacher(record: Mapping[str, Any], hp: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, float]]:

@@ -333,6 +333,11 @@ class _GuardedCallable:
         if hasattr(self.policy, "reset"):
             self.policy.reset(*args, **kwargs)
 
+    def seed(self, seed: Any = None) -> None:
+        """Seed the wrapped policy, if it draws (evaluate seeds a random actor per episode)."""
+        if callable(getattr(self.policy, "seed", None)):
+            self.policy.seed(seed)
+
     def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
         actions = self.policy(obs, *args, **kwargs)
         return guard_actions(actions, obs, self.config, self.separation, self.horizon, self.sparse)

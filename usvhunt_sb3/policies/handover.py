@@ -116,6 +116,11 @@ class _HandoverCallable:
             self.policy.reset(*args, **kwargs)
         self.handover.heuristic.reset()
 
+    def seed(self, seed: Any = None) -> None:
+        """Seed the wrapped policy, if it draws (evaluate seeds a random actor per episode)."""
+        if callable(getattr(self.policy, "seed", None)):
+            self.policy.seed(seed)
+
     def __call__(self, obs: Mapping[str, np.ndarray], *args: Any, **kwargs: Any) -> np.ndarray:
         return self.handover.choose(self.policy(obs, *args, **kwargs), obs, kwargs.get("episode_start"))
 
