@@ -787,3 +787,129 @@ def test_evaluations_during_training_play_the_runs_guard(tmp_path, monkeypatch):
     records = lambda r: [(e["reward_per_step"], e["captures"], e["collisions"]) for e in r["records"]]  # noqa: E731
     guarded = real(add_separation_guard(copy.copy(model), config, 600.0), config, seeds=seeds)
     assert records(result) == records(guarded)
+
+
+class _InterruptAtRollout(BaseCallback):
+    """Ctrl-C at the start of the rollout that begins at ``at`` timesteps (after its checkpoint)."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps == self.at:
+            raise KeyboardInterrupt
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _evaluated_at(monkeypatch) -> list[int]:
+    import usvhunt_sb3.evaluation as evaluation
+
+    steps: list[int] = []
+    real = evaluation.HuntEvalCallback.run_evaluation
+
+    def run(self):
+        steps.append(int(self.num_timesteps))
+        return real(self)
+
+    monkeypatch.setattr(evaluation.HuntEvalCallback, "run_evaluation", run)
+    return steps
+
+
+def test_a_resumed_run_evaluates_where_an_uninterrupted_one_does(tmp_path, monkeypatch):
+    steps = _evaluated_at(monkeypatch)
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, save_freq=96, verbose=0, eval_freq=150, eval_episodes=1)
+    train("il", "6v3", n_timesteps=700, log_folder=tmp_path / "a", **common)
+    whole = list(steps)
+    steps.clear()
+    # Interrupted after the checkpoint at 480: the evaluation of 576 is not skipped on resume.
+    with pytest.raises(TrainingInterrupted):
+        train("il", "6v3", n_timesteps=700, log_folder=tmp_path / "b", callback=_InterruptAtRollout(480), **common)
+    train("il", "6v3", n_timesteps=700, log_folder=tmp_path / "b", resume=True, **common)
+    assert whole == [192, 384, 576, 768] and steps == whole
+
+
+def test_a_final_evaluation_cut_short_is_played_on_resume(tmp_path, monkeypatch):
+    import usvhunt_sb3.evaluation as evaluation
+
+    steps = _evaluated_at(monkeypatch)
+    counted = evaluation.HuntEvalCallback.run_evaluation
+
+    def cut(self):
+        if self.num_timesteps == 480 and not steps:
+            steps.append(-1)
+            raise KeyboardInterrupt  # Ctrl-C while the final evaluation plays
+        return counted(self)
+
+    monkeypatch.setattr(evaluation.HuntEvalCallback, "run_evaluation", cut)
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, save_freq=96, verbose=0, eval_freq=1000, eval_episodes=1)
+    with pytest.raises(TrainingInterrupted):
+        train("il", "6v3", n_timesteps=400, log_folder=tmp_path, **common)
+    assert not (run_dir_for(tmp_path, "il", "6v3", 0) / "best_model.zip").exists()
+    train("il", "6v3", n_timesteps=400, log_folder=tmp_path, resume=True, **common)
+    assert steps == [-1, 480] and (run_dir_for(tmp_path, "il", "6v3", 0) / "best_model.zip").is_file()
+
+
+def test_resume_keeps_the_evaluation_episodes_and_refuses_others(tmp_path):
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, save_freq=96, verbose=0, eval_freq=96)
+    train("il", "6v3", n_timesteps=96, log_folder=tmp_path, eval_episodes=2, **common)
+    with pytest.raises(ValueError, match="eval_episodes=3: this run's best model was scored on 2 episodes"):
+        train("il", "6v3", n_timesteps=192, log_folder=tmp_path, resume=True, eval_episodes=3, **common)
+    train("il", "6v3", n_timesteps=192, log_folder=tmp_path, resume=True, **common)  # keeps its 2
+    _, state = find_last_checkpoint(run_dir_for(tmp_path, "il", "6v3", 0))
+    assert state["evaluation"]["episodes"] == 2
+
+
+def test_ctrl_c_in_the_first_epoch_of_an_update_keeps_the_rollouts_count(tmp_path):
+    class InterruptInUpdate(BaseCallback):
+        """Ctrl-C at the first optimiser step of the second update (its first epoch)."""
+
+        def _on_training_start(self) -> None:
+            optimizer, calls = self.model.policy.optimizer, []
+            step = optimizer.step
+
+            def interrupted(*args, **kwargs):
+                calls.append(1)
+                if len(calls) == 5:  # 2 minibatches x 2 epochs per update: the 5th is update 2's first
+                    raise KeyboardInterrupt
+                return step(*args, **kwargs)
+
+            optimizer.step = interrupted
+
+        def _on_step(self) -> bool:
+            return True
+
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, save_freq=0, verbose=0)
+    with pytest.raises(TrainingInterrupted) as stop:
+        train("il", "6v3", n_timesteps=400, log_folder=tmp_path, callback=InterruptInUpdate(), **common)
+    # The update had begun (its weights are partly updated): the count is the rollout's end, as in
+    # a later epoch, not the rollout's start (which would train that rollout again on top).
+    assert stop.value.num_timesteps == 192
+
+
+def test_resume_refuses_another_conf_or_init_from(tmp_path):
+    conf = write(tmp_path, BASE)
+    other = write(tmp_path, BASE, name="other.yml")
+    common = dict(env_kwargs=SHORT, save_freq=96, verbose=0, log_folder=tmp_path / "runs")
+    _, run_dir = train("il", "6v3", n_timesteps=96, conf=conf, **common)
+    with pytest.raises(ValueError, match=r"--resume: the run was configured from .*conf.yml, not .*other.yml"):
+        train("il", "6v3", n_timesteps=192, conf=other, resume=True, **common)
+    with pytest.raises(ValueError, match="--resume: the run started from its own weights"):
+        train("il", "6v3", n_timesteps=192, init_from=run_dir / "model.zip", resume=True, **common)
+    train("il", "6v3", n_timesteps=192, conf=conf, resume=True, **common)  # the same file: accepted
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["conf"] == str(conf)
+
+
+@pytest.mark.parametrize(
+    ("text", "where"),
+    [
+        ("usv_hunt-6v3:\n  n_steps: 16\n  learning_rate: lin_1e-3\nusv_hunt-6v3:\n  n_steps: 32\n", "line 4"),
+        ("default:\n  n_steps: 16\n  n_steps: 32\n", "line 3"),
+    ],
+)
+def test_a_key_given_twice_in_yaml_is_refused(tmp_path, text, where):
+    # safe_load kept the last copy and dropped the first (here its learning_rate) without a word.
+    with pytest.raises(ValueError, match=f"malformed YAML in twice.yml at {where}.*appears twice"):
+        load_hyperparams(write(tmp_path, text, name="twice.yml"), "usv_hunt-6v3")

@@ -690,6 +690,7 @@ class HuntEvalCallback(BaseCallback):
         self.last_eval_step = 0
         self.last_result: dict[str, Any] | None = None
         self.wrap = wrap
+        self._restored = False  # load_state_dict() was called: its cadence stands
 
     @staticmethod
     def score(result: Mapping[str, Any]) -> tuple[float, float, float]:
@@ -700,8 +701,11 @@ class HuntEvalCallback(BaseCallback):
         return (result["success_rate"], -result["completion_time_s"], result["reward_per_step"])
 
     def _on_training_start(self) -> None:
-        # Resumed runs restart the cadence at their step counter, not at 0.
-        self.last_eval_step = max(self.last_eval_step, self.num_timesteps - self.num_timesteps % self.eval_freq)
+        # A restored state keeps its cadence (the evaluations of an uninterrupted run, and one an
+        # interrupt cut short is played again); a run that did not evaluate before starts the cadence
+        # at its step counter, not at 0.
+        if not self._restored:
+            self.last_eval_step = max(self.last_eval_step, self.num_timesteps - self.num_timesteps % self.eval_freq)
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps - self.last_eval_step >= self.eval_freq:
@@ -747,6 +751,7 @@ class HuntEvalCallback(BaseCallback):
             "best_score": None if self.best_score is None else list(self.best_score),
             "last_eval_step": self.last_eval_step,
             "seed_base": self.seed_base,
+            "episodes": self.episodes,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -757,6 +762,9 @@ class HuntEvalCallback(BaseCallback):
         best = state.get("best_score")
         self.best_score = None if best is None else tuple(float(v) for v in best)  # type: ignore[assignment]
         self.last_eval_step = int(state.get("last_eval_step", 0))
+        self._restored = True
+        if "episodes" in state:
+            self.episodes = int(state["episodes"])
         if "seed_base" in state:
             self.seed_base = int(state["seed_base"])
         elif best is not None:

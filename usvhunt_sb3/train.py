@@ -35,8 +35,10 @@ slots, as SB3's ``num_timesteps`` does: one world step of ``n_envs`` worlds of N
 
 ``--resume`` continues from the last checkpoint of the run directory (after a crash, or Ctrl-C,
 which saves a checkpoint first): the step counter (``reset_num_timesteps=False``), the TensorBoard
-run, the curriculum and the best evaluation score continue. The saved ``config.yml`` is
-authoritative; options given again must agree with it, except ``--n-timesteps``, which may grow
+run, the curriculum and the evaluations (their cadence, episodes, seeds and best score; one that an
+interrupt cut short is played again) continue. The saved ``config.yml`` is authoritative; options
+given again (``--conf``, ``--init-from``, hyperparameters, ``--eval-episodes``, ``--eval-seed-base``)
+must agree with it, except ``--n-timesteps``, which may grow
 (the learning-rate and ``bc_coef`` schedules then follow the new total from the current step; a
 linear curriculum keeps the ramp it started with). ``hunt/episodes`` counts from 0 again in each
 session of a resumed run.
@@ -265,7 +267,7 @@ class CheckpointCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         if self.save_freq > 0 and self.num_timesteps - self.last_save_step >= self.save_freq:
             self.save()
-        self._rollout_start = (int(self.num_timesteps), int(getattr(self.model, "_n_updates", 0)))
+        self._rollout_start = (int(self.num_timesteps), _updates_begun(self.model))
 
     def _on_training_end(self) -> None:
         self.save_interrupted()  # a callback may have stopped training in the middle of a rollout
@@ -279,7 +281,7 @@ class CheckpointCallback(BaseCallback):
         """
         if self._rollout_start is not None:
             steps, updates = self._rollout_start
-            if int(getattr(self.model, "_n_updates", 0)) == updates:
+            if _updates_begun(self.model) == updates:
                 self.model.num_timesteps = steps
         return self.save()
 
@@ -316,6 +318,12 @@ class CheckpointCallback(BaseCallback):
         for zip_path, json_path, _ in _checkpoints(self.save_path)[: -self.keep]:
             zip_path.unlink(missing_ok=True)
             json_path.unlink(missing_ok=True)
+
+
+def _updates_begun(model: Any) -> int:
+    """Updates begun (DPOMHPPO counts them at the start of ``train()``; ``_n_updates`` grows only
+    after each epoch, so an interrupt in the first epoch would look like one before the update)."""
+    return int(getattr(model, "updates_begun", getattr(model, "_n_updates", 0)))
 
 
 def _checkpoints(folder: Path) -> list[tuple[Path, Path, int]]:
@@ -486,7 +494,7 @@ def train(
     log_folder: str | Path = "logs",
     tensorboard_log: str | Path | None = None,
     eval_freq: int = 0,
-    eval_episodes: int = 5,
+    eval_episodes: int | None = None,
     eval_seed_base: int | None = None,
     save_freq: int | None = None,
     keep_checkpoints: int = 3,
@@ -513,7 +521,8 @@ def train(
     :param tensorboard_log: TensorBoard folder; None: ``<run_dir>/tb``; ``""``: no TensorBoard.
     :param eval_freq: timesteps between full-difficulty evaluations (``eval/*`` scalars,
         ``best_model.zip``); 0 disables them.
-    :param eval_episodes: episodes per evaluation.
+    :param eval_episodes: episodes per evaluation; None: the resumed run's, else 5. A resumed run
+        keeps its count (a best score is compared only with scores of the same episodes).
     :param eval_seed_base: seed of the first of them; None: the validation block
         :data:`~usvhunt_sb3.evaluation.VALIDATION_SEED_BASE`, apart from the test seeds
         ``10_000 + k`` of :func:`~usvhunt_sb3.evaluation.evaluate`. A resumed run keeps its own.
@@ -567,10 +576,26 @@ def train(
         saved = yaml.safe_load(config_path.read_text())["hyperparams"]
     elif resume and verbose >= 1:
         print(f"--resume: no checkpoint in {run_dir}, starting a fresh run")
-    recorded = None
+    recorded, recorded_conf = None, None
     if resume and config_path.is_file():
-        recorded = (yaml.safe_load(config_path.read_text()) or {}).get("init_from")
+        old_record = yaml.safe_load(config_path.read_text()) or {}
+        recorded, recorded_conf = old_record.get("init_from"), old_record.get("conf")
+    if (
+        saved is not None
+        and conf is not None
+        and (recorded_conf is None or Path(conf).resolve() != Path(recorded_conf).resolve())
+    ):
+        # The saved hyperparameters win; another file would be recorded beside them, unread.
+        raise ValueError(
+            f"--resume: the run was configured from {recorded_conf or 'its algo default file'}, not {conf}; "
+            "resume without --conf (the run keeps its config.yml)"
+        )
     if last is not None:
+        if init_path is not None and (not recorded or Path(recorded) != init_path):
+            raise ValueError(
+                f"--resume: the run started from {'--init-from ' + str(recorded) if recorded else 'its own weights'}, "
+                f"not {init_path}; resume without --init-from"
+            )
         init_path = None  # the checkpoint holds the weights; the record keeps where they started from
     elif recorded:
         # Stopped before its first checkpoint: start again from the same weights.
@@ -578,6 +603,12 @@ def train(
             init_path = resolve_checkpoint(recorded)
         elif Path(recorded) != init_path:
             raise ValueError(f"--resume: the run started from --init-from {recorded}, not {init_path}")
+    elif saved is not None and init_path is not None:
+        # Its own warm start is done (or under way): --init-from would replace it without a word.
+        raise ValueError(
+            f"--resume: the run started without --init-from (its warm start is in {run_dir}); "
+            f"resume without --init-from {init_path}, or start a new run"
+        )
     hp = _resolve_hyperparams(spec, algo, env_id, conf, n_timesteps, env_kwargs, hyperparams, policy_kwargs, saved)
     hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
     if saved is not None:
@@ -587,7 +618,7 @@ def train(
         "algo": algo,
         "env_id": env_id,
         "seed": seed,
-        "conf": None if conf is None else str(conf),
+        "conf": (recorded_conf if saved is not None else None if conf is None else str(conf)),
         "version": __version__,
         "command": command,
         "init_from": recorded if init_path is None else str(init_path),
@@ -650,7 +681,7 @@ def train(
         evaluation = HuntEvalCallback(
             hunt_config,
             eval_freq,
-            episodes=eval_episodes,
+            episodes=5 if eval_episodes is None else eval_episodes,
             best_model_path=run_dir / "best_model.zip",
             verbose=verbose,
             seed_base=VALIDATION_SEED_BASE if eval_seed_base is None else eval_seed_base,
@@ -658,6 +689,11 @@ def train(
         )
         if state.get("evaluation"):
             evaluation.load_state_dict(state["evaluation"])
+            if eval_episodes is not None and eval_episodes != evaluation.episodes:
+                raise ValueError(
+                    f"eval_episodes={eval_episodes}: this run's best model was scored on {evaluation.episodes} "
+                    "episodes; resume without it (or with that value), or start a new run"
+                )
             if eval_seed_base is not None and eval_seed_base != evaluation.seed_base:
                 raise ValueError(
                     f"eval_seed_base={eval_seed_base}: this run's best model was scored on seeds from "
@@ -694,6 +730,9 @@ def train(
     if remaining <= 0:
         if verbose >= 1:
             print(f"{run_dir}: already trained for {model.num_timesteps} >= {n_timesteps_total} timesteps")
+        if evaluation is not None and model.num_timesteps > evaluation.last_eval_step:
+            # The final evaluation was cut short: learn(0) runs the callbacks' training end only.
+            model.learn(0, callback=CallbackList(callbacks), tb_log_name=tb_name, reset_num_timesteps=False)
         # model.zip is the model returned: a longer run interrupted since left a later checkpoint.
         if not (run_dir / "model.zip").exists() or _saved_timesteps(run_dir / "model.zip") != model.num_timesteps:
             model.save(run_dir / "model.zip")
@@ -1024,7 +1063,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("-f", "--log-folder", default="logs", help="root of the run directories (default: logs)")
     p.add_argument("-tb", "--tensorboard-log", default=None, help="TensorBoard folder (default: <run_dir>/tb)")
     p.add_argument("--eval-freq", type=int, default=0, help="timesteps between evaluations (default: 0, off)")
-    p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (default: 5)")
+    p.add_argument(
+        "--eval-episodes", type=int, default=None, help="episodes per evaluation (default: 5; a resumed run's own)"
+    )
     p.add_argument(
         "--eval-seed-base",
         type=int,

@@ -323,6 +323,9 @@ class DPOMHPPO(RecurrentPPO):
                 raise ValueError(f"{name}={flag!r} must be a bool (true or false)")
         self.ppo_skip_failed = bool(ppo_skip_failed)
         self.ppo_dropout = bool(ppo_dropout)
+        #: Calls of train() begun (not saved): tells a checkpoint of an interrupt in an update's first
+        #: epoch, when ``_n_updates`` has not moved yet, from one before the update.
+        self.updates_begun = 0
         self.bc_metric = check_bc_metric(bc_metric)
         self.bc_min_friends = check_bc_min_friends(bc_min_friends)
         self.bc_sparse_coef = check_bc_sparse_coef(bc_sparse_coef, self.bc_min_friends)
@@ -411,7 +414,7 @@ class DPOMHPPO(RecurrentPPO):
         return self.bc_coef
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "teacher", "_rollout_has_failed"]
+        return [*super()._excluded_save_params(), "teacher", "_rollout_has_failed", "updates_begun"]
 
     def collect_rollouts(self, env: Any, callback: Any, rollout_buffer: Any, n_rollout_steps: int) -> bool:
         """RecurrentPPO's rollout collection; then the teacher labels the rollout when ``bc_coef``
@@ -444,6 +447,7 @@ class DPOMHPPO(RecurrentPPO):
         Without labels (``bc_coef`` 0 or no teacher) and without failed rows this is exactly
         :meth:`RecurrentPPO.train`.
         """
+        self.updates_begun += 1
         with contextlib.nullcontext() if self.ppo_dropout else _dropout_off(self.policy):
             buffer = self.rollout_buffer
             labelled = isinstance(buffer, TeacherRolloutBuffer) and buffer.labelled
