@@ -913,3 +913,9 @@ def test_a_key_given_twice_in_yaml_is_refused(tmp_path, text, where):
     # safe_load kept the last copy and dropped the first (here its learning_rate) without a word.
     with pytest.raises(ValueError, match=f"malformed YAML in twice.yml at {where}.*appears twice"):
         load_hyperparams(write(tmp_path, text, name="twice.yml"), "usv_hunt-6v3")
+
+
+def test_a_yaml_merge_key_may_be_overridden(tmp_path):
+    text = "default: &base\n  n_steps: 16\n  gamma: 0.9\nusv_hunt-6v3:\n  <<: *base\n  n_steps: 32\n"
+    hp = load_hyperparams(write(tmp_path, text, name="merge.yml"), "usv_hunt-6v3")
+    assert hp["n_steps"] == 32 and hp["gamma"] == 0.9
