@@ -145,6 +145,9 @@ def test_list_fields_of_the_wrong_type_name_the_field(field, value):
 
 def test_failure_interval_is_a_whole_number_of_steps():
     with pytest.raises(ValueError, match=r"failure_interval=2.5 must be a whole number of steps, a multiple of dt=1.0"):
-        HuntConfig(failure_interval=2.5)
+        HuntConfig(failure_interval=2.5, max_failures=1)
     assert HuntConfig(failure_interval=2.5, dt=0.5).failure_interval == 2.5
+    assert HuntConfig(dt=2.0).dt == 2.0  # no USV fails: the default 15 s interval is not checked
+    with pytest.raises(ValueError, match="failure_interval=15.0 must be a whole number of steps"):
+        HuntConfig(dt=2.0, max_failures=1)
     assert HuntConfig(failure_interval=0.3, dt=0.1).failure_interval == 0.3  # float division: 2.9999...

@@ -111,12 +111,16 @@ def test_demo_names_a_runs_model_by_its_run_folder(tmp_path):
 
     from usvhunt_sb3.pretrained import pretrained_path
 
-    for run in ("usv_hunt-12v6_0", "usv_hunt-12v6_1"):
-        (tmp_path / run).mkdir()
+    for run in ("dpomh/usv_hunt-12v6_0", "dpomh/usv_hunt-12v6_1", "il/usv_hunt-12v6_0"):
+        (tmp_path / run).mkdir(parents=True)
         shutil.copy(pretrained_path(), tmp_path / run / "model.zip")
         run_demo(str(tmp_path / run / "model.zip"), "3v1", out=tmp_path / "out", max_steps=1, size=120)
     names = sorted(p.name for p in (tmp_path / "out").glob("*.png"))
-    assert names == ["usv_hunt-12v6_0_model_3v1_seed0.png", "usv_hunt-12v6_1_model_3v1_seed0.png"]
+    assert names == [
+        "dpomh_usv_hunt-12v6_0_model_3v1_seed0.png",
+        "dpomh_usv_hunt-12v6_1_model_3v1_seed0.png",
+        "il_usv_hunt-12v6_0_model_3v1_seed0.png",
+    ]
 
 
 def test_demo_cli_names_the_flag_of_more_bad_values(tmp_path, capsys):

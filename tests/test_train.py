@@ -907,6 +907,7 @@ def test_resume_refuses_another_conf_or_init_from(tmp_path):
     [
         ("usv_hunt-6v3:\n  n_steps: 16\n  learning_rate: lin_1e-3\nusv_hunt-6v3:\n  n_steps: 32\n", "line 4"),
         ("default:\n  n_steps: 16\n  n_steps: 32\n", "line 3"),
+        ("a: &a\n  n_steps: 16\nb: &b\n  gamma: 0.9\ndefault:\n  <<: *a\n  <<: *b\n", "line 7"),
     ],
 )
 def test_a_key_given_twice_in_yaml_is_refused(tmp_path, text, where):
@@ -919,3 +920,16 @@ def test_a_yaml_merge_key_may_be_overridden(tmp_path):
     text = "default: &base\n  n_steps: 16\n  gamma: 0.9\nusv_hunt-6v3:\n  <<: *base\n  n_steps: 32\n"
     hp = load_hyperparams(write(tmp_path, text, name="merge.yml"), "usv_hunt-6v3")
     assert hp["n_steps"] == 32 and hp["gamma"] == 0.9
+
+
+def test_resume_refuses_a_grid_run_saved_without_the_worlds_ranges(tmp_path):
+    # A hist run at d_obs 600 from before the ranges were passed: resuming it would keep the rows misplaced.
+    tiny = {**TINY, "policy_kwargs": {"lstm_hidden_size": 16, "pre_rnn_arch": [32]}}
+    kw = dict(env_kwargs={**SHORT, "d_obs": 600.0}, hyperparams=tiny, save_freq=96, verbose=0, log_folder=tmp_path)
+    _, run_dir = train("hist", "6v3", n_timesteps=96, **kw)
+    config = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert config["hyperparams"]["policy_kwargs"]["features_extractor_kwargs"]["sets"]["evaders"] == [1, 2, 600.0]
+    del config["hyperparams"]["policy_kwargs"]["features_extractor_kwargs"]["sets"]
+    (run_dir / "config.yml").write_text(yaml.safe_dump(config, sort_keys=False))
+    with pytest.raises(ValueError, match=r"--resume: \['policy_kwargs'\] differ"):
+        train("hist", "6v3", n_timesteps=192, resume=True, **kw)

@@ -235,7 +235,7 @@ class HuntConfig:
         _check_float("alpha_cap", self.alpha_cap, low=0.0, high=2 * math.pi, low_open=True)
         _check_float("difficulty", self.difficulty, low=0.0, high=1.0)
         steps = self.failure_interval / self.dt
-        if abs(steps - round(steps)) > 1e-6:
+        if self.max_failures > 0 and abs(steps - round(steps)) > 1e-6:
             # Failures happen between decisions: any other value would be rounded to whole steps.
             raise ValueError(
                 f"failure_interval={self.failure_interval} must be a whole number of steps, a multiple of "

@@ -73,7 +73,7 @@ def run_demo(
     """Run one episode and write ``<out>/<name>_<scenario>_seed<seed>.{gif,png}``.
 
     ``<name>`` is the checkpoint's file stem; a run's ``model.zip``, ``best_model.zip`` or
-    checkpoint is named by its run folder too (``usv_hunt-12v6_0_model``).
+    checkpoint is named by its algo and run folders too (``dpomh_usv_hunt-12v6_0_model``).
 
     :param policy: ``"pretrained"`` (the shipped 12v6 policy), ``"heuristic"``, ``"random"``, a
         model checkpoint path, or an SB3 model.
@@ -174,13 +174,15 @@ def run_demo(
 
 def _model_name(policy: Any) -> str:
     """The file-name stem of a policy: a run's ``model.zip``, ``best_model.zip`` or checkpoint is
-    named by its run folder too, so that two runs' demos do not overwrite each other."""
+    named by its algo and run folders too, so that two runs' demos do not overwrite each other."""
     if not isinstance(policy, str | Path):
         return type(policy).__name__
     path = Path(str(policy))
     if path.stem in ("model", "best_model") or path.stem.startswith("rl_model_"):
         run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
-        return f"{run.name}_{path.stem}" if run.name else path.stem
+        # <log-folder>/<algo>/<env_id>_<seed>/: the algo and the run (dpomh and il of one seed differ)
+        parts = [p for p in (run.parent.name, run.name) if p]
+        return "_".join([*parts, path.stem])
     return path.stem
 
 

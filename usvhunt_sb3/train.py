@@ -404,6 +404,8 @@ def _resolve_hyperparams(
         _place_grid_sets(hp, env_id)
         return hp
     hp = validate_hyperparams(merge_hyperparams(saved, layers), env_id)
+    # A grid encoder saved without the world's ranges (before they were passed) differs from today's.
+    _place_grid_sets(hp, env_id)
     # Normalise the saved copy too, so that a key this version added (with its default) is no change.
     saved = validate_hyperparams(saved, env_id)
     changed = sorted(k for k in set(hp) | set(saved) if k != "n_timesteps" and hp.get(k) != saved.get(k))

@@ -211,8 +211,11 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         seen: set[Any] = set()
         for key_node, _ in node.value:
             if key_node.tag == "tag:yaml.org,2002:merge":
-                continue  # ``<<: *base``: its keys may be overridden here (SafeLoader merges them)
-            key = self.construct_object(key_node, deep=deep)
+                # ``<<: *base``: its keys may be overridden here (SafeLoader merges them); two of
+                # them are a key given twice (``<<: [*a, *b]`` merges both)
+                key: Any = "<<"
+            else:
+                key = self.construct_object(key_node, deep=deep)
             try:
                 hash(key)
             except TypeError:
