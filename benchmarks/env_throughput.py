@@ -167,7 +167,17 @@ def time_trainer(
     from usvhunt_sb3.vec_env import make_vec_env
 
     venv = make_vec_env(scenario, n_envs=n_envs, seed=seed)
-    model = DPOMHPPO("DPOMHPolicy", venv, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs, seed=seed)
+    # stats_window_size: every slot-episode in ep_info_buffer (SB3 keeps 100 by default), so the
+    # episode count below is the run's, not a window's.
+    model = DPOMHPPO(
+        "DPOMHPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=batch_size,
+        n_epochs=n_epochs,
+        seed=seed,
+        stats_window_size=10**9,
+    )
     start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(timesteps)
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start

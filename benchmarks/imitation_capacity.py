@@ -83,10 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     from usvhunt_sb3.zoo import algo_kwargs, default_conf_path, load_hyperparams
 
     th.set_num_threads(args.torch_threads)
-    n_usvs, n_evaders = parse_scenario(args.scenario)
-    config = HuntConfig(n_usvs=n_usvs, n_evaders=n_evaders)
+    n_usvs, _ = parse_scenario(args.scenario)
     rollout = {"n_envs": args.n_envs, "n_steps": 128, "batch_size": 128 * args.n_envs * n_usvs}
     hp = load_hyperparams(default_conf_path("dpomh_tuned"), f"usv_hunt-{args.scenario}", overrides=rollout)
+    config = HuntConfig.from_scenario(args.scenario, **hp.get("env_kwargs", {}))  # the recipe's world (memory)
     fit_kw = {k: hp["pretrain"][k] for k in ("batch_episodes", "learning_rate", "vf_coef")}
     choices: dict[str, tuple[type, dict[str, Any]]] = {
         "feb": (FEBExtractor, {"embed_dim": 32}),

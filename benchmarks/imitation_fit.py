@@ -80,11 +80,11 @@ def main(argv: list[str] | None = None) -> int:
 
     th.set_num_threads(args.torch_threads)
     env_id = f"usv_hunt-{args.scenario}"
-    n_usvs, n_evaders = parse_scenario(args.scenario)
-    config = HuntConfig(n_usvs=n_usvs, n_evaders=n_evaders)
+    n_usvs, _ = parse_scenario(args.scenario)
     # Only the network matters here; one minibatch per rollout keeps batch_size valid on any scenario.
     rollout = {"n_envs": args.n_envs, "n_steps": 128, "batch_size": 128 * args.n_envs * n_usvs}
     hp = resolve_hyperparams(args.method, env_id, conf=default_conf_path("dpomh_tuned"), hyperparams=rollout)
+    config = HuntConfig.from_scenario(args.scenario, **hp.get("env_kwargs", {}))  # the recipe's world (memory)
     venv = make_vec_env(config, n_envs=args.n_envs, seed=args.seed)
     model = ALGOS[args.method].cls(env=venv, seed=args.seed, **algo_kwargs(hp))
     demo = collect(venv, HeuristicPolicy(config), args.steps)

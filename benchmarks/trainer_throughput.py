@@ -59,7 +59,9 @@ def build_model(method: str, env: Any, n_steps: int, batch_size: int, n_epochs: 
     from usvhunt_sb3.algos import DPOMHPPO
     from usvhunt_sb3.extractors.feb import FEBExtractor
 
-    common = dict(n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs, seed=seed)
+    # Every episode in ep_info_buffer (SB3 keeps the last 100 slot-episodes by default, a few worlds'):
+    # the episode count and means of the JSON are over all of the run's episodes.
+    common = dict(n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs, seed=seed, stats_window_size=ALL_EPISODES)
     # Separate actor/critic extractors everywhere, as DPOMHPolicy has them.
     feb = dict(features_extractor_class=FEBExtractor, share_features_extractor=False)
     if method == "recurrent_ppo":
@@ -70,6 +72,10 @@ def build_model(method: str, env: Any, n_steps: int, batch_size: int, n_epochs: 
     if method == "ppo":
         return PPO("MultiInputPolicy", env, policy_kwargs=dict(**feb, net_arch=[HIDDEN, HIDDEN]), **common)
     raise ValueError(f"unknown method {method!r}; allowed: {list(METHODS)}")
+
+
+#: ``stats_window_size`` that keeps every slot-episode of a benchmark run.
+ALL_EPISODES = 10**9
 
 
 def _episode_metrics(model: Any, agents_per_world: int) -> dict[str, Any]:

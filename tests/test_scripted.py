@@ -467,3 +467,18 @@ def test_failure_spots_search_where_a_friend_vanished_in_view():
     assert np.allclose(spots(gone), 0.0)  # forgotten at reset
     with pytest.raises(ValueError, match=r"failure_spots=0.5 is a switch: allowed 0 or 1"):
         HeuristicPolicy(cfg, failure_spots=0.5)
+
+
+def test_a_failure_spot_nearer_than_an_observed_memory_spot_wins():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    seen, gone = _one_usv_obs(cfg, None, friends=[(600.0, 0.0)]), _one_usv_obs(cfg, None)
+    # An observed memory spot 1,000 m north (fresh), farther than the failure spot 600 m east.
+    memory = np.zeros((1, cfg.n_evaders, 6), dtype=np.float32)
+    memory[0, 0, :3] = (1000.0 / cfg.d_comm, 0.0, 1000.0 / cfg.d_comm)
+    gone = {**gone, "evader_memory": memory, "evader_memory_mask": np.ones((1, cfg.n_evaders), np.float32)}
+    both = HeuristicPolicy(cfg, failure_spots=1, observed_memory=1)
+    both(seen)
+    assert both(gone)[0] == pytest.approx([1.0, 0.0], abs=1e-4)  # east, to the nearer spot
+    observed = HeuristicPolicy(cfg, observed_memory=1)
+    observed(seen)
+    assert observed(gone)[0] == pytest.approx([0.0, 1.0], abs=1e-4)  # without the failure spots: north

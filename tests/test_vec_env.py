@@ -210,6 +210,18 @@ def test_trainer_throughput_quick(tmp_path):
     assert "dpomh_ppo_gru/recurrent_ppo" in data["ratios"] and data["package_version"]
 
 
+def test_trainer_throughput_counts_every_episode():
+    import pathlib
+    import runpy
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "trainer_throughput.py"
+    bench = runpy.run_path(str(path), run_name="bench_trainer_throughput")
+    # 4 worlds of 6v3 for 64 steps with t_max 8 s: each world ends 8 episodes, 32 in all (SB3's
+    # window of 100 slot-episodes held 16 of them).
+    record = bench["time_method"]("ppo", "6v3", 64 * 24, 4, 64, 384, 1, 0, t_max=8.0)
+    assert record["episodes"] == 32
+
+
 def test_extractor_throughput_quick(tmp_path):
     data = _run_benchmark("extractor_throughput", ["--quick", "--out", str(tmp_path / "ext.json")])
     assert [r["method"] for r in data["records"]] == ["feb", "hist", "minimap", "minimap_nchw"]

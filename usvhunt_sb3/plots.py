@@ -100,6 +100,16 @@ def _by_method(rows: Sequence[Row], methods: Sequence[str] | None) -> list[tuple
 
 
 # ---------------------------------------------------------------------------------- TensorBoard
+def _written_at(path: Path) -> tuple[float, str]:
+    """When an event file was begun: the Unix time in its name (``events.out.tfevents.<time>.<host>...``),
+    which a copy keeps (``cp -r`` and ``scp`` reset the modification time); else its modification time."""
+    parts = path.name.split(".")
+    try:
+        return float(parts[3]), path.name
+    except (IndexError, ValueError):
+        return path.stat().st_mtime, path.name
+
+
 def read_tensorboard(folder: str | Path, tags: Sequence[str]) -> dict[str, list[tuple[int, float]]]:
     """Scalars of every event file under ``folder`` (a resumed run may have several), by step.
 
@@ -109,7 +119,7 @@ def read_tensorboard(folder: str | Path, tags: Sequence[str]) -> dict[str, list[
         tags without data are left out.
     """
     folder = Path(folder)
-    files = sorted(folder.rglob("events.out.tfevents.*"), key=lambda p: p.stat().st_mtime) if folder.is_dir() else []
+    files = sorted(folder.rglob("events.out.tfevents.*"), key=_written_at) if folder.is_dir() else []
     if not files:
         return {}
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

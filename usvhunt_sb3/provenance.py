@@ -16,23 +16,27 @@ import usvhunt_sb3
 _PACKAGES = ("numpy", "torch", "stable-baselines3", "sb3-contrib", "supersuit", "pettingzoo", "gymnasium")
 
 
-def git_commit() -> str | None:
-    """The package checkout's commit, suffixed ``-dirty`` when tracked files have local changes.
+def _git(root: Path, *args: str) -> str:
+    return subprocess.run(
+        ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=5, check=True
+    ).stdout.strip()
 
-    :return: the commit id, or None outside a git checkout.
+
+def git_commit() -> str | None:
+    """The commit of the checkout the package was imported from, suffixed ``-dirty`` when its
+    tracked files have local changes or the package and benchmark folders hold untracked files
+    (a new script that the commit does not contain).
+
+    :return: the commit id, or None when the package is not the top of a git checkout (a copy, or an
+        install inside another repository, whose commit would not be the package's).
     """
     root = Path(__file__).resolve().parent.parent
     try:
-        commit = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
-        ).stdout.strip()
+        if Path(_git(root, "rev-parse", "--show-toplevel")).resolve() != root:
+            return None
+        commit = _git(root, "rev-parse", "HEAD")
+        dirty = _git(root, "status", "--porcelain", "--untracked-files=no")
+        dirty += _git(root, "status", "--porcelain", "--untracked-files=all", "--", "usvhunt_sb3", "benchmarks")
     except (OSError, subprocess.SubprocessError):
         return None
     return commit + ("-dirty" if dirty else "")
@@ -42,8 +46,10 @@ def run_metadata(argv: list[str] | None = None) -> dict[str, Any]:
     """Command line, package versions, machine and time of this run (for results JSON).
 
     :param argv: the command line to record (default: ``sys.argv``).
-    :return: a JSON-serialisable dict with ``command``, ``package_version``, ``versions``,
-        ``machine``, ``git_commit``, ``torch_threads`` and ``time``.
+    :return: a JSON-serialisable dict with ``command``, ``cwd`` (where it ran), ``package_path``
+        (the tree it imported: a worktree's script still imports an editable install's package
+        unless PYTHONPATH says otherwise), ``package_version``, ``versions``, ``machine``,
+        ``git_commit`` (of that tree), ``torch_threads`` and ``time``.
     """
     import torch
 
@@ -56,6 +62,8 @@ def run_metadata(argv: list[str] | None = None) -> dict[str, Any]:
     args = sys.argv if argv is None else argv
     return {
         "command": " ".join(shlex.quote(a) for a in [sys.executable, *args]),
+        "cwd": str(Path.cwd()),
+        "package_path": str(Path(usvhunt_sb3.__file__).resolve().parent),
         "package_version": usvhunt_sb3.__version__,
         "versions": versions,
         "machine": platform.machine(),

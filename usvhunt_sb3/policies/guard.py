@@ -230,8 +230,9 @@ def guard_actions(
 ) -> np.ndarray:
     """``actions`` plus the separation push, the result kept in the unit disc.
 
-    A row with no friend within ``separation`` is returned unchanged (bit for bit); the others as
-    in :func:`apply_push`. With ``sparse = (R, T, K)`` a USV that observes fewer than K friends is
+    A row that no friend pushes (none within ``separation`` now or, with ``horizon`` > 0, at its
+    closest within ``horizon`` s) is returned unchanged (bit for bit); the others as in
+    :func:`apply_push`. With ``sparse = (R, T, K)`` a USV that observes fewer than K friends is
     pushed by the guard of R m and T s instead (its push alone decides whether the row changes).
 
     :param actions: (B, 2) actions, desired velocities over v_max.

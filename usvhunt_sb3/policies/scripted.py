@@ -556,7 +556,9 @@ class HeuristicPolicy:
             near_seen = np.argmin(seen_d, axis=1)
             if not self.own_memory:
                 has_mem = np.zeros_like(has_mem)
-            use_seen = seen_d[rows, near_seen] < np.where(has_mem, mem_d[rows, near_mem], np.inf)
+            # against the goal chosen so far: a failure spot (failure_spots) as well as my own memory
+            goal_d = np.where(use_fs, fs_d, mem_d[rows, near_mem]) if self.failure_spots else mem_d[rows, near_mem]
+            use_seen = seen_d[rows, near_seen] < np.where(has_mem, goal_d, np.inf)
             mem_goal = np.where(use_seen[:, None], seen_xy[rows, near_seen], mem_goal)
             has_mem = has_mem | use_seen
         # No memory: follow the nearest friend that is far and on the move (likely tailing an
