@@ -482,3 +482,12 @@ def test_a_failure_spot_nearer_than_an_observed_memory_spot_wins():
     observed = HeuristicPolicy(cfg, observed_memory=1)
     observed(seen)
     assert observed(gone)[0] == pytest.approx([0.0, 1.0], abs=1e-4)  # without the failure spots: north
+
+
+def test_without_its_own_memory_the_heuristic_keeps_the_failure_spots():
+    cfg = HuntConfig(n_usvs=3, n_evaders=1)
+    seen, gone = _one_usv_obs(cfg, None, friends=[(600.0, 0.0)]), _one_usv_obs(cfg, None)
+    empty = {"evader_memory": np.zeros((1, 1, 6), np.float32), "evader_memory_mask": np.zeros((1, 1), np.float32)}
+    policy = HeuristicPolicy(cfg, failure_spots=1, observed_memory=1, own_memory=0)
+    policy(seen)
+    assert policy({**gone, **empty})[0] == pytest.approx([1.0, 0.0], abs=1e-4)  # to where the friend failed

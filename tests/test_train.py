@@ -933,3 +933,17 @@ def test_resume_refuses_a_grid_run_saved_without_the_worlds_ranges(tmp_path):
     (run_dir / "config.yml").write_text(yaml.safe_dump(config, sort_keys=False))
     with pytest.raises(ValueError, match=r"--resume: \['policy_kwargs'\] differ"):
         train("hist", "6v3", n_timesteps=192, resume=True, **kw)
+
+
+def test_a_nested_anchor_that_overrides_a_merged_key_loads():
+    # The anchor sits deeper than its use: SafeLoader merges it in place before building it.
+    import yaml
+
+    from usvhunt_sb3.zoo import _UniqueKeyLoader
+
+    text = (
+        "base: &base\n  n_steps: 16\n  gamma: 0.9\n"
+        "default:\n  extra: &pol\n    <<: *base\n    gamma: 0.99\n"
+        "sec:\n  <<: *pol\n"
+    )
+    assert yaml.load(text, Loader=_UniqueKeyLoader) == yaml.safe_load(text)

@@ -205,27 +205,32 @@ def default_conf_path(algo: str) -> Path:
 
 class _UniqueKeyLoader(yaml.SafeLoader):
     """``yaml.SafeLoader`` that refuses a key given twice in one mapping (safe_load keeps the last
-    and drops the first without a word: a section written twice would lose its first copy)."""
+    and drops the first without a word: a section written twice would lose its first copy).
 
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                # ``<<: *base``: its keys may be overridden here (SafeLoader merges them); two of
-                # them are a key given twice (``<<: [*a, *b]`` merges both)
-                key: Any = "<<"
-            else:
-                key = self.construct_object(key_node, deep=deep)
-            try:
-                hash(key)
-            except TypeError:
-                continue  # SafeLoader's own error names an unhashable key
-            if key in seen:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"key {key!r} appears twice in one mapping", key_node.start_mark
-                )
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
+    The check runs in ``flatten_mapping``, once per mapping node and before SafeLoader merges
+    ``<<: *anchor`` keys into it (it rewrites a merged anchor's node in place, so a later check
+    would see an override of a merged key as a repeat). Two ``<<`` keys are a repeat;
+    ``<<: [*a, *b]`` merges both.
+    """
+
+    def flatten_mapping(self, node: yaml.MappingNode) -> None:
+        checked: set[int] = self.__dict__.setdefault("_checked_nodes", set())
+        if id(node) not in checked:
+            checked.add(id(node))
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                merge = key_node.tag == "tag:yaml.org,2002:merge"
+                key: Any = "<<" if merge else self.construct_object(key_node)
+                try:
+                    hash(key)
+                except TypeError:
+                    continue  # SafeLoader's own error names an unhashable key
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"key {key!r} appears twice in one mapping", key_node.start_mark
+                    )
+                seen.add(key)
+        super().flatten_mapping(node)
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:

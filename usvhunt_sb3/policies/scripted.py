@@ -554,10 +554,13 @@ class HeuristicPolicy:
             fresh = (obs["evader_memory_mask"] > 0.5) & (obs["evader_memory"][..., 5] * cfg.t_max <= self.memory_s)
             seen_d = np.where(fresh, np.hypot(seen_xy[..., 0], seen_xy[..., 1]), np.inf)
             near_seen = np.argmin(seen_d, axis=1)
-            if not self.own_memory:
-                has_mem = np.zeros_like(has_mem)
             # against the goal chosen so far: a failure spot (failure_spots) as well as my own memory
             goal_d = np.where(use_fs, fs_d, mem_d[rows, near_mem]) if self.failure_spots else mem_d[rows, near_mem]
+            if not self.own_memory:
+                # Without my own memory of evaders, the failure spots (if on) are all I remember.
+                has_mem = has_fs if self.failure_spots else np.zeros_like(has_mem)
+                if self.failure_spots:
+                    mem_goal, goal_d = np.where(has_fs[:, None], fs_goal, mem_goal), fs_d
             use_seen = seen_d[rows, near_seen] < np.where(has_mem, goal_d, np.inf)
             mem_goal = np.where(use_seen[:, None], seen_xy[rows, near_seen], mem_goal)
             has_mem = has_mem | use_seen
