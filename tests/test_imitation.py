@@ -70,7 +70,7 @@ def test_validate_pretrain_defaults_and_errors():
         validate_pretrain({"on_init": "yes"})
     with pytest.raises(ValueError, match=r"pretrain\.dagger_rounds=1\.5 is out of range: must be an integer >= 0"):
         validate_pretrain({"dagger_rounds": 1.5})
-    with pytest.raises(ValueError, match=r"pretrain\.learning_rate=nan is out of range: allowed \[0, inf\]"):
+    with pytest.raises(ValueError, match=r"pretrain\.learning_rate=nan is out of range: allowed \[0, inf\)"):
         validate_pretrain({"learning_rate": float("nan")})
     with pytest.raises(ValueError, match=r"pretrain\.log_std=3 is out of range: allowed \[-5, 1\]"):
         validate_pretrain({"log_std": 3})
@@ -745,7 +745,7 @@ def test_bc_coef_schedule_fades_the_teacher_term(tmp_path):
     hp = validate_hyperparams({"bc_coef": "lin_2.0"})
     assert hp["bc_coef"] == "lin_2.0" and uses_teacher(hp) and not uses_teacher({"bc_coef": 0.0})
     assert algo_kwargs(hp)["bc_coef"](0.5) == pytest.approx(1.0)
-    with pytest.raises(ValueError, match=r"bc_coef must be a number in \(0, inf\], got 'x'"):
+    with pytest.raises(ValueError, match=r"bc_coef must be a number in \(0, inf\), got 'x'"):
         validate_hyperparams({"bc_coef": "lin_x"})
     with pytest.raises(ValueError, match=r"bc_coef='fast' is invalid: allowed a number >= 0 or 'lin_<number > 0>'"):
         validate_hyperparams({"bc_coef": "fast"})

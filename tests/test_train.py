@@ -150,7 +150,7 @@ def test_unknown_keys_are_rejected_with_the_valid_ones(tmp_path):
         ("curriculum", {"schedule": "cosine"}, r"curriculum: unknown schedule"),
         ("teacher_model", "no/such/model.zip", r"teacher_model='no/such/model.zip' is invalid: allowed null"),
         ("teacher_model", 3, r"teacher_model=3 is invalid"),
-        ("teacher_guard", 0, r"teacher_guard=0 is out of range: allowed \(0, inf\]"),
+        ("teacher_guard", 0, r"teacher_guard=0 is out of range: allowed \(0, inf\)"),
         ("teacher_guard", "far", r"teacher_guard must be a number"),
         ("teacher_handover", 0, r"teacher_handover=0 is out of range: allowed integers >= 1"),
         ("teacher_handover", 11, r"teacher_handover needs teacher_model"),

@@ -526,7 +526,8 @@ def _as_int(name: str, value: Any, low: int) -> int:
 
 def _as_float(name: str, value: Any, low: float = -math.inf, high: float = math.inf, low_open: bool = False) -> float:
     left = "(" if low_open else "["
-    allowed = f"{left}{low:g}, {high:g}]"
+    right = "]" if math.isfinite(high) else ")"  # inf itself is refused
+    allowed = f"{left}{low:g}, {high:g}{right}"
     number = float(_number(name, value, f"a number in {allowed}"))
     if not (math.isfinite(number) and (number > low if low_open else number >= low) and number <= high):
         raise ValueError(f"{name}={value!r} is out of range: allowed {allowed}")
