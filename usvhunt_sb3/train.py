@@ -65,7 +65,6 @@ import shutil
 import signal
 import sys
 import time
-import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,6 +77,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Progr
 
 from . import __version__
 from .algos import DPOMHPPO
+from .algos.dpomh.dpomh import saved_data_json
 from .callbacks import CurriculumCallback, HuntMetricsCallback
 from .config import HuntConfig
 from .evaluation import VALIDATION_SEED_BASE, HuntEvalCallback, resolve_checkpoint
@@ -736,7 +736,7 @@ def train(
             # The final evaluation was cut short: learn(0) runs the callbacks' training end only.
             model.learn(0, callback=CallbackList(callbacks), tb_log_name=tb_name, reset_num_timesteps=False)
         # model.zip is the model returned: a longer run interrupted since left a later checkpoint.
-        if not (run_dir / "model.zip").exists() or _saved_timesteps(run_dir / "model.zip") != model.num_timesteps:
+        if saved_data_json(run_dir / "model.zip").get("num_timesteps") != model.num_timesteps:  # {} if missing
             model.save(run_dir / "model.zip")
         return model, run_dir
     try:
@@ -782,15 +782,6 @@ def check_model_builds(algo: str, env_id: str, hp: Mapping[str, Any]) -> None:
             ) from None
     finally:
         venv.close()
-
-
-def _saved_timesteps(path: Path) -> int | None:
-    """The ``num_timesteps`` a saved model records (None when unreadable)."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            return int(json.loads(archive.read("data"))["num_timesteps"])
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return None
 
 
 def _pretrain(

@@ -177,8 +177,13 @@ def _dropout_off(module: th.nn.Module) -> Any:
             m.p = p
 
 
-def _saved_data_keys(path: str | pathlib.Path | io.BufferedIOBase) -> set[str]:
-    """The attribute names in a saved model's ``data`` (empty if the file cannot be read so)."""
+def saved_data_json(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any]:
+    """A saved model's ``data`` entry as its raw JSON (attribute names, plain values such as
+    ``num_timesteps``), without loading the parameters; empty if the file cannot be read so.
+
+    :param path: the ``.zip`` (or an open file, left at its position).
+    :return: the parsed JSON object.
+    """
     from stable_baselines3.common.save_util import open_path
 
     try:
@@ -186,13 +191,15 @@ def _saved_data_keys(path: str | pathlib.Path | io.BufferedIOBase) -> set[str]:
             start = path.tell()
             try:
                 with zipfile.ZipFile(path) as archive:
-                    return set(json.loads(archive.read("data")))
+                    data = json.loads(archive.read("data"))
             finally:
                 path.seek(start)
-        with open_path(path, "r", verbose=0, suffix="zip") as file, zipfile.ZipFile(file) as archive:
-            return set(json.loads(archive.read("data")))
+        else:
+            with open_path(path, "r", verbose=0, suffix="zip") as file, zipfile.ZipFile(file) as archive:
+                data = json.loads(archive.read("data"))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return set()
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def _rows_mean(values: th.Tensor, rows: th.Tensor) -> th.Tensor:
@@ -658,7 +665,7 @@ class DPOMHPPO(RecurrentPPO):
                 check_capacity_compatible(saved_space, target_space)
                 custom_objects = {**(custom_objects or {}), "observation_space": target_space}
         if saved_keys is None:
-            saved_keys = _saved_data_keys(path)
+            saved_keys = set(saved_data_json(path))
         if "ppo_skip_failed" not in kwargs and "ppo_skip_failed" not in saved_keys:
             # Saved before the option: it trained on every row, and a resumed run goes on so.
             kwargs["ppo_skip_failed"] = False
