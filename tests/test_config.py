@@ -151,3 +151,18 @@ def test_failure_interval_is_a_whole_number_of_steps():
     with pytest.raises(ValueError, match="failure_interval=15.0 must be a whole number of steps"):
         HuntConfig(dt=2.0, max_failures=1)
     assert HuntConfig(failure_interval=0.3, dt=0.1).failure_interval == 0.3  # float division: 2.9999...
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"dt": 6.0}, {"dt": 2.0, "substeps": 1}, {"dt": 1.0, "substeps": 1}, {"dt": 4.0}, {"k_omega": 9.0}]
+)
+def test_a_sub_step_the_controller_cannot_settle_at_is_refused(kwargs):
+    # dt/substeps >= 1 s with the default gains (or h k_omega >= 2): the heading loop's step has an
+    # eigenvalue on or outside the unit circle, and the boats wobble about a held heading.
+    with pytest.raises(ValueError, match=r"sub-step dt/substeps = .* raise substeps to at least"):
+        HuntConfig(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"dt": 0.5}, {"dt": 3.0}, {"dt": 3.9}, {"dt": 6.0, "substeps": 7}])
+def test_sub_steps_below_the_limit_are_accepted(kwargs):
+    HuntConfig(**kwargs)

@@ -103,6 +103,21 @@ def test_heading_step_settles_without_large_overshoot(lim, step_deg, v0):
     assert b.v[0] == pytest.approx(lim.v_max, abs=1e-3)
 
 
+@pytest.mark.parametrize("dt,substeps", [(1.0, 4), (2.0, 4), (3.0, 4), (3.9, 4), (0.5, 1)])
+def test_heading_step_settles_at_every_accepted_sub_step(dt, substeps):
+    # HuntConfig refuses sub-steps at which the loop does not settle; those it accepts must settle.
+    cfg = HuntConfig(dt=dt, substeps=substeps)
+    h = cfg.dt / cfg.substeps
+    for lim in (USV, EVADER):
+        b = body(v=lim.v_max)
+        errs = []
+        for _ in range(int(round(120 / h))):  # 120 s
+            a_v, a_om = track(b, np.array([lim.v_max]), np.array([math.pi / 2]), lim, *GAINS)
+            integrate(b, a_v, a_om, lim, h)
+            errs.append(math.degrees(b.psi[0] - math.pi / 2))
+        assert max(abs(e) for e in errs[-int(round(20 / h)) :]) < 0.5  # held over the last 20 s
+
+
 def test_speed_step_is_monotone_and_reaches_v_exp():
     b = body(v=0.0)
     speeds = []

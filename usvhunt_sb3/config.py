@@ -234,6 +234,7 @@ class HuntConfig:
         _check_float("spawn_inner", self.spawn_inner, low=0.0, high=1.0, high_open=True)
         _check_float("alpha_cap", self.alpha_cap, low=0.0, high=2 * math.pi, low_open=True)
         _check_float("difficulty", self.difficulty, low=0.0, high=1.0)
+        self._check_substep()
         steps = self.failure_interval / self.dt
         if self.max_failures > 0 and abs(steps - round(steps)) > 1e-6:
             # Failures happen between decisions: any other value would be rounded to whole steps.
@@ -269,6 +270,33 @@ class HuntConfig:
             )
         if not isinstance(self.evader_strategy, str) or not self.evader_strategy:
             raise ValueError(f"evader_strategy must be a non-empty strategy name, got {self.evader_strategy!r}")
+
+    def _check_substep(self) -> None:
+        """Refuse a sub-step ``h = dt / substeps`` at which the tracking controller does not settle.
+
+        Semi-implicit Euler on the heading loop (error e, turn rate w) has the step matrix
+        ``[[1 - h^2 k_psi, -h (1 - h k_omega)], [h k_psi, 1 - h k_omega]]``; its eigenvalues lie in
+        the unit circle (Jury) iff ``0 < h k_omega < 2`` and ``h^2 k_psi + 2 h k_omega < 4``. The
+        speed loop needs ``h k_v < 2``. Beyond that the boats wobble about a held heading, bounded
+        only by the limits. ``integrate`` also wraps headings with one shift, which needs
+        ``omega_max h < pi``.
+
+        :raises ValueError: naming dt and substeps and the longest sub-step allowed.
+        """
+        h = self.dt / self.substeps
+        kp, kw, kv = self.k_psi, self.k_omega, self.k_v
+        # Longest stable h of each condition (h^2 kp + 2 h kw < 4 solved for h > 0).
+        bounds = [2.0 / kv, (-kw + math.sqrt(kw * kw + 4.0 * kp)) * 2.0 / (2.0 * kp)]
+        if kw > 0:
+            bounds.append(2.0 / kw)
+        bounds += [math.pi / self.usv_omega_max, math.pi / self.evader_omega_max]
+        h_max = min(bounds)
+        if h >= h_max:
+            raise ValueError(
+                f"the integration sub-step dt/substeps = {self.dt:g}/{self.substeps} = {h:g} s is too long: the "
+                f"tracking controller (k_v={kv:g}, k_psi={kp:g}, k_omega={kw:g}) oscillates at sub-steps of "
+                f"{h_max:.3g} s and more; raise substeps to at least {math.floor(self.dt / h_max) + 1}"
+            )
 
     # ------------------------------------------------------------------ derived values
     @property
