@@ -389,3 +389,15 @@ def test_recurrent_ppo_end_to_end() -> None:
     obs, _ = ToyPointsEnv().reset(seed=1)
     action, state = model.predict(obs, deterministic=True)
     assert state is not None
+
+
+def test_an_orphan_mask_key_is_flat_and_an_excluded_key_may_break_the_contract():
+    # PettingZoo's {"observation", "action_mask"}: a NAME_mask with no NAME is an ordinary flat key.
+    base = {"pts": spaces.Box(-1, 1, (3, 2)), "pts_mask": spaces.Box(0, 1, (3,))}
+    feb = FEBExtractor(spaces.Dict({**base, "action_mask": spaces.Box(0, 1, (4,))}), embed_dim=4)
+    assert "action_mask" in feb.layout and feb.layout["action_mask"].stop - feb.layout["action_mask"].start == 4
+    # A key the contract refuses is only refused when it is read.
+    with pytest.raises(ValueError, match="flat key 'mode' must be a Box"):
+        FEBExtractor(spaces.Dict({**base, "mode": spaces.Discrete(3)}), embed_dim=4)
+    feb = FEBExtractor(spaces.Dict({**base, "mode": spaces.Discrete(3)}), embed_dim=4, exclude_keys=["mode"])
+    assert "mode" not in feb.layout

@@ -390,3 +390,16 @@ def test_teacher_disagreement_benchmark_quick(tmp_path):
     for bad in (["--teachers", "pretrained"], ["--players", "nowhere.zip"], ["--steps", "0"], ["--torch-threads", "0"]):
         with pytest.raises(SystemExit):
             _run_benchmark("teacher_disagreement", [*argv, *bad, "--out", str(tmp_path / "bad.json")])
+
+
+def test_has_attr_and_get_images_follow_sb3s_vecenv_api():
+    # SuperSuit's ConcatVecEnv has neither; SB3 (and sb3-contrib's is_masking_supported) calls has_attr.
+    venv = make_vec_env("3v2", n_envs=2, seed=0, t_max=5)
+    assert venv.has_attr("config") is True
+    assert venv.has_attr("no_such_attribute") is False
+    venv.reset()
+    assert venv.get_images() == [None] * 6  # render_mode None
+    venv.set_attr("render_mode", "rgb_array")
+    frames = venv.get_images()
+    assert len(frames) == 6 and all(isinstance(f, np.ndarray) and f.ndim == 3 for f in frames)
+    assert frames[0] is frames[2] and frames[3] is frames[5]  # the slots of one world share its frame

@@ -40,28 +40,32 @@ def actor_view(obs: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in obs.items() if not is_critic_key(k)}
 
 
+def _is_set_mask(key: str, names: Mapping[str, Any]) -> bool:
+    """Whether ``key`` is the mask of a set in ``names`` (``NAME_mask`` next to ``NAME``)."""
+    return key.endswith(MASK_SUFFIX) and key[: -len(MASK_SUFFIX)] in names
+
+
 def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:
     """Split the keys of a Dict space into set keys and flat keys, validating the contract.
 
+    A key ``NAME_mask`` is the mask of the set ``NAME`` when the space has a key ``NAME``; without
+    one it is a flat key like any other (e.g. PettingZoo's ``action_mask``).
+
     :param observation_space: a Dict observation space.
-    :return: ``(set_keys, flat_keys)``; mask keys appear in neither list.
-    :raises ValueError: if a mask has no set, a set has no matching mask, or shapes disagree.
+    :return: ``(set_keys, flat_keys)``; the masks of sets appear in neither list.
+    :raises ValueError: if a set or its mask has the wrong shape, or a flat key is not a Box.
     """
     if not isinstance(observation_space, spaces.Dict):
         raise TypeError(f"expected a gymnasium.spaces.Dict observation space, got {type(observation_space).__name__}")
-    keys = list(observation_space.spaces.keys())
+    names = observation_space.spaces
     set_keys: list[str] = []
     flat_keys: list[str] = []
-    for key in keys:
-        if key.endswith(MASK_SUFFIX):
-            base = key[: -len(MASK_SUFFIX)]
-            if base not in observation_space.spaces:
-                raise ValueError(f"mask key {key!r} has no set key {base!r} in the observation space")
+    for key, space in names.items():
+        if _is_set_mask(key, names):
             continue
-        space = observation_space.spaces[key]
         mask_key = key + MASK_SUFFIX
-        if mask_key in observation_space.spaces:
-            mask_space = observation_space.spaces[mask_key]
+        if mask_key in names:
+            mask_space = names[mask_key]
             if not isinstance(space, spaces.Box) or len(space.shape) != 2:
                 raise ValueError(f"set key {key!r} must be a Box of shape (K, F), got {space}")
             if not isinstance(mask_space, spaces.Box) or mask_space.shape != space.shape[:1]:
@@ -72,7 +76,9 @@ def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:
             set_keys.append(key)
         else:
             if not isinstance(space, spaces.Box):
-                raise ValueError(f"flat key {key!r} must be a Box, got {type(space).__name__}")
+                raise ValueError(
+                    f"flat key {key!r} must be a Box, got {type(space).__name__} (exclude_keys=[{key!r}] ignores it)"
+                )
             flat_keys.append(key)
     return set_keys, flat_keys
 
@@ -89,11 +95,16 @@ def select_keys(
     :param exclude_critic_keys: also ignore every critic-only key (the actor's view).
     :return: ``(kept, set_keys, flat_keys)``: the kept keys sorted by name, and all set and
         flat keys of the space.
-    :raises ValueError: on an unknown key name in ``exclude_keys``.
+    :raises ValueError: on an unknown key name in ``exclude_keys``, or if a kept key breaks the
+        contract (see :func:`split_keys`).
     """
     if isinstance(exclude_keys, str):  # a lone string would otherwise be read as characters
         exclude_keys = (exclude_keys,)
-    set_keys, flat_keys = split_keys(observation_space)
+    if not isinstance(observation_space, spaces.Dict):
+        raise TypeError(f"expected a gymnasium.spaces.Dict observation space, got {type(observation_space).__name__}")
+    names = observation_space.spaces
+    set_keys = [k for k in names if not _is_set_mask(k, names) and k + MASK_SUFFIX in names]
+    flat_keys = [k for k in names if not _is_set_mask(k, names) and k + MASK_SUFFIX not in names]
     available = sorted(set_keys + flat_keys)
     unknown = sorted(set(exclude_keys) - set(available))
     if unknown:
@@ -104,4 +115,11 @@ def select_keys(
     excluded = set(exclude_keys)
     if exclude_critic_keys:
         excluded |= {k for k in available if is_critic_key(k)}
+    # Only what is read must follow the contract: an excluded key may be of any space (e.g. Discrete).
+    read = {
+        k: v
+        for k, v in names.items()
+        if k not in excluded and not (_is_set_mask(k, names) and k[: -len(MASK_SUFFIX)] in excluded)
+    }
+    split_keys(spaces.Dict(read))
     return [k for k in available if k not in excluded], set_keys, flat_keys

@@ -310,6 +310,22 @@ class HuntVecEnv(VecEnvWrapper):
         """
         return [getattr(self.hunt_envs[w], attr_name) for w in self._worlds_of(indices)]
 
+    def has_attr(self, attr_name: str) -> bool:
+        """Whether every raw world has the attribute (SuperSuit's VecEnv has no ``has_attr``).
+
+        :param attr_name: attribute name.
+        :return: True if all world copies have it.
+        """
+        return all(hasattr(env, attr_name) for env in self.hunt_envs)
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One ``rgb_array`` frame per slot: the frame of the slot's world (SuperSuit has no ``get_images``).
+
+        :return: per slot, its world's :meth:`USVHuntEnv.render` (``None`` unless ``render_mode="rgb_array"``).
+        """
+        frames = [env.render() if env.render_mode == "rgb_array" else None for env in self.hunt_envs]
+        return [frames[w] for w in self._worlds_of(None)]
+
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """Set an attribute on the raw world of each slot (once per world).
 
