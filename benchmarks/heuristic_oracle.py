@@ -53,8 +53,10 @@ the ring where the fleet is thin; not learned), records named ``NAME+...+handove
 ``--env-kwargs KEY=VALUE ...`` changes every world's parameters (``HuntConfig`` fields, YAML values;
 the fleet size comes from ``--scenarios`` and the failures from ``--failures``), e.g. to ask what a
 heuristic that sees everything, or has twice the time, would make of a broken fleet; records carry
-``env_kwargs`` and are named ``NAME@KEY=VALUE,...`` (the same seeds start from the same state, so
-``paired_diff.py`` pairs them with the default world's)::
+``env_kwargs`` and are named ``NAME@KEY=VALUE,...`` and ``paired_diff.py`` pairs them with the
+default world's by seed. The same seeds start from the same state where the keys do not change the
+spawn (ranges, ``t_max``, ``difficulty``); ``d_cap`` and the ``spawn_*`` keys change the start state,
+so such pairs share the seed only::
 
     python benchmarks/heuristic_oracle.py --policies heuristic --failures 6 --env-kwargs d_obs=1e6 d_comm=1e6
 """

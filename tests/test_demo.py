@@ -115,12 +115,14 @@ def test_demo_names_a_runs_model_by_its_run_folder(tmp_path):
         (tmp_path / run).mkdir(parents=True)
         shutil.copy(pretrained_path(), tmp_path / run / "model.zip")
         run_demo(str(tmp_path / run / "model.zip"), "3v1", out=tmp_path / "out", max_steps=1, size=120)
+        run_demo(str(tmp_path / run), "3v1", out=tmp_path / "dirs", max_steps=1, size=120)  # the run folder
     names = sorted(p.name for p in (tmp_path / "out").glob("*.png"))
     assert names == [
         "dpomh_usv_hunt-12v6_0_model_3v1_seed0.png",
         "dpomh_usv_hunt-12v6_1_model_3v1_seed0.png",
         "il_usv_hunt-12v6_0_model_3v1_seed0.png",
     ]
+    assert sorted(p.name for p in (tmp_path / "dirs").glob("*.png")) == names
 
 
 def test_demo_cli_names_the_flag_of_more_bad_values(tmp_path, capsys):
@@ -138,3 +140,14 @@ def test_demo_cli_names_the_flag_of_more_bad_values(tmp_path, capsys):
     with pytest.raises(ValueError, match="guard applies to a learned policy"):
         run_demo("heuristic", "3v1", out=tmp_path, max_steps=2, guard=150.0)
     assert not list(tmp_path.glob("*.png"))
+
+
+def test_demo_plays_evaluates_episode_for_a_random_actor_too(tmp_path):
+    # The random actor draws from a stream of its own, not from the world's default_rng(seed).
+    from usvhunt_sb3.config import HuntConfig
+    from usvhunt_sb3.evaluation import evaluate
+
+    demo = run_demo("random", "3v1", seed=5, out=tmp_path, env_kwargs={"t_max": 20}, size=100)
+    record = evaluate("random", HuntConfig.from_scenario("3v1", t_max=20), seeds=[5])["records"][0]
+    assert demo["reward_per_step"] == record["reward_per_step"]
+    assert demo["reward_terms_per_step"]["guide"] == record["reward_guide_per_step"]

@@ -39,10 +39,13 @@ class _EpisodePolicy:
 
     def __init__(self, policy: Any, config: HuntConfig, seed: int) -> None:
         self.actor = _Actor(policy, config, deterministic=True, seed=seed)
+        self.seed = seed
         self.first = True
 
     def reset(self) -> None:
-        self.actor.reset()
+        # With the seed, as evaluate(): a random actor then draws from a stream of its own, not
+        # from the world's default_rng(seed), so the demo plays evaluate()'s episode.
+        self.actor.reset(self.seed)
         self.first = True
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -178,6 +181,10 @@ def _model_name(policy: Any) -> str:
     if not isinstance(policy, str | Path):
         return type(policy).__name__
     path = Path(str(policy))
+    if path.is_dir():  # a run folder: name it by the checkpoint load_model plays from it
+        from .evaluation import resolve_checkpoint
+
+        path = resolve_checkpoint(path)
     if path.stem in ("model", "best_model") or path.stem.startswith("rl_model_"):
         run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
         # <log-folder>/<algo>/<env_id>_<seed>/: the algo and the run (dpomh and il of one seed differ)
