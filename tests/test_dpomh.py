@@ -19,6 +19,7 @@ from usvhunt_sb3.algos import DPOMHPPO, DPOMHPolicy
 from usvhunt_sb3.algos.dpomh import PreRNNEncoder, check_capacity_compatible
 from usvhunt_sb3.contract import is_critic_key
 from usvhunt_sb3.extractors.feb import FEBExtractor
+from usvhunt_sb3.vec_env import make_vec_env
 
 HIDDEN = 16
 SMALL_POLICY = dict(
@@ -483,3 +484,17 @@ def test_a_local_critic_may_exclude_the_critic_keys() -> None:
         },
     )
     assert not any(is_critic_key(k) for k in model.policy.vf_features_extractor.keys)
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs, match",
+    [
+        ({"features_extractor_kwargs": 5}, "features_extractor_kwargs must be a mapping"),
+        ({"features_extractor_class": th.nn.ReLU}, "features_extractor_class must be a BaseFeaturesExtractor subclass"),
+        ({"features_extractor_class": "FEBExtractor"}, "features_extractor_class must be a BaseFeaturesExtractor"),
+    ],
+)
+def test_bad_extractor_arguments_are_named(policy_kwargs, match):
+    venv = make_vec_env("3v1", n_envs=1, seed=0)
+    with pytest.raises(ValueError, match=match):
+        DPOMHPPO("DPOMHPolicy", venv, n_steps=8, batch_size=12, policy_kwargs=policy_kwargs)

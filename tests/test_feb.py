@@ -172,9 +172,13 @@ def test_errors() -> None:
         FEBExtractor(spaces.Box(0, 1, (3,)))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"embed_dim must be an integer >= 1"):
         FEBExtractor(make_space(), embed_dim=0)
-    for p in (-0.1, 1.0):
-        with pytest.raises(ValueError, match=r"dropout must be in \[0, 1\)"):
+    for p in (-0.1, 1.0, "1e-1", None, True):
+        with pytest.raises(ValueError, match=r"dropout must be a number in \[0, 1\)"):
             FEBExtractor(make_space(), dropout=p)
+    for flag in ("use_max", "use_mean", "standardize", "exclude_critic_keys", "use_count"):
+        with pytest.raises(ValueError, match=rf"{flag} must be a bool"):
+            FEBExtractor(make_space(), **{flag: "false"})  # a quoted YAML value is truthy
+    assert FEBExtractor(make_space(), exclude_keys=None).features_dim == FEBExtractor(make_space()).features_dim
     with pytest.raises(ValueError, match="use_max and use_mean"):
         FEBExtractor(make_space(), use_max=False, use_mean=False)
     for scale in (0, -1.0, float("nan"), "10", True):

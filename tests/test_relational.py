@@ -96,7 +96,7 @@ def test_bad_arguments_name_the_field():
         RelationalFEBExtractor(space(), radii=(150.0, -1))
     with pytest.raises(ValueError, match=r"sets\['friends'\].x_column must be an integer in \[0, 7\]"):
         RelationalFEBExtractor(space(), sets={"friends": (9, 2, D_COMM)})
-    with pytest.raises(ValueError, match="dropout must be in"):
+    with pytest.raises(ValueError, match="dropout must be a number in"):
         RelationalFEBExtractor(space(), dropout=1.5)
 
 

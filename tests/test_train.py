@@ -475,6 +475,34 @@ def test_init_from_starts_a_new_run_from_saved_weights(tmp_path):
               env_kwargs=SHORT, hyperparams=wider, verbose=0)  # fmt: skip
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "d", init_from=tmp_path / "nope.zip", **common)
+    # The refused run wrote nothing: the corrected command starts the run (not "already holds a run").
+    assert not (tmp_path / "c" / "dpomh" / "usv_hunt-6v3_0").exists()
+    train("dpomh", "6v3", n_timesteps=96, log_folder=tmp_path / "c", init_from=tmp_path / "source.zip", **common)
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs, match",
+    [
+        ({"lstm_hidden_size": 0}, "lstm_hidden_size"),
+        ({"features_extractor_kwargs": {"embed_dims": 8}}, "does not build .*embed_dims"),
+    ],
+)
+def test_a_model_that_does_not_build_leaves_no_run(tmp_path, policy_kwargs, match):
+    common = dict(n_timesteps=96, log_folder=tmp_path, env_kwargs=SHORT, verbose=0)
+    with pytest.raises(ValueError, match=match):
+        hp = {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], **policy_kwargs}}
+        train("dpomh", "6v3", hyperparams=hp, **common)
+    assert not (tmp_path / "dpomh" / "usv_hunt-6v3_0").exists()
+    with pytest.raises(ValueError, match="evader_strategy"):
+        train("dpomh", "6v3", hyperparams=TINY, **{**common, "env_kwargs": {**SHORT, "evader_strategy": "foo"}})
+    assert not (tmp_path / "dpomh" / "usv_hunt-6v3_0").exists()
+
+
+def test_cli_names_a_bad_device(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--env", "3v1", "-n", "96", "-f", str(tmp_path), "--device", "foo"])
+    assert exc.value.code == 2 and "--device 'foo' is not a torch device" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
 
 
 def _saved_source(tmp_path):

@@ -615,6 +615,34 @@ def train(
     hunt_config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
     if saved is not None:
         _keep_recorded_teacher(hp, yaml.safe_load(config_path.read_text()) or {}, verbose)
+
+    tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)
+    # One TensorBoard run per run directory; a shared folder needs distinguishable names.
+    tb_name = algo if tensorboard_log is None else f"{algo}_{env_id}_{seed}"
+    n_envs = hp.get("n_envs", 1)
+    n_timesteps_total = hp["n_timesteps"]
+    if last is None:
+        # Built (and --init-from loaded) before anything is written: a value that only the
+        # constructors check must not leave a config.yml that blocks the corrected command.
+        venv = _guarded(make_vec_env(hunt_config, n_envs=n_envs, seed=seed), hunt_config, hp)
+        try:
+            model = spec.cls(
+                env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp)
+            )
+        except (TypeError, AttributeError, RuntimeError) as err:
+            venv.close()
+            raise ValueError(
+                f"{algo} does not build with these hyperparameters ({type(err).__name__}: {err}); "
+                f"policy_kwargs: {hp.get('policy_kwargs', {})}"
+            ) from None
+        pretrain_section = hp.get("pretrain")
+        on_init = pretrain_section is not None and bool(pretrain_section.get("on_init", False))
+        if init_path is not None:
+            try:
+                _init_weights(model, init_path, verbose, warm_start=on_init)
+            except BaseException:
+                venv.close()
+                raise
     run_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "algo": algo,
@@ -639,20 +667,8 @@ def train(
         record["bc_teacher"] = _bc_teacher_record(hp)
     config_path.write_text(yaml.safe_dump(to_plain(record), sort_keys=False))
 
-    tb_dir: str | None = str(run_dir / "tb") if tensorboard_log is None else (str(tensorboard_log) or None)
-    # One TensorBoard run per run directory; a shared folder needs distinguishable names.
-    tb_name = algo if tensorboard_log is None else f"{algo}_{env_id}_{seed}"
-    n_envs = hp.get("n_envs", 1)
-    n_timesteps_total = hp["n_timesteps"]
-
     if last is None:
-        venv = _guarded(make_vec_env(hunt_config, n_envs=n_envs, seed=seed), hunt_config, hp)
-        model = spec.cls(env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp))
         state: dict[str, Any] = {}
-        pretrain_section = hp.get("pretrain")
-        on_init = pretrain_section is not None and bool(pretrain_section.get("on_init", False))
-        if init_path is not None:
-            _init_weights(model, init_path, verbose, warm_start=on_init)
         if pretrain_section is not None and (init_path is None or on_init):
             _pretrain(model, hunt_config, venv, hp, run_dir, seed, progress, verbose)
     else:
@@ -775,7 +791,7 @@ def check_model_builds(algo: str, env_id: str, hp: Mapping[str, Any]) -> None:
         kwargs = algo_kwargs(hp)
         try:
             spec.cls(env=venv, seed=0, verbose=0, device="cpu", **kwargs)
-        except (TypeError, ValueError, RuntimeError) as err:
+        except (TypeError, ValueError, RuntimeError, AttributeError) as err:
             raise ValueError(
                 f"{algo} does not build with these hyperparameters ({type(err).__name__}: {err}); "
                 f"policy_kwargs: {hp.get('policy_kwargs', {})}"
@@ -1115,6 +1131,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ):
         if value is not None and value < low:
             parser.error(f"{flag} must be an integer >= {low}, got {value}")
+    if args.device != "auto":
+        import torch
+
+        try:
+            torch.device(args.device)
+        except RuntimeError:
+            parser.error(f"--device {args.device!r} is not a torch device (auto, cpu, cuda, cuda:0, ...)")
     if str(args.device).startswith("cuda"):
         import torch
 
@@ -1163,7 +1186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
-    except (ValueError, FileExistsError, FileNotFoundError) as err:
+    except (ValueError, FileExistsError, FileNotFoundError, NotADirectoryError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"model saved to {run_dir / 'model.zip'} ({model.num_timesteps} timesteps)")

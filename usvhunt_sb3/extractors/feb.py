@@ -228,8 +228,19 @@ class FEBExtractor(BaseFeaturesExtractor):
             )
         if isinstance(embed_dim, bool) or not isinstance(embed_dim, (int, np.integer)) or embed_dim < 1:
             raise ValueError(f"embed_dim must be an integer >= 1, got {embed_dim!r}")
-        if not 0.0 <= dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
+        if isinstance(dropout, bool) or not isinstance(dropout, (int, float, np.number)) or not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must be a number in [0, 1), got {dropout!r}")
+        for name, flag in (
+            ("use_max", use_max),
+            ("use_mean", use_mean),
+            ("standardize", standardize),
+            ("exclude_critic_keys", exclude_critic_keys),
+            ("use_count", use_count),
+        ):
+            if not isinstance(flag, (bool, np.bool_)):  # a quoted YAML "false" would turn it on
+                raise ValueError(f"{name} must be a bool (true or false), got {flag!r}")
+        if exclude_keys is None:  # a YAML `exclude_keys:` with no value
+            exclude_keys = ()
         if not (use_max or use_mean):
             raise ValueError("at least one of use_max and use_mean must be True")
         if isinstance(count_scale, bool) or not isinstance(count_scale, (int, float, np.number)):

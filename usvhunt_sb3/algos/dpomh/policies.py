@@ -18,7 +18,7 @@ from local observations alone; the critic's encoder also reads the ``global_*`` 
 from __future__ import annotations
 
 import inspect
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch as th
@@ -221,6 +221,18 @@ class DPOMHPolicy(RecurrentMultiInputActorCriticPolicy):
             )
         if not isinstance(centralised_critic, bool):
             raise ValueError(f"centralised_critic must be a bool, got {centralised_critic!r}")
+        if features_extractor_kwargs is not None and not isinstance(features_extractor_kwargs, Mapping):
+            raise ValueError(
+                f"features_extractor_kwargs must be a mapping of keyword arguments, got {features_extractor_kwargs!r}"
+            )
+        extractor_ok = isinstance(features_extractor_class, type) and issubclass(
+            features_extractor_class, BaseFeaturesExtractor
+        )
+        if not extractor_ok:
+            raise ValueError(
+                "features_extractor_class must be a BaseFeaturesExtractor subclass (e.g. "
+                f"usvhunt_sb3.extractors.FEBExtractor), got {features_extractor_class!r}"
+            )
         if centralised_critic and (features_extractor_kwargs or {}).get("exclude_critic_keys"):
             raise ValueError(
                 "features_extractor_kwargs.exclude_critic_keys=True would hide the global_* keys from the "
