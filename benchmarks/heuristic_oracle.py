@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -171,6 +172,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     except (TypeError, ValueError) as err:
         parser.error(f"--scenarios / --env-kwargs: {err}")
     seeds = eval_seeds(args.episodes, base=args.seed_base)
+    if Path(args.out).is_dir():
+        parser.error(f"--out {args.out} is a directory; give the path of the JSON file to write")
+    for name in policies:  # every checkpoint before the first episode: a bad one fails at once, by name
+        if heuristics[name] is None and name not in ("random", "pretrained"):
+            try:
+                load_model(name, configs[0])
+            except (ValueError, FileNotFoundError) as err:
+                parser.error(f"--policies {name}: {err}")
     import torch
 
     # One thread: as fast alone on 2 cores, and two evaluations side by side do not thrash.
@@ -242,7 +251,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 print(f"{'':>6} {'':>9} minus {first[0]}, same seeds: {diffs}")
             rec["episode_records"] = result["records"]
             records.append(rec)
-    write_results(args.out, records=records)
+            write_results(args.out, records=records)  # after every policy: a crash keeps what was played
     return records
 
 

@@ -299,6 +299,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         parser.error(str(err))
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
     exclude = [p.strip() for p in args.exclude.split(",") if p.strip()]
+    if args.exclude != parser.get_default("exclude"):  # a typo would count the scripted policies as seeds
+        unmatched = [n for n in exclude if not any(_is_excluded(r["method"], [n]) for r in records)]
+        if unmatched:
+            methods = sorted({r["method"] for r in records})
+            parser.error(f"--exclude {','.join(unmatched)} matches no policy in the files; their policies: {methods}")
     try:
         pairs = [_parse_pair(g) for g in args.gap]
         rows = summarise_seeds(records, metrics, exclude)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import pytest
 
@@ -166,3 +167,25 @@ def test_a_sub_step_the_controller_cannot_settle_at_is_refused(kwargs):
 @pytest.mark.parametrize("kwargs", [{"dt": 0.5}, {"dt": 3.0}, {"dt": 3.9}, {"dt": 6.0, "substeps": 7}])
 def test_sub_steps_below_the_limit_are_accepted(kwargs):
     HuntConfig(**kwargs)
+
+
+def test_numpy_scalars_become_python_numbers_and_infinite_bounds_are_open():
+    import numpy as np
+
+    cfg = HuntConfig(n_usvs=np.int64(4), n_evaders=np.int32(2), d_obs=np.float32(400.0), evader_memory=np.bool_(True))
+    assert (type(cfg.n_usvs), type(cfg.d_obs), type(cfg.evader_memory)) == (int, float, bool)
+    assert HuntConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match=r"d_obs=inf is out of range: allowed \(0, inf\)"):
+        HuntConfig(d_obs=math.inf)
+    with pytest.raises(ValueError, match=r"allowed \(-inf, inf\)"):
+        HuntConfig(reward_weights=(1.0, 1.0, 1.0, math.inf))
+
+
+def test_a_world_too_small_to_encircle_is_warned_about():
+    with pytest.warns(UserWarning, match=r"n_usvs=2 < n_required=3 .* no evader can be captured"):
+        HuntConfig(n_usvs=2, n_evaders=1)
+    with pytest.warns(UserWarning, match=r"n_usvs=12 < n_required=13"):
+        HuntConfig(alpha_cap=0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        HuntConfig(n_usvs=3, n_evaders=1)

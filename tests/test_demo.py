@@ -151,3 +151,10 @@ def test_demo_plays_evaluates_episode_for_a_random_actor_too(tmp_path):
     record = evaluate("random", HuntConfig.from_scenario("3v1", t_max=20), seeds=[5])["records"][0]
     assert demo["reward_per_step"] == record["reward_per_step"]
     assert demo["reward_terms_per_step"]["guide"] == record["reward_guide_per_step"]
+
+
+def test_demo_cli_names_an_out_that_is_a_file(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(SystemExit) as exc:
+        main(["--model", "heuristic", "--scenario", "3v1", "--max-steps", "1", "--out", str(tmp_path / "f")])
+    assert exc.value.code == 2 and "--out" in capsys.readouterr().err

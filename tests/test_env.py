@@ -980,3 +980,13 @@ def test_observed_active_tells_failed_usvs_from_the_observation():
     np.testing.assert_array_equal(observed_active(actor), env.usv_active)  # without the critic's keys
     time_major = {k: v[None] for k, v in actor.items()}
     np.testing.assert_array_equal(observed_active(time_major, batch_ndim=2), env.usv_active[None])
+
+
+def test_a_config_that_is_no_hunt_config_and_an_action_array_are_named():
+    for bad in ("12v6", {"n_usvs": 4}):
+        with pytest.raises(TypeError, match="config must be a HuntConfig or None.*from_scenario"):
+            USVHuntEnv(bad)
+    env = USVHuntEnv(HuntConfig(n_usvs=3, n_evaders=1))
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match=r"step\(\) takes a dict .*use step_batch\(\)"):
+        env.step(np.zeros((3, 2)))

@@ -300,3 +300,23 @@ def test_a_grid_encoder_in_a_world_of_other_ranges_is_warned_about(tmp_path, tin
         warnings.simplefilter("error")
         load_model(tmp_path / "hist.zip", "3v1")  # its own ranges
         load_model(tiny_model_path, "3v1", d_obs=600.0)  # the FEB reads the scaled rows as they are
+
+
+def test_load_model_names_a_zip_that_is_no_dpomh_model(tmp_path):
+    import zipfile
+
+    from stable_baselines3 import PPO
+
+    from usvhunt_sb3.vec_env import make_vec_env
+
+    PPO("MultiInputPolicy", make_vec_env("3v1", n_envs=1, seed=0), n_steps=8, batch_size=8).save(tmp_path / "ppo.zip")
+    with pytest.raises(ValueError, match=r"ppo.zip' holds a MultiInputActorCriticPolicy model, not a DPOMH-PPO"):
+        load_model(tmp_path / "ppo.zip", "3v1")
+    with zipfile.ZipFile(tmp_path / "folder.zip", "w") as z:  # e.g. a zipped run folder
+        z.writestr("hello.txt", "hi")
+    with pytest.raises(ValueError, match=r"folder.zip' is not a model saved by model.save\(\)"):
+        load_model(tmp_path / "folder.zip", "3v1")
+    with zipfile.ZipFile(tmp_path / "baddata.zip", "w") as z:
+        z.writestr("data", "{not json")
+    with pytest.raises(ValueError, match=r"baddata.zip' is not a model saved by model.save\(\)"):
+        load_model(tmp_path / "baddata.zip", "3v1")

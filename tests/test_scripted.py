@@ -491,3 +491,23 @@ def test_without_its_own_memory_the_heuristic_keeps_the_failure_spots():
     policy = HeuristicPolicy(cfg, failure_spots=1, observed_memory=1, own_memory=0)
     policy(seen)
     assert policy({**gone, **empty})[0] == pytest.approx([1.0, 0.0], abs=1e-4)  # to where the friend failed
+
+
+def test_heuristic_oracle_checks_checkpoints_and_out_before_playing(tmp_path, capsys):
+    import pathlib
+    import runpy
+    from unittest import mock
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heuristic_oracle.py"
+    namespace = runpy.run_path(str(script), run_name="bench_oracle")
+    main = namespace["main"]
+    bad = tmp_path / "bad.zip"
+    bad.write_text("not a zip")
+    argv = ["--scenarios", "3v1", "--episodes", "1", "--no-progress"]
+    with mock.patch.dict(main.__globals__, {"evaluate": mock.Mock(side_effect=AssertionError("played"))}):
+        with pytest.raises(SystemExit) as exc:
+            main([*argv, "--policies", f"heuristic,{bad}", "--out", str(tmp_path / "o.json")])
+        assert exc.value.code == 2 and f"--policies {bad}" in capsys.readouterr().err
+        with pytest.raises(SystemExit):
+            main([*argv, "--policies", "heuristic", "--out", str(tmp_path)])
+        assert "is a directory" in capsys.readouterr().err

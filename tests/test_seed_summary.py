@@ -223,3 +223,15 @@ def test_variants_of_an_excluded_policy_are_excluded():
     records.append(_rec("heuristics_student", 0.5, 10000))  # another name that starts alike is kept
     rows = MOD["summarise_seeds"](records, ("success_rate",), exclude=("heuristic", "random"))
     assert rows[0]["policies"] == ["s0", "heuristics_student"]
+
+
+def test_an_exclude_that_matches_no_policy_is_refused(tmp_path, capsys):
+    # --exclude replaces the default: a typo would count heuristic and random as two training seeds.
+    f = tmp_path / "r.json"
+    records = [_rec("heuristic", 0.9, 10000), _rec("s0", 0.4, 10000), _rec("s1", 0.6, 10000)]
+    f.write_text(json.dumps({"records": records}))
+    with pytest.raises(SystemExit):
+        MOD["main"]([str(f), "--metrics", "success_rate", "--exclude", "heuristc"])
+    assert "--exclude heuristc matches no policy in the files" in capsys.readouterr().err
+    rows = MOD["main"]([str(f), "--metrics", "success_rate", "--exclude", "heuristic"])
+    assert rows[0]["policies"] == ["s0", "s1"]

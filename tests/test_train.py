@@ -975,3 +975,25 @@ def test_a_nested_anchor_that_overrides_a_merged_key_loads():
         "sec:\n  <<: *pol\n"
     )
     assert yaml.load(text, Loader=_UniqueKeyLoader) == yaml.safe_load(text)
+
+
+def test_exponent_numbers_are_numbers_on_the_command_line_and_in_yaml(tmp_path):
+    # YAML 1.1 (PyYAML) reads 1e6 as a string; `--env-kwargs d_obs=1e6` then failed as "not a number".
+    out = parse_overrides(["d_obs=1e6", "policy_kwargs.features_extractor_kwargs.dropout=1e-1", "lr=lin_1e-3"])
+    assert out == {"d_obs": 1e6, "policy_kwargs": {"features_extractor_kwargs": {"dropout": 0.1}}, "lr": "lin_1e-3"}
+    assert parse_overrides(["n=10", "x=-2E+3"]) == {"n": 10, "x": -2000.0}
+    hp = load_hyperparams(write(tmp_path, "default:\n  n_timesteps: 2e3\n  learning_rate: 1e-4\n"), "usv_hunt-6v3")
+    assert hp["n_timesteps"] == 2000 and hp["learning_rate"] == 1e-4
+
+
+def test_a_yaml_file_that_is_not_text_is_named(tmp_path):
+    path = tmp_path / "binary.yml"
+    path.write_bytes(b"\xff\xfe\x00default")
+    with pytest.raises(ValueError, match=r"binary.yml is not a text \(UTF-8\) YAML file"):
+        load_hyperparams(path, "usv_hunt-6v3")
+
+
+def test_cli_names_a_log_folder_that_is_a_file(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    assert main(["--env", "3v1", "-n", "96", "-f", str(tmp_path / "f"), "--no-progress"]) == 2
+    assert "error:" in capsys.readouterr().err

@@ -11,6 +11,7 @@ import dataclasses
 import math
 import numbers
 import re
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -195,6 +196,11 @@ class HuntConfig:
     _extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            # numpy scalars (a value computed with numpy) as Python's: the config must dump to YAML/JSON.
+            if type(value).__module__ == "numpy" and hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
+                setattr(self, f.name, value.item())
         for name, what in (
             ("reward_weights", "a list of 4 numbers (w1..w4)"),
             ("evader_speed_range", "a pair of numbers (value at d=0, value at d=1)"),
@@ -267,6 +273,14 @@ class HuntConfig:
             # Two knobs for one thing would leave a reader guessing which wins.
             raise ValueError(
                 f"team_spirit={self.team_spirit} needs shared_reward=true (shared_reward=false is team_spirit=0)"
+            )
+        if self.n_usvs < self.n_required:
+            # Legal (unit tests build such worlds), but no episode can succeed: say so.
+            warnings.warn(
+                f"n_usvs={self.n_usvs} < n_required={self.n_required} (the fewest USVs that encircle an evader "
+                f"with alpha_cap={self.alpha_cap:g}): no evader can be captured in this world",
+                UserWarning,
+                stacklevel=4,  # validate <- __post_init__ <- __init__ <- the caller
             )
         if not isinstance(self.evader_strategy, str) or not self.evader_strategy:
             raise ValueError(f"evader_strategy must be a non-empty strategy name, got {self.evader_strategy!r}")
@@ -409,6 +423,6 @@ def _check_float(
     lo_ok = value > low if low_open else value >= low
     hi_ok = value < high if high_open else value <= high
     if not (math.isfinite(value) and lo_ok and hi_ok):
-        left = "(" if low_open else "["
-        right = ")" if high_open else "]"
+        left = "(" if low_open or low == -math.inf else "["  # an infinite bound is never allowed
+        right = ")" if high_open or high == math.inf else "]"
         raise ValueError(f"{name}={value!r} is out of range: allowed {left}{low:g}, {high:g}{right}")

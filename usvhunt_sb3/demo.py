@@ -247,6 +247,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             _require_ffmpeg()
         except RuntimeError as err:
             p.error(f"--video mp4: {err}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        p.error(f"--out {args.out}: a file is there; give a folder to write the GIF and PNG in")
     model = args.model
     if model not in ("pretrained", "heuristic", "random") and not Path(model).exists():
         p.error(f"--model {model!r}: no such checkpoint (give a model.zip path, or pretrained / heuristic / random)")

@@ -396,8 +396,23 @@ def load_model(
     algo_class = algo_class or DPOMHPPO
     # The world must give the observation the model was trained on: with or without the
     # evader memory (HuntConfig.evader_memory), whatever config says.
-    data, _, _ = load_from_zip_file(zip_path, device="cpu", load_data=True)
-    saved_space = (data or {}).get("observation_space")
+    try:
+        data, _, _ = load_from_zip_file(zip_path, device="cpu", load_data=True)
+    except (AssertionError, ValueError, KeyError) as err:  # SB3 asserts a 'data' entry; bad JSON is a ValueError
+        raise ValueError(f"{str(zip_path)!r} is not a model saved by model.save(): {err}") from None
+    if not data or "policy_class" not in data:
+        raise ValueError(f"{str(zip_path)!r} is not a model saved by model.save(): no policy in its 'data'")
+    if issubclass(algo_class, DPOMHPPO):
+        from .algos import DPOMHPolicy
+
+        saved_policy = data["policy_class"]
+        if not (isinstance(saved_policy, type) and issubclass(saved_policy, DPOMHPolicy)):
+            name = getattr(saved_policy, "__name__", repr(saved_policy))
+            raise ValueError(
+                f"{str(zip_path)!r} holds a {name} model, not a DPOMH-PPO one (DPOMHPolicy); "
+                "load it with its own algorithm class (algo_class=...)"
+            )
+    saved_space = data.get("observation_space")
     if isinstance(saved_space, spaces.Dict):
         cfg = _with_memory(cfg, observes_evader_memory(saved_space))
     env = USVHuntEnv(cfg)

@@ -233,11 +233,24 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         super().flatten_mapping(node)
 
 
+# YAML 1.1 (PyYAML) reads 1e6 and 1e-3 as strings: a float needs a dot there. YAML 1.2 and every
+# reader of a command line take them as numbers, so the loader does too (the pattern is 1.2's).
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)$"),
+    list("-+0123456789"),
+)
+
+
 def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"hyperparameter file {str(path)!r} does not exist")
     try:
-        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # a SafeLoader subclass
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path.name} is not a text (UTF-8) YAML file") from None
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -744,7 +757,7 @@ def parse_overrides(items: Sequence[str] | None) -> dict[str, Any]:
         if not sep or not key:
             raise ValueError(f"override {item!r} must have the form key=value")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else None
+            value = yaml.load(raw, Loader=_UniqueKeyLoader) if raw.strip() else None  # 1e6 is a number
         except yaml.YAMLError as err:
             raise ValueError(f"override {item!r}: the value is not valid YAML ({err})") from None
         target = out

@@ -117,6 +117,11 @@ class USVHuntEnv(ParallelEnv, EzPickle):
         **config_overrides: Any,
     ) -> None:
         EzPickle.__init__(self, config, render_mode, evader_strategy, **config_overrides)
+        if config is not None and not isinstance(config, HuntConfig):
+            raise TypeError(
+                f"config must be a HuntConfig or None, got {type(config).__name__} {config!r}; for a scenario "
+                "name use HuntConfig.from_scenario('12v6'), for a dict HuntConfig.from_dict(...)"
+            )
         config = config or HuntConfig()
         if isinstance(evader_strategy, str):  # a registered name is the HuntConfig field of that name
             config_overrides["evader_strategy"] = evader_strategy
@@ -454,6 +459,11 @@ class USVHuntEnv(ParallelEnv, EzPickle):
 
     def _check_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """Stack the agents' actions, rejecting missing, unknown, misshapen and non-finite ones."""
+        if not isinstance(actions, Mapping):
+            raise TypeError(
+                f"step() takes a dict {{agent: (a_x, a_y)}}, got {type(actions).__name__}; "
+                "for an (N, 2) array of every agent's action use step_batch()"
+            )
         if len(actions) > len(self.possible_agents):  # equal sizes and no missing agent: none unknown
             unknown = sorted(set(actions) - set(self.possible_agents))
             raise ValueError(
