@@ -103,7 +103,8 @@ class HuntConfig:
     hunters that could not see them and were lost; and groups of one or two hunters lost
     contact with free friends beyond 800 m, so no third hunter ever came. With
     ``d_threat = 300`` (< ``d_obs``) and ``d_comm = 1200`` the heuristic succeeds in 82 % of
-    the same 100 episodes (``python benchmarks/heuristic_oracle.py --episodes 100``).
+    the same 100 episodes (``python benchmarks/heuristic_oracle.py --episodes 100``); that was
+    the heuristic of the day, today's default scores 0.98 there (docs/benchmarks.md).
 
     Evader memory (an extension, not the paper's observation): with ``evader_memory`` each USV
     keeps the last sighting (position, velocity, time) of every evader it has seen and observes
