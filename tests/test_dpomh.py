@@ -498,3 +498,11 @@ def test_bad_extractor_arguments_are_named(policy_kwargs, match):
     venv = make_vec_env("3v1", n_envs=1, seed=0)
     with pytest.raises(ValueError, match=match):
         DPOMHPPO("DPOMHPolicy", venv, n_steps=8, batch_size=12, policy_kwargs=policy_kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"n_steps": 0}, {"n_epochs": 0}, {"batch_size": 1}, {"n_steps": 8.0}])
+def test_rollout_and_update_sizes_are_checked_by_name(kwargs):
+    venv = make_vec_env("3v1", n_envs=1, seed=0)
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=rf"{name} must be an integer >= "):
+        DPOMHPPO("DPOMHPolicy", venv, **{"n_steps": 8, "batch_size": 12, **kwargs})

@@ -328,6 +328,12 @@ class DPOMHPPO(RecurrentPPO):
         for name, flag in (("ppo_skip_failed", ppo_skip_failed), ("ppo_dropout", ppo_dropout)):
             if not isinstance(flag, bool | np.bool_):
                 raise ValueError(f"{name}={flag!r} must be a bool (true or false)")
+        # SB3 checks none of these itself: n_steps=0 fails inside collect_rollouts, n_epochs=0 never learns.
+        for name, value, low in (("n_steps", n_steps, 1), ("n_epochs", n_epochs, 1), ("batch_size", batch_size, 2)):
+            if value is None and name == "batch_size":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         self.ppo_skip_failed = bool(ppo_skip_failed)
         self.ppo_dropout = bool(ppo_dropout)
         #: Calls of train() begun (not saved): tells a checkpoint of an interrupt in an update's first
