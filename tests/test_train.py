@@ -997,3 +997,38 @@ def test_cli_names_a_log_folder_that_is_a_file(tmp_path, capsys):
     (tmp_path / "f").write_text("x")
     assert main(["--env", "3v1", "-n", "96", "-f", str(tmp_path / "f"), "--no-progress"]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_recorded_conf_and_init_from_are_absolute_so_a_resume_may_run_elsewhere(tmp_path, monkeypatch):
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, verbose=0, n_timesteps=96, save_freq=96)
+    source, _ = train("dpomh", "6v3", log_folder=tmp_path / "a", **common)
+    source.save(tmp_path / "source.zip")
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    _, run_dir = train("dpomh", "6v3", log_folder="logs", init_from="../source.zip", **common)
+    record = yaml.safe_load((run_dir / "config.yml").read_text())
+    assert record["init_from"] == str(tmp_path / "work" / ".." / "source.zip")
+    monkeypatch.chdir(tmp_path)  # the same files by other relative names: accepted
+    train("dpomh", "6v3", log_folder="work/logs", init_from="source.zip", resume=True, **{**common, "n_timesteps": 192})
+
+
+def test_an_installed_package_finds_the_recipes_under_its_prefix(tmp_path):
+    from usvhunt_sb3.zoo import _conf_dir
+
+    installed = tmp_path / "prefix" / "share" / "usvhunt_sb3" / "zoo_configs"
+    installed.mkdir(parents=True)
+    missing = tmp_path / "site-packages" / "zoo_configs"  # a wheel's package has no checkout beside it
+    assert _conf_dir(missing, [str(tmp_path / "other"), str(tmp_path / "prefix")]) == installed
+    assert _conf_dir(missing, [str(tmp_path / "other")]) == missing  # the error then names this path
+    assert _conf_dir() == CONF_DIR and (CONF_DIR / "dpomh_tuned.yml").is_file()  # the checkout's
+
+
+def test_conf_names_a_bundled_recipe(tmp_path, monkeypatch):
+    from usvhunt_sb3.zoo import resolve_conf_path
+
+    monkeypatch.chdir(tmp_path)  # outside the checkout, as an installed package runs
+    for name in ("dpomh_tuned", "dpomh_tuned.yml", "zoo_configs/dpomh_tuned.yml"):
+        assert resolve_conf_path(name) == CONF_DIR / "dpomh_tuned.yml"
+    (tmp_path / "mine.yml").write_text("default:\n  n_steps: 16\n")
+    assert resolve_conf_path("mine.yml") == Path("mine.yml")  # a file of the user's wins
+    assert resolve_conf_path("nope.yml") == Path("nope.yml")  # the reader names what is missing

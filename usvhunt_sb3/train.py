@@ -93,6 +93,7 @@ from .zoo import (
     load_hyperparams,
     merge_hyperparams,
     parse_overrides,
+    resolve_conf_path,
     resolve_name,
     to_plain,
     uses_teacher,
@@ -557,6 +558,8 @@ def train(
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; registered: {sorted(ALGOS)}")
     init_path = None if init_from is None else resolve_checkpoint(init_from)
+    if conf is not None:  # a bundled recipe by name (dpomh_tuned) or as the checkout names it
+        conf = resolve_conf_path(conf)
     spec = ALGOS[algo]
     if num_threads is not None and num_threads > 0:
         th.set_num_threads(int(num_threads))
@@ -593,7 +596,7 @@ def train(
             "resume without --conf (the run keeps its config.yml)"
         )
     if last is not None:
-        if init_path is not None and (not recorded or Path(recorded) != init_path):
+        if init_path is not None and (not recorded or Path(recorded).resolve() != init_path.resolve()):
             raise ValueError(
                 f"--resume: the run started from {'--init-from ' + str(recorded) if recorded else 'its own weights'}, "
                 f"not {init_path}; resume without --init-from"
@@ -603,7 +606,7 @@ def train(
         # Stopped before its first checkpoint: start again from the same weights.
         if init_path is None:
             init_path = resolve_checkpoint(recorded)
-        elif Path(recorded) != init_path:
+        elif Path(recorded).resolve() != init_path.resolve():
             raise ValueError(f"--resume: the run started from --init-from {recorded}, not {init_path}")
     elif saved is not None and init_path is not None:
         # Its own warm start is done (or under way): --init-from would replace it without a word.
@@ -648,10 +651,11 @@ def train(
         "algo": algo,
         "env_id": env_id,
         "seed": seed,
-        "conf": (recorded_conf if saved is not None else None if conf is None else str(conf)),
+        # Absolute: a resume from another working directory must find (and compare) the same files.
+        "conf": (recorded_conf if saved is not None else None if conf is None else str(Path(conf).absolute())),
         "version": __version__,
         "command": command,
-        "init_from": recorded if init_path is None else str(init_path),
+        "init_from": recorded if init_path is None else str(init_path.absolute()),
         "hyperparams": hp,
         "hunt_config": hunt_config.to_dict(),
     }
@@ -1066,7 +1070,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--algo", default="dpomh", choices=sorted(ALGOS), help="algorithm (default: dpomh)")
     p.add_argument("--env", default="usv_hunt-12v6", help="env id usv_hunt-NvM (default: usv_hunt-12v6)")
-    p.add_argument("--conf", "--conf-file", default=None, help="hyperparameter YAML (default: zoo_configs/dpomh.yml)")
+    p.add_argument(
+        "--conf",
+        "--conf-file",
+        default=None,
+        help="hyperparameter YAML, or a bundled one by name, e.g. dpomh_tuned (default: zoo_configs/dpomh.yml)",
+    )
     p.add_argument("-n", "--n-timesteps", type=int, default=None, help="total timesteps over all slots")
     p.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
     p.add_argument("-f", "--log-folder", default="logs", help="root of the run directories (default: logs)")

@@ -109,6 +109,7 @@ __all__ = [
     "merge_hyperparams",
     "parse_overrides",
     "parse_schedule",
+    "resolve_conf_path",
     "resolve_name",
     "resolve_policy_kwargs",
     "uses_teacher",
@@ -116,8 +117,32 @@ __all__ = [
     "validate_hyperparams",
 ]
 
-#: Folder of the bundled YAML files (the repository's ``zoo_configs/``).
-CONF_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
+
+def _conf_dir(checkout: Path | None = None, prefixes: Sequence[str] | None = None) -> Path:
+    """The bundled YAML files: the checkout's ``zoo_configs/`` (also an editable install's), else the
+    copy a wheel installs under ``<prefix>/share/usvhunt_sb3/zoo_configs`` (setup.cfg ``data_files``).
+
+    :param checkout: the checkout's folder (default: next to the package).
+    :param prefixes: install prefixes to look in (default: this interpreter's, and the user's).
+    """
+    checkout = checkout or Path(__file__).resolve().parent.parent / "zoo_configs"
+    if checkout.is_dir():
+        return checkout
+    if prefixes is None:
+        import site
+        import sys
+        import sysconfig
+
+        prefixes = (sysconfig.get_path("data"), sys.prefix, sys.base_prefix, site.getuserbase())
+    for prefix in prefixes:
+        installed = Path(prefix) / "share" / "usvhunt_sb3" / "zoo_configs"
+        if installed.is_dir():
+            return installed
+    return checkout  # missing: the error that reads it names the checkout's path
+
+
+#: Folder of the bundled YAML files (the repository's ``zoo_configs/``; installed: see ``_conf_dir``).
+CONF_DIR = _conf_dir()
 
 #: Module prefixes from which dotted names may be imported (matched on whole components).
 ALLOWED_MODULE_PREFIXES: tuple[str, ...] = (
@@ -201,6 +226,24 @@ def default_conf_path(algo: str) -> Path:
     """
     own = CONF_DIR / f"{algo}.yml"
     return own if own.is_file() else CONF_DIR / "dpomh.yml"
+
+
+def resolve_conf_path(conf: str | Path) -> Path:
+    """A ``--conf`` value: the file itself, else a bundled one by name (``dpomh_tuned`` or
+    ``dpomh_tuned.yml`` in :data:`CONF_DIR`), so that an installed package finds its recipes too.
+
+    :param conf: a path, or the name of a bundled YAML file.
+    :return: the path to read (``conf`` itself when neither exists: the reader names it).
+    """
+    path = Path(conf)
+    if path.is_file():
+        return path
+    for name in (path.name, path.name + ".yml"):
+        if path.parent == Path(".") or path.parent == Path("zoo_configs"):
+            bundled = CONF_DIR / name
+            if bundled.is_file():
+                return bundled
+    return path
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
