@@ -393,3 +393,10 @@ def test_trained_grid_encoders_place_rows_with_the_worlds_ranges(algo):
     else:
         grid = encoder.minimap(batch)[0, encoder.channels.index("evaders")]
         assert torch.nonzero(grid)[0, 1].item() == 10 + round(300 / 40)  # the pixel 7.5 -> 8 east of the centre
+
+
+def test_grid_encoders_take_exclude_keys_none():
+    # A YAML `exclude_keys:` with no value is None: no key excluded (it crashed in the contract).
+    space = contract_space()
+    for cls in (HistogramExtractor, MinimapExtractor):
+        assert cls(space, exclude_keys=None).features_dim == cls(space).features_dim

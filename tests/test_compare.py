@@ -305,6 +305,7 @@ def test_dry_run_prints_the_plan(tmp_path: Path, capsys: pytest.CaptureFixture) 
         (["--guard-sparse", "50:10:11"], "guard_sparse: needs a guard (--guard R)"),
         (["--guard", "150", "--guard-sparse", "50:10:0"], "min_friends=0 is out of range: allowed integers >= 1"),
         (["--guard", "150", "--guard-sparse=-1:10:11"], "guard_sparse separation"),
+        (["--device", "foo"], "device: 'foo' is not a torch device"),
     ],
 )
 def test_bad_arguments_name_the_field(args: list[str], message: str, capsys: pytest.CaptureFixture) -> None:

@@ -189,3 +189,9 @@ def test_a_world_too_small_to_encircle_is_warned_about():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         HuntConfig(n_usvs=3, n_evaders=1)
+
+
+def test_an_undamped_heading_loop_is_refused():
+    # k_omega = 0: the step matrix has determinant 1, and the heading wobbles about its target for good.
+    with pytest.raises(ValueError, match=r"k_omega=0.0 is out of range: allowed \(0, inf\)"):
+        HuntConfig(k_omega=0.0)

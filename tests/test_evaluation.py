@@ -310,8 +310,12 @@ def test_load_model_names_a_zip_that_is_no_dpomh_model(tmp_path):
     from usvhunt_sb3.vec_env import make_vec_env
 
     PPO("MultiInputPolicy", make_vec_env("3v1", n_envs=1, seed=0), n_steps=8, batch_size=8).save(tmp_path / "ppo.zip")
-    with pytest.raises(ValueError, match=r"ppo.zip' holds a MultiInputActorCriticPolicy model, not a DPOMH-PPO"):
+    with pytest.raises(ValueError, match=r"ppo.zip' holds a MultiInputActorCriticPolicy model, not a recurrent one"):
         load_model(tmp_path / "ppo.zip", "3v1")
+    # A recurrent model DPOMHPPO loads, though not on DPOMHPolicy: still accepted.
+    lstm = DPOMHPPO("MultiInputLstmPolicy", make_vec_env("3v1", n_envs=1, seed=0), n_steps=8, batch_size=12)
+    lstm.save(tmp_path / "lstm.zip")
+    assert load_model(tmp_path / "lstm.zip", "3v1").policy.__class__ is lstm.policy.__class__
     with zipfile.ZipFile(tmp_path / "folder.zip", "w") as z:  # e.g. a zipped run folder
         z.writestr("hello.txt", "hi")
     with pytest.raises(ValueError, match=r"folder.zip' is not a model saved by model.save\(\)"):

@@ -511,3 +511,19 @@ def test_heuristic_oracle_checks_checkpoints_and_out_before_playing(tmp_path, ca
         with pytest.raises(SystemExit):
             main([*argv, "--policies", "heuristic", "--out", str(tmp_path)])
         assert "is a directory" in capsys.readouterr().err
+    # The JSON is written after every policy: a crash in the second keeps the first one's record.
+    real = main.__globals__["evaluate"]
+    calls = []
+
+    def second_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("crash")
+        return real(*args, **kwargs)
+
+    out = tmp_path / "partial.json"
+    with mock.patch.dict(main.__globals__, {"evaluate": second_fails}), pytest.raises(RuntimeError, match="crash"):
+        main([*argv, "--policies", "heuristic,random", "--out", str(out)])
+    import json
+
+    assert [r["method"] for r in json.loads(out.read_text())["records"]] == ["heuristic"]

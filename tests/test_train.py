@@ -501,7 +501,7 @@ def test_a_model_that_does_not_build_leaves_no_run(tmp_path, policy_kwargs, matc
 def test_cli_names_a_bad_device(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--env", "3v1", "-n", "96", "-f", str(tmp_path), "--device", "foo"])
-    assert exc.value.code == 2 and "--device 'foo' is not a torch device" in capsys.readouterr().err
+    assert exc.value.code == 2 and "--device: 'foo' is not a torch device" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 
 
@@ -995,8 +995,17 @@ def test_a_yaml_file_that_is_not_text_is_named(tmp_path):
 
 def test_cli_names_a_log_folder_that_is_a_file(tmp_path, capsys):
     (tmp_path / "f").write_text("x")
-    assert main(["--env", "3v1", "-n", "96", "-f", str(tmp_path / "f"), "--no-progress"]) == 2
-    assert "error:" in capsys.readouterr().err
+    hp = ["--hyperparams", "n_envs=1", "n_steps=16", "batch_size=48", "policy_kwargs.lstm_hidden_size=16"]
+    assert main(["--env", "3v1", "-n", "48", "-f", str(tmp_path / "f"), "--no-progress", *hp]) == 2
+    assert "error: [Errno 20] Not a directory" in capsys.readouterr().err
+    assert main(["--env", "3v1", "-n", "48", "-f", str(tmp_path / "d"), "--no-progress", "--verbose", "0", *hp]) == 0
+
+
+def test_train_finds_a_bundled_recipe_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no zoo_configs/ here
+    common = dict(env_kwargs=SHORT, hyperparams=TINY, verbose=0, n_timesteps=96, log_folder="logs")
+    _, run_dir = train("dpomh", "6v3", conf="dpomh", **common)
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["conf"] == str(CONF_DIR / "dpomh.yml")
 
 
 def test_recorded_conf_and_init_from_are_absolute_so_a_resume_may_run_elsewhere(tmp_path, monkeypatch):

@@ -129,7 +129,7 @@ from .policies.guard import (
 )
 from .provenance import run_metadata
 from .train import _interrupt as _raise_interrupt  # the training CLI's SIGTERM handler
-from .train import check_model_builds, recorded_teacher, resolve_hyperparams, run_dir_for, train
+from .train import check_device, check_model_builds, recorded_teacher, resolve_hyperparams, run_dir_for, train
 from .zoo import merge_hyperparams, parse_overrides, to_plain, validate_hyperparams
 
 __all__ = [
@@ -589,6 +589,10 @@ def _check_worlds(settings: Settings) -> None:
             )
         except ValueError as err:
             raise ValueError(f"robustness worlds ({settings.base_scenario}): {err}") from None
+    try:
+        check_device(settings.device)
+    except ValueError as err:
+        raise ValueError(f"device: {err}") from None
     built: set[tuple[str, str]] = set()
     for job in plan_jobs(settings):
         method = METHODS[job.method]

@@ -231,11 +231,12 @@ class HuntConfig:
         positive = (
             "usv_v_max usv_a_v_max usv_omega_max usv_a_omega_max evader_v_max evader_a_v_max "
             "evader_omega_max evader_a_omega_max dt t_max d_cap d_comm d_obs d_threat spawn_spacing "
-            "spawn_depth failure_interval k_v k_psi"
+            "spawn_depth failure_interval k_v k_psi k_omega"
         ).split()
         for name in positive:
             _check_float(name, getattr(self, name), low=0.0, low_open=True)
-        for name in ("d_collision", "k_omega", "r_cap", "k1", "r_guide", "k2", "r_crash", "k3", "r_time"):
+        # k_omega > 0: without damping the heading loop never settles (see _check_substep).
+        for name in ("d_collision", "r_cap", "k1", "r_guide", "k2", "r_crash", "k3", "r_time"):
             _check_float(name, getattr(self, name), low=0.0)
         _check_float("spawn_margin", self.spawn_margin, low=0.0)
         _check_float("spawn_inner", self.spawn_inner, low=0.0, high=1.0, high_open=True)
@@ -302,8 +303,7 @@ class HuntConfig:
         kp, kw, kv = self.k_psi, self.k_omega, self.k_v
         # Longest stable h of each condition (h^2 kp + 2 h kw < 4 solved for h > 0).
         bounds = [2.0 / kv, (-kw + math.sqrt(kw * kw + 4.0 * kp)) * 2.0 / (2.0 * kp)]
-        if kw > 0:
-            bounds.append(2.0 / kw)
+        bounds.append(2.0 / kw)  # k_omega > 0 (validate)
         bounds += [math.pi / self.usv_omega_max, math.pi / self.evader_omega_max]
         h_max = min(bounds)
         if h >= h_max:

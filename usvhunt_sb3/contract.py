@@ -85,7 +85,7 @@ def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:
 
 def select_keys(
     observation_space: spaces.Dict,
-    exclude_keys: Sequence[str] | str = (),
+    exclude_keys: Sequence[str] | str | None = (),
     exclude_critic_keys: bool = False,
 ) -> tuple[list[str], list[str], list[str]]:
     """Keys an extractor reads after exclusions, validating the names to exclude.
@@ -98,6 +98,8 @@ def select_keys(
     :raises ValueError: on an unknown key name in ``exclude_keys``, or if a kept key breaks the
         contract (see :func:`split_keys`).
     """
+    if exclude_keys is None:  # a YAML `exclude_keys:` with no value
+        exclude_keys = ()
     if isinstance(exclude_keys, str):  # a lone string would otherwise be read as characters
         exclude_keys = (exclude_keys,)
     if not isinstance(observation_space, spaces.Dict):

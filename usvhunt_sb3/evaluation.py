@@ -403,14 +403,16 @@ def load_model(
     if not data or "policy_class" not in data:
         raise ValueError(f"{str(zip_path)!r} is not a model saved by model.save(): no policy in its 'data'")
     if issubclass(algo_class, DPOMHPPO):
-        from .algos import DPOMHPolicy
+        from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
         saved_policy = data["policy_class"]
-        if not (isinstance(saved_policy, type) and issubclass(saved_policy, DPOMHPolicy)):
+        # DPOMHPPO loads any recurrent actor-critic (DPOMHPolicy, or the stock MultiInputLstmPolicy)
+        if not (isinstance(saved_policy, type) and issubclass(saved_policy, RecurrentActorCriticPolicy)):
             name = getattr(saved_policy, "__name__", repr(saved_policy))
             raise ValueError(
-                f"{str(zip_path)!r} holds a {name} model, not a DPOMH-PPO one (DPOMHPolicy); "
-                "load it with its own algorithm class (algo_class=...)"
+                f"{str(zip_path)!r} holds a {name} model, not a recurrent one that DPOMH-PPO loads "
+                "(DPOMHPolicy or another RecurrentActorCriticPolicy); load it with its own algorithm "
+                "class (algo_class=...)"
             )
     saved_space = data.get("observation_space")
     if isinstance(saved_space, spaces.Dict):

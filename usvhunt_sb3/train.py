@@ -105,6 +105,7 @@ __all__ = [
     "AlgoSpec",
     "CheckpointCallback",
     "TrainingInterrupted",
+    "check_device",
     "check_model_builds",
     "find_last_checkpoint",
     "list_checkpoints",
@@ -557,6 +558,7 @@ def train(
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; registered: {sorted(ALGOS)}")
+    check_device(device)
     init_path = None if init_from is None else resolve_checkpoint(init_from)
     if conf is not None:  # a bundled recipe by name (dpomh_tuned) or as the checkout names it
         conf = resolve_conf_path(conf)
@@ -628,16 +630,7 @@ def train(
         # Built (and --init-from loaded) before anything is written: a value that only the
         # constructors check must not leave a config.yml that blocks the corrected command.
         venv = _guarded(make_vec_env(hunt_config, n_envs=n_envs, seed=seed), hunt_config, hp)
-        try:
-            model = spec.cls(
-                env=venv, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device, **algo_kwargs(hp)
-            )
-        except (TypeError, AttributeError, RuntimeError) as err:
-            venv.close()
-            raise ValueError(
-                f"{algo} does not build with these hyperparameters ({type(err).__name__}: {err}); "
-                f"policy_kwargs: {hp.get('policy_kwargs', {})}"
-            ) from None
+        model = _build_model(algo, venv, hp, seed=seed, tensorboard_log=tb_dir, verbose=verbose, device=device)
         pretrain_section = hp.get("pretrain")
         on_init = pretrain_section is not None and bool(pretrain_section.get("on_init", False))
         if init_path is not None:
@@ -778,6 +771,20 @@ def train(
     return model, run_dir
 
 
+def check_device(device: str) -> None:
+    """Refuse a device string torch does not know (``"auto"`` is SB3's choice).
+
+    :param device: ``"auto"``, ``"cpu"``, ``"cuda"``, ``"cuda:0"``, ...
+    :raises ValueError: naming the value.
+    """
+    if device == "auto" or isinstance(device, th.device):
+        return
+    try:
+        th.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"{device!r} is not a torch device (auto, cpu, cuda, cuda:0, ...)") from None
+
+
 def check_model_builds(algo: str, env_id: str, hp: Mapping[str, Any]) -> None:
     """Build, and drop, the model that ``hp`` describes on one world of ``env_id``: the values that
     only the constructors check (a layer width of 0, an extractor's keyword) fail here, not after
@@ -788,20 +795,27 @@ def check_model_builds(algo: str, env_id: str, hp: Mapping[str, Any]) -> None:
     :param hp: resolved hyperparameters (:func:`resolve_hyperparams`).
     :raises ValueError: with the constructor's message and the ``policy_kwargs`` given.
     """
-    spec = ALGOS[algo]
     config = HuntConfig.from_scenario(env_id, **hp.get("env_kwargs", {}))
     venv = make_vec_env(config, n_envs=1, seed=0, monitor=False)
+    _build_model(algo, venv, hp, seed=0, verbose=0, device="cpu")
+    venv.close()
+
+
+def _build_model(algo: str, venv: Any, hp: Mapping[str, Any], **kwargs: Any) -> BaseAlgorithm:
+    """The registry's model on ``venv``; a constructor error becomes a ValueError naming the
+    hyperparameters, and ``venv`` is closed then.
+
+    :raises ValueError: with the constructor's message and the ``policy_kwargs`` given.
+    """
     try:
-        kwargs = algo_kwargs(hp)
-        try:
-            spec.cls(env=venv, seed=0, verbose=0, device="cpu", **kwargs)
-        except (TypeError, ValueError, RuntimeError, AttributeError) as err:
-            raise ValueError(
-                f"{algo} does not build with these hyperparameters ({type(err).__name__}: {err}); "
-                f"policy_kwargs: {hp.get('policy_kwargs', {})}"
-            ) from None
-    finally:
+        model_kwargs = algo_kwargs(hp)
+        return ALGOS[algo].cls(env=venv, **kwargs, **model_kwargs)
+    except (TypeError, ValueError, RuntimeError, AttributeError) as err:
         venv.close()
+        raise ValueError(
+            f"{algo} does not build with these hyperparameters ({type(err).__name__}: {err}); "
+            f"policy_kwargs: {hp.get('policy_kwargs', {})}"
+        ) from None
 
 
 def _pretrain(
@@ -1140,13 +1154,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ):
         if value is not None and value < low:
             parser.error(f"{flag} must be an integer >= {low}, got {value}")
-    if args.device != "auto":
-        import torch
-
-        try:
-            torch.device(args.device)
-        except RuntimeError:
-            parser.error(f"--device {args.device!r} is not a torch device (auto, cpu, cuda, cuda:0, ...)")
+    try:
+        check_device(args.device)
+    except ValueError as err:
+        parser.error(f"--device: {err}")
     if str(args.device).startswith("cuda"):
         import torch
 

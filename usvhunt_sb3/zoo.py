@@ -276,12 +276,14 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         super().flatten_mapping(node)
 
 
-# YAML 1.1 (PyYAML) reads 1e6 and 1e-3 as strings: a float needs a dot there. YAML 1.2 and every
-# reader of a command line take them as numbers, so the loader does too (the pattern is 1.2's).
+# PyYAML (YAML 1.1) reads 1e6, 1.5e3 and .5e3 as strings: its floats need a dot and a signed
+# exponent. YAML 1.2 and every reader of a command line take them as numbers, so the loader does
+# too: an exponent with or without a sign, after digits with or without a dot (the forms without an
+# exponent are PyYAML's own floats already).
 _UniqueKeyLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)$"),
-    list("-+0123456789"),
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
 )
 
 
@@ -494,11 +496,13 @@ def validate_hyperparams(hp: Mapping[str, Any], env_id: str | None = None) -> di
         out["max_grad_norm"] = _as_float("max_grad_norm", out["max_grad_norm"], 0.0, low_open=True)
     if out.get("target_kl") is not None:
         out["target_kl"] = _as_float("target_kl", out["target_kl"], 0.0, low_open=True)
-    for key in ("learning_rate", "clip_range"):
-        if key in out:
-            parse_schedule(key, out[key])
-    if out.get("clip_range_vf") is not None:
-        parse_schedule("clip_range_vf", out["clip_range_vf"])
+    for key in ("learning_rate", "clip_range", "clip_range_vf"):
+        if out.get(key) is None:
+            continue
+        schedule = parse_schedule(key, out[key])
+        if not (isinstance(out[key], str) and out[key].startswith("lin_")):
+            # '3e-4' (as YAML 1.1 read it, in older run records) and 3e-4 are one value
+            out[key] = schedule
     for key in ("normalize_advantage", "ppo_skip_failed", "ppo_dropout"):
         if key in out and not isinstance(out[key], bool):
             raise ValueError(f"{key} must be true or false, got {out[key]!r}")

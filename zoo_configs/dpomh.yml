@@ -15,7 +15,7 @@
 #
 # Read with yaml.safe_load; policy_kwargs is a mapping (never eval'd); string values of
 # keys ending in _class / _fn are dotted names, imported only from torch.nn, torch.optim,
-# usvhunt_sb3, stable_baselines3 and sb3_contrib. Numbers like 2e6 need `!!float` in YAML.
+# usvhunt_sb3, stable_baselines3 and sb3_contrib. Numbers like 2e6 are numbers (usvhunt_sb3 reads YAML 1.2 floats; `!!float` works too).
 
 default:
   n_timesteps: !!float 2e6
