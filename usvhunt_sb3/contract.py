@@ -45,6 +45,12 @@ def _is_set_mask(key: str, names: Mapping[str, Any]) -> bool:
     return key.endswith(MASK_SUFFIX) and key[: -len(MASK_SUFFIX)] in names
 
 
+def _classify(names: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    """Set keys (those with a ``NAME_mask`` beside them) and flat keys of ``names``, unvalidated."""
+    keys = [k for k in names if not _is_set_mask(k, names)]
+    return [k for k in keys if k + MASK_SUFFIX in names], [k for k in keys if k + MASK_SUFFIX not in names]
+
+
 def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:
     """Split the keys of a Dict space into set keys and flat keys, validating the contract.
 
@@ -58,28 +64,21 @@ def split_keys(observation_space: spaces.Dict) -> tuple[list[str], list[str]]:
     if not isinstance(observation_space, spaces.Dict):
         raise TypeError(f"expected a gymnasium.spaces.Dict observation space, got {type(observation_space).__name__}")
     names = observation_space.spaces
-    set_keys: list[str] = []
-    flat_keys: list[str] = []
-    for key, space in names.items():
-        if _is_set_mask(key, names):
-            continue
-        mask_key = key + MASK_SUFFIX
-        if mask_key in names:
-            mask_space = names[mask_key]
-            if not isinstance(space, spaces.Box) or len(space.shape) != 2:
-                raise ValueError(f"set key {key!r} must be a Box of shape (K, F), got {space}")
-            if not isinstance(mask_space, spaces.Box) or mask_space.shape != space.shape[:1]:
-                raise ValueError(
-                    f"mask key {mask_key!r} must be a Box of shape ({space.shape[0]},) "
-                    f"to match {key!r}, got {mask_space}"
-                )
-            set_keys.append(key)
-        else:
-            if not isinstance(space, spaces.Box):
-                raise ValueError(
-                    f"flat key {key!r} must be a Box, got {type(space).__name__} (exclude_keys=[{key!r}] ignores it)"
-                )
-            flat_keys.append(key)
+    set_keys, flat_keys = _classify(names)
+    for key in set_keys:
+        space, mask_key = names[key], key + MASK_SUFFIX
+        mask_space = names[mask_key]
+        if not isinstance(space, spaces.Box) or len(space.shape) != 2:
+            raise ValueError(f"set key {key!r} must be a Box of shape (K, F), got {space}")
+        if not isinstance(mask_space, spaces.Box) or mask_space.shape != space.shape[:1]:
+            raise ValueError(
+                f"mask key {mask_key!r} must be a Box of shape ({space.shape[0]},) to match {key!r}, got {mask_space}"
+            )
+    for key in flat_keys:
+        if not isinstance(names[key], spaces.Box):
+            raise ValueError(
+                f"flat key {key!r} must be a Box, got {type(names[key]).__name__} (exclude_keys=[{key!r}] ignores it)"
+            )
     return set_keys, flat_keys
 
 
@@ -105,8 +104,7 @@ def select_keys(
     if not isinstance(observation_space, spaces.Dict):
         raise TypeError(f"expected a gymnasium.spaces.Dict observation space, got {type(observation_space).__name__}")
     names = observation_space.spaces
-    set_keys = [k for k in names if not _is_set_mask(k, names) and k + MASK_SUFFIX in names]
-    flat_keys = [k for k in names if not _is_set_mask(k, names) and k + MASK_SUFFIX not in names]
+    set_keys, flat_keys = _classify(names)
     available = sorted(set_keys + flat_keys)
     unknown = sorted(set(exclude_keys) - set(available))
     if unknown:
