@@ -236,13 +236,11 @@ def resolve_conf_path(conf: str | Path) -> Path:
     :return: the path to read (``conf`` itself when neither exists: the reader names it).
     """
     path = Path(conf)
-    if path.is_file():
+    if path.is_file() or path.parent not in (Path("."), Path("zoo_configs")):
         return path
-    for name in (path.name, path.name + ".yml"):
-        if path.parent == Path(".") or path.parent == Path("zoo_configs"):
-            bundled = CONF_DIR / name
-            if bundled.is_file():
-                return bundled
+    for bundled in (CONF_DIR / path.name, CONF_DIR / (path.name + ".yml")):
+        if bundled.is_file():
+            return bundled
     return path
 
 
